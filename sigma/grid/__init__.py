@@ -1,0 +1,31 @@
+"""The discrete world SIGMA is trained, evaluated and planned in: maps, instances, the DHC-rule
+environment, observations, metrics and instance files. Uses nothing else of the project.
+"""
+
+from .distances import UNREACHABLE, distance_tables, heuristic_maps
+from .env import OBS_CHANNELS, GridEnv, StepInfo
+from .instance import Instance, InstanceError, sample_instance
+from .maps import MapError, RoomMapConfig, free_components, obstacle_density, random_map, room_map
+from .rules import ACTION_DELTAS, ACTION_NAMES, RewardConfig, resolve_moves
+
+__all__ = [
+    "ACTION_DELTAS",
+    "ACTION_NAMES",
+    "OBS_CHANNELS",
+    "UNREACHABLE",
+    "GridEnv",
+    "Instance",
+    "InstanceError",
+    "MapError",
+    "RewardConfig",
+    "RoomMapConfig",
+    "StepInfo",
+    "distance_tables",
+    "free_components",
+    "heuristic_maps",
+    "obstacle_density",
+    "random_map",
+    "resolve_moves",
+    "room_map",
+    "sample_instance",
+]

@@ -1,0 +1,136 @@
+"""GridEnv: observations against a naive per-agent construction, trajectories against the
+reference rules, and the DHC driving interface."""
+
+import numpy as np
+import pytest
+
+from sigma.grid import (
+    UNREACHABLE,
+    GridEnv,
+    Instance,
+    distance_tables,
+    heuristic_maps,
+    random_map,
+    room_map,
+    sample_instance,
+)
+
+from .reference_rules import reference_step
+
+
+def naive_observation(inst: Instance, positions: np.ndarray, r: int) -> np.ndarray:
+    """Field of view built cell by cell from BFS distance tables (scipy, independent of the
+    env's bit-parallel search)."""
+    h, w = inst.shape
+    dist = distance_tables(inst.map, inst.goals)
+    n = inst.n_agents
+    k = 2 * r + 1
+    obs = np.zeros((n, 6, k, k), dtype=bool)
+    occupied = {tuple(p) for p in positions.tolist()}
+    moves = [(-1, 0), (1, 0), (0, -1), (0, 1)]
+    for i, (pr, pc) in enumerate(positions.tolist()):
+        for a in range(k):
+            for b in range(k):
+                rr, cc = pr - r + a, pc - r + b
+                inside = 0 <= rr < h and 0 <= cc < w
+                if not inside:
+                    obs[i, 1, a, b] = True
+                    continue
+                obs[i, 0, a, b] = (rr, cc) in occupied and (rr, cc) != (pr, pc)
+                obs[i, 1, a, b] = inst.map[rr, cc] == 1
+                if inst.map[rr, cc] == 1:
+                    continue
+                for d, (dr, dc) in enumerate(moves):
+                    nr, nc = rr + dr, cc + dc
+                    if 0 <= nr < h and 0 <= nc < w and dist[i, nr, nc] != UNREACHABLE:
+                        obs[i, 2 + d, a, b] = dist[i, nr, nc] == dist[i, rr, cc] - 1
+    return obs
+
+
+@pytest.mark.parametrize("radius", [4, 2])
+def test_observation_matches_naive_construction(radius):
+    rng = np.random.default_rng(0)
+    for trial in range(6):
+        grid = room_map(20, seed=trial) if trial % 2 else random_map(15, 0.3, seed=trial)
+        inst = sample_instance(grid, int(rng.integers(2, 30)), seed=trial)
+        env = GridEnv(inst, obs_radius=radius)
+        for _ in range(5):
+            obs, pos = env.observe()
+            assert obs.shape == (inst.n_agents, 6, 2 * radius + 1, 2 * radius + 1)
+            assert obs.dtype == np.bool_
+            np.testing.assert_array_equal(obs, naive_observation(inst, pos, radius))
+            env.step(rng.integers(0, 5, inst.n_agents))
+
+
+def test_heuristic_channels_match_distance_tables_with_unreachable_parts():
+    for seed in range(10):
+        grid = random_map(25, 0.4, seed=seed)
+        free = np.argwhere(grid == 0)
+        goals = free[np.random.default_rng(seed).choice(len(free), 20, replace=False)]
+        heur, _ = heuristic_maps(grid, goals)
+        dist = distance_tables(grid, goals).astype(np.int64)
+        free_mask = grid == 0
+        want = np.zeros_like(heur)
+        want[:, 0, 1:] = (dist[:, :-1] == dist[:, 1:] - 1) & free_mask[1:]
+        want[:, 1, :-1] = (dist[:, 1:] == dist[:, :-1] - 1) & free_mask[:-1]
+        want[:, 2, :, 1:] = (dist[:, :, :-1] == dist[:, :, 1:] - 1) & free_mask[:, 1:]
+        want[:, 3, :, :-1] = (dist[:, :, 1:] == dist[:, :, :-1] - 1) & free_mask[:, :-1]
+        np.testing.assert_array_equal(heur, want)
+
+
+def test_heuristic_maps_for_more_than_64_agents_use_several_words():
+    grid = room_map(40, seed=2)
+    inst = sample_instance(grid, 130, seed=1)
+    heur, lengths = heuristic_maps(inst.map, inst.goals, inst.starts)
+    dist = distance_tables(inst.map, inst.goals)
+    assert lengths.tolist() == dist[np.arange(130), inst.starts[:, 0], inst.starts[:, 1]].tolist()
+    # Agent 129's goal cell itself has no descending direction; its neighbours point at it.
+    g = inst.goals[129]
+    assert not heur[129, :, g[0], g[1]].any()
+
+
+def test_trajectories_match_the_reference_rules_step_for_step():
+    rng = np.random.default_rng(1)
+    for trial in range(4):
+        inst = sample_instance(room_map(20, seed=trial), 48, seed=trial)
+        env = GridEnv(inst, max_steps=1000)
+        pos = inst.starts.copy()
+        for _ in range(150):
+            actions = rng.integers(0, 5, inst.n_agents)
+            (_, got), _, _, info = env.step(actions)
+            want, hit = reference_step(inst.map.tolist(), pos.tolist(), actions.tolist())
+            assert [tuple(p) for p in got.tolist()] == want
+            assert info.collided.tolist() == hit
+            pos = got
+
+
+def test_reset_restores_the_start():
+    inst = sample_instance(room_map(20, seed=0), 8, seed=0)
+    env = GridEnv(inst)
+    first = env.observe()
+    for _ in range(10):
+        env.step(np.random.default_rng(0).integers(0, 5, 8))
+    obs, pos = env.reset()
+    assert env.steps == 0 and not env.done
+    np.testing.assert_array_equal(obs, first[0])
+    np.testing.assert_array_equal(pos, inst.starts)
+
+
+def test_positions_and_goals_are_n_by_2_and_not_aliases():
+    inst = sample_instance(room_map(20, seed=0), 5, seed=0)
+    env = GridEnv(inst)
+    p = env.positions
+    p[0] = (-1, -1)
+    assert env.positions.shape == (5, 2) and env.positions[0].tolist() != [-1, -1]
+    assert env.goals.shape == (5, 2)
+
+
+def test_env_rejects_bad_arguments():
+    inst = sample_instance(room_map(20, seed=0), 3, seed=0)
+    with pytest.raises(TypeError, match="Instance"):
+        GridEnv((inst.map, inst.starts, inst.goals))
+    with pytest.raises(ValueError, match="max_steps"):
+        GridEnv(inst, max_steps=0)
+    env = GridEnv(inst)
+    with pytest.raises(ValueError, match="expected 3 actions"):
+        env.step([0, 0])
