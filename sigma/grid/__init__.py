@@ -4,15 +4,20 @@ environment, observations, metrics and instance files. Uses nothing else of the 
 
 from .distances import UNREACHABLE, distance_tables, heuristic_maps
 from .env import OBS_CHANNELS, GridEnv, StepInfo
+from .formats import FormatError, load_instances
 from .instance import Instance, InstanceError, sample_instance
 from .maps import MapError, RoomMapConfig, free_components, obstacle_density, random_map, room_map
+from .metrics import EpisodeResult, Metrics, summarize
 from .rules import ACTION_DELTAS, ACTION_NAMES, RewardConfig, resolve_moves
 
 __all__ = [
     "ACTION_DELTAS",
     "ACTION_NAMES",
+    "EpisodeResult",
+    "Metrics",
     "OBS_CHANNELS",
     "UNREACHABLE",
+    "FormatError",
     "GridEnv",
     "Instance",
     "InstanceError",
@@ -23,9 +28,11 @@ __all__ = [
     "distance_tables",
     "free_components",
     "heuristic_maps",
+    "load_instances",
     "obstacle_density",
     "random_map",
     "resolve_moves",
     "room_map",
     "sample_instance",
+    "summarize",
 ]
