@@ -1,0 +1,98 @@
+"""PIBT (Okumura et al., "Priority inheritance with backtracking for iterative multi-agent path
+finding", AIJ 2022): a one-step planner with dynamic priorities.
+
+`PIBT.next_actions(positions)` acts from any state (the training pipeline's demonstrations);
+`PIBTPlanner` rolls it out into a plan. PIBT is not complete: in narrow corridors it can
+livelock, and then the planner reports failure at its step limit.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from sigma.grid import Instance
+
+from .graph import SearchSpace
+from .plan import Plan, PlanResult
+
+
+class PIBT:
+    """PIBT's state over one instance: priorities carried from step to step.
+
+    Priority of agent i: its tie-breaker eps_i (from its initial distance to goal, in [0, 1))
+    plus the number of steps since it was last on its goal; on the goal it drops back to eps_i.
+    """
+
+    def __init__(self, instance: Instance, seed: int = 0) -> None:
+        self.instance = instance
+        self.space = SearchSpace(instance)
+        self.seed = seed
+        n = instance.n_agents
+        start_dist = self.space.dist[np.arange(n), self.space.starts].astype(np.float64)
+        self._eps = start_dist / (start_dist.max() + 1.0)
+        self.reset()
+
+    def reset(self) -> None:
+        self.priorities = self._eps.copy()
+        self._rng = np.random.default_rng(self.seed)
+
+    def next_positions(self, positions: np.ndarray) -> np.ndarray:
+        """(n, 2) cells after one PIBT step from `positions` (distinct free cells)."""
+        q = self.space.to_vertices(positions)
+        self._update_priorities(q)
+        order = np.argsort(-self.priorities, kind="stable").astype(np.int32)
+        q_next = self.space.step(q, order, int(self._rng.integers(2**62)))
+        if q_next is None:  # impossible without constraints; a failed invariant, not input
+            raise RuntimeError("PIBT produced no configuration from an unconstrained state")
+        return self.space.to_cells(q_next)
+
+    def next_actions(self, positions: np.ndarray) -> np.ndarray:
+        """(n,) action ids (0 stay, 1 up, 2 down, 3 left, 4 right) for the grid env."""
+        positions = np.asarray(positions, dtype=np.int64)
+        delta = self.next_positions(positions) - positions
+        return np.select(
+            [delta[:, 0] == -1, delta[:, 0] == 1, delta[:, 1] == -1, delta[:, 1] == 1],
+            [1, 2, 3, 4], default=0,
+        )
+
+    def _update_priorities(self, q: np.ndarray) -> None:
+        on_goal = q == self.space.goals
+        self.priorities = np.where(on_goal, self._eps, self.priorities + 1.0)
+
+
+class PIBTPlanner:
+    """Rolls PIBT out from the starts until every agent is on its goal, or `max_steps`."""
+
+    name = "pibt"
+
+    def __init__(self, max_steps: int = 512, seed: int = 0) -> None:
+        self.max_steps = max_steps
+        self.seed = seed
+
+    def plan(self, instance: Instance, time_limit: float | None = None) -> PlanResult:
+        t0 = time.perf_counter()
+        pibt = PIBT(instance, seed=self.seed)
+        goals = pibt.space.goals
+        q = pibt.space.starts.copy()
+        configs = [q]
+        for t in range(self.max_steps):
+            if time_limit is not None and time.perf_counter() - t0 > time_limit:
+                return PlanResult("timeout", None, time.perf_counter() - t0, self.name,
+                                  f"time limit {time_limit} s reached at step {t}")
+            if np.array_equal(q, goals):
+                break
+            pibt._update_priorities(q)
+            order = np.argsort(-pibt.priorities, kind="stable").astype(np.int32)
+            q = pibt.space.step(q, order, int(pibt._rng.integers(2**62)))
+            configs.append(q)
+        elapsed = time.perf_counter() - t0
+        if not np.array_equal(configs[-1], goals):
+            arrived = int((configs[-1] == goals).sum())
+            return PlanResult("failed", None, elapsed, self.name,
+                              f"{arrived}/{instance.n_agents} agents on goal after "
+                              f"{self.max_steps} steps", {"steps": self.max_steps})
+        paths = pibt.space.to_cells(np.stack(configs))
+        return PlanResult("solved", Plan(paths), elapsed, self.name,
+                          stats={"steps": len(configs) - 1})

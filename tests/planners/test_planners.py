@@ -1,0 +1,122 @@
+"""PIBT and LaCAM(*): hand-made instances with known optimal makespans, an unsolvable one,
+randomized instances whose plans are validated and replayed under the env's DHC rules."""
+
+import numpy as np
+import pytest
+
+from sigma.grid import GridEnv, Instance, random_map, resolve_moves, room_map, sample_instance
+from sigma.planners import (
+    PIBT,
+    LaCAMPlanner,
+    PIBTPlanner,
+    Planner,
+    make_planner,
+    validate_plan,
+)
+
+from .joint_bfs import optimal_makespan
+
+# A one-wide corridor with a side pocket above its middle: the agents swap ends.
+POCKET = (np.array([[1, 1, 0, 1, 1],
+                    [0, 0, 0, 0, 0]], dtype=np.uint8), [(1, 0), (1, 4)], [(1, 4), (1, 0)])
+# Two 2 x 2 rooms joined by a one-cell door (top middle); two agents cross one way, one the other.
+DOOR = (np.array([[0, 0, 0, 0, 0],
+                  [0, 0, 1, 0, 0]], dtype=np.uint8),
+        [(1, 0), (0, 0), (1, 4)], [(1, 4), (0, 4), (1, 0)])
+# A closed one-wide corridor: the two agents would have to pass each other. No solution.
+DEAD_END = (np.zeros((1, 5), dtype=np.uint8), [(0, 1), (0, 3)], [(0, 3), (0, 1)])
+
+
+def replay_in_env(inst: Instance, plan) -> None:
+    """The plan's actions, executed by the grid env, reproduce the plan: no move is cancelled."""
+    env = GridEnv(inst, max_steps=max(plan.makespan, 1))
+    for t, actions in enumerate(plan.actions(), start=1):
+        (_, pos), _, _, info = env.step(actions)
+        assert not info.collided.any(), f"step {t}: env cancelled agents {np.flatnonzero(info.collided)}"
+        np.testing.assert_array_equal(pos, plan.paths[t])
+
+
+@pytest.mark.parametrize(("case", "optimum"), [(POCKET, 6), (DOOR, 9)], ids=["pocket", "door"])
+def test_known_optimal_makespans(case, optimum):
+    grid, starts, goals = case
+    assert optimal_makespan(grid.tolist(), starts, goals) == optimum
+    inst = Instance(grid, starts, goals)
+    first = LaCAMPlanner().plan(inst, time_limit=10)
+    assert first.success
+    validate_plan(inst, first.plan)
+    assert first.plan.makespan >= optimum
+    best = LaCAMPlanner(anytime=True).plan(inst, time_limit=30)
+    assert best.success and best.stats["optimal"]
+    assert best.plan.makespan == optimum
+    validate_plan(inst, best.plan)
+    replay_in_env(inst, best.plan)
+
+
+def test_lacam_proves_a_dead_end_pass_unsolvable():
+    grid, starts, goals = DEAD_END
+    assert optimal_makespan(grid.tolist(), starts, goals) is None
+    result = LaCAMPlanner().plan(Instance(grid, starts, goals), time_limit=10)
+    assert result.status == "unsolvable" and result.plan is None
+    assert "no solution exists" in result.message
+
+
+def test_pibt_fails_cleanly_where_it_cannot_solve():
+    grid, starts, goals = DEAD_END
+    result = PIBTPlanner(max_steps=50).plan(Instance(grid, starts, goals))
+    assert result.status == "failed" and result.plan is None
+
+
+def test_lacam_star_minimizes_sum_of_loss_too():
+    grid, starts, goals = DOOR
+    result = LaCAMPlanner(anytime=True, objective="sum_of_loss").plan(
+        Instance(grid, starts, goals), time_limit=30)
+    assert result.success and result.stats["optimal"]
+    assert result.stats["cost"] <= result.stats["first_solution_cost"]
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_random_instances_are_solved_with_valid_plans(seed):
+    rng = np.random.default_rng(seed)
+    grid = room_map(20, seed=seed) if seed % 2 else random_map(12, 0.2, seed=seed)
+    try:
+        inst = sample_instance(grid, int(rng.integers(2, 40)), seed=seed)
+    except ValueError:
+        pytest.skip("map too small for the drawn agent count")
+    for planner in (LaCAMPlanner(seed=seed), PIBTPlanner(seed=seed)):
+        result = planner.plan(inst, time_limit=10)
+        if planner.name == "lacam":
+            # LaCAM is complete: it either solves or proves unsolvable (components may trap).
+            assert result.status in ("solved", "unsolvable")
+        if result.success:
+            validate_plan(inst, result.plan)
+            assert result.plan.makespan >= inst.makespan_lower_bound
+            assert result.plan.sum_of_costs >= inst.sum_of_costs_lower_bound
+            replay_in_env(inst, result.plan)
+
+
+def test_lacam_solves_a_dense_room_instance():
+    inst = sample_instance(room_map(20, seed=3), 100, seed=3)
+    result = LaCAMPlanner().plan(inst, time_limit=30)
+    assert result.success
+    validate_plan(inst, result.plan)
+
+
+def test_pibt_acts_from_any_state_with_moves_the_env_accepts():
+    rng = np.random.default_rng(0)
+    inst = sample_instance(room_map(20, seed=0), 60, seed=0)
+    pibt = PIBT(inst, seed=0)
+    free = np.argwhere(inst.map == 0)
+    for _ in range(30):
+        state = free[rng.choice(len(free), inst.n_agents, replace=False)]
+        actions = pibt.next_actions(state)
+        nxt, collided = resolve_moves(inst.map, state, actions)
+        assert not collided.any()
+        # Agents that can move toward their goal mostly do.
+        assert (actions != 0).mean() > 0.3
+
+
+def test_planners_follow_the_protocol_and_registry():
+    assert isinstance(make_planner("lacam"), Planner)
+    assert isinstance(make_planner("pibt", max_steps=10), Planner)
+    with pytest.raises(ValueError, match="unknown planner 'cbs'"):
+        make_planner("cbs")
