@@ -1,0 +1,23 @@
+"""The SIGMA policy: sheaf-informed network (stalk encoder, restriction map M, section loss,
+dueling Q), its ablation variants, batched inference and checkpoints. Uses `sigma.grid` only.
+"""
+
+from .config import PRESETS, VARIANTS, NetworkConfig, preset
+from .network import SigmaNetwork, comm_mask, fov_mask, section_loss, section_loss_per_agent
+from .policy import CheckpointError, SigmaPolicy, load_checkpoint, save_checkpoint
+
+__all__ = [
+    "PRESETS",
+    "VARIANTS",
+    "CheckpointError",
+    "NetworkConfig",
+    "SigmaNetwork",
+    "SigmaPolicy",
+    "comm_mask",
+    "fov_mask",
+    "load_checkpoint",
+    "preset",
+    "save_checkpoint",
+    "section_loss",
+    "section_loss_per_agent",
+]

@@ -1,0 +1,100 @@
+"""The SIGMA network's configuration: sizes (presets) and the paper's ablation variants."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Literal
+
+Variant = Literal["sigma", "dhc", "es", "wp", "fi"]
+
+VARIANTS: dict[str, tuple[bool, bool]] = {
+    # variant: (restriction map M(s) in the advantage stream, section loss in training)
+    "sigma": (True, True),
+    "dhc": (False, False),
+    # Encoded stalk: neither sheaf part. The network is DHC's; the paper's ES row differs from
+    # its DHC row by training recipe only (room maps, SIGMA's pipeline), as ours do not.
+    "es": (False, False),
+    "wp": (True, False),  # weighted penalty ablation: no section loss
+    "fi": (False, True),  # feature impact ablation: no M(s) in the advantage
+}
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Every size of the network; the checkpoint stores it whole."""
+
+    variant: Variant = "sigma"
+    obs_radius: int = 4
+    """Field of view radius r: observations are (6, 2r+1, 2r+1)."""
+    cnn_channels: int = 128
+    res_blocks: int = 3
+    stalk_channels: int = 16
+    """Channels of the 1x1 convolution that ends the encoder; stalk = these x (2r-1)^2."""
+    hidden_dim: int = 256
+    comm_heads: int = 2
+    comm_head_dim: int = 64
+    comm_rounds: int = 2
+    """Communication rounds per step (the same attention and GRU weights each round)."""
+    max_comm_agents: int = 10
+    """Each agent attends to at most this many agents (itself included), nearest first."""
+    restriction_dim: int = 1
+    """Dimension of the edge stalk M(s) (the authors' code: 1, through a sigmoid)."""
+    section_in_q: bool = False
+    """The authors' code: subtract section_weight * l_sec_i from agent i's Q instead of adding
+    section_weight * l_sec to the loss (the paper's way, the default)."""
+    section_weight: float = 0.001
+    """Lambda of L = L_Q + Lambda * l_sec (and the authors' code's lambdas)."""
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {', '.join(VARIANTS)}, got {self.variant!r}")
+        for f in ("obs_radius", "cnn_channels", "stalk_channels", "hidden_dim", "comm_heads",
+                  "comm_head_dim", "max_comm_agents", "restriction_dim"):
+            if getattr(self, f) < 1:
+                raise ValueError(f"{f} must be >= 1, got {getattr(self, f)}")
+        if self.obs_radius < 2:
+            raise ValueError(f"obs_radius must be >= 2 for the 3x3 encoder, got {self.obs_radius}")
+
+    @property
+    def fov(self) -> int:
+        return 2 * self.obs_radius + 1
+
+    @property
+    def stalk_dim(self) -> int:
+        return self.stalk_channels * (self.fov - 2) ** 2
+
+    @property
+    def restriction_in_advantage(self) -> bool:
+        return VARIANTS[self.variant][0]
+
+    @property
+    def uses_section_loss(self) -> bool:
+        return VARIANTS[self.variant][1]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "config") -> NetworkConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"{where}: unknown network config keys {unknown} (known: "
+                             f"{', '.join(sorted(known))})")
+        return cls(**data)
+
+
+PRESETS: dict[str, NetworkConfig] = {
+    # The paper's size (the authors' configs.py): 128 channels, 3 residual blocks, hidden 256.
+    "paper": NetworkConfig(),
+    # Trainable on a CPU in hours: same structure, a quarter of the widths.
+    "small": NetworkConfig(cnn_channels=32, res_blocks=2, hidden_dim=64, comm_head_dim=32),
+}
+
+
+def preset(name: str, variant: Variant = "sigma", **overrides) -> NetworkConfig:
+    try:
+        base = PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})") from None
+    return replace(base, variant=variant, **overrides)

@@ -1,0 +1,141 @@
+"""`SigmaPolicy`: the trained network as a decentralized planner's brain at run time.
+
+One forward for all agents of a state, each agent's recurrent state kept between calls.
+Checkpoints hold the weights and the full network config; they load with
+`torch.load(weights_only=True)` and a file that is corrupt or does not match is refused.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+
+from .config import NetworkConfig, Variant, preset
+from .network import SigmaNetwork
+
+CHECKPOINT_FORMAT = "sigma-policy/1"
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "sigma.pt"
+Precision = Literal["float32", "bfloat16"]
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used; the message names the file and the reason."""
+
+
+def save_checkpoint(path: str | Path, network: SigmaNetwork, meta: dict | None = None) -> None:
+    torch.save({"format": CHECKPOINT_FORMAT, "network": network.config.to_dict(),
+                "state_dict": network.state_dict(), "meta": dict(meta or {})}, path)
+
+
+def load_checkpoint(path: str | Path) -> tuple[SigmaNetwork, dict]:
+    """(network, meta) from a checkpoint file, or CheckpointError."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - weights_only loading runs no code; any failure
+        # is a damaged or foreign file
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: "
+                              f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise CheckpointError(f"{path}: not a SIGMA policy checkpoint (format {found!r}, "
+                              f"expected {CHECKPOINT_FORMAT!r})")
+    try:
+        config = NetworkConfig.from_dict(data["network"], where=f"{path}: network")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: bad network config: {exc}") from None
+    network = SigmaNetwork(config)
+    try:
+        network.load_state_dict(data["state_dict"], strict=True)
+    except (KeyError, RuntimeError) as exc:
+        first = str(exc).splitlines()
+        raise CheckpointError(f"{path}: weights do not match the config it carries "
+                              f"({' '.join(first[:2])})") from None
+    network.eval()
+    return network, dict(data.get("meta", {}))
+
+
+class SigmaPolicy:
+    """Decentralized policy over a `GridEnv`'s observations: `act(obs, pos) -> actions`.
+
+    `precision="bfloat16"` runs the convolutional encoder in bfloat16 (fast on CPUs with AMX
+    or AVX-512 BF16); decisions can then differ from float32 where Q-values nearly tie.
+    """
+
+    def __init__(self, network: SigmaNetwork, precision: Precision = "float32",
+                 meta: dict | None = None) -> None:
+        if precision not in ("float32", "bfloat16"):
+            raise ValueError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
+        self.network = network.eval()
+        self.config = network.config
+        self.precision = precision
+        self.meta = dict(meta or {})
+        self.hidden: torch.Tensor | None = None
+        self.last_q: np.ndarray | None = None
+        self._encoder_bf16: torch.nn.Module | None = None
+
+    @classmethod
+    def from_preset(cls, name: str = "paper", variant: Variant = "sigma", seed: int = 0,
+                    precision: Precision = "float32") -> SigmaPolicy:
+        """Random weights of a preset size (`paper`, `small`): for tests and benchmarks."""
+        torch.manual_seed(seed)
+        return cls(SigmaNetwork(preset(name, variant)), precision)
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, precision: Precision = "float32") -> SigmaPolicy:
+        """A checkpoint; with no path, the trained policy shipped with the package."""
+        if path is None:
+            path = SHIPPED_CHECKPOINT
+            if not path.is_file():
+                raise CheckpointError(f"no shipped checkpoint at {path}: none has been trained "
+                                      f"into the package yet; pass a checkpoint path")
+        network, meta = load_checkpoint(path)
+        return cls(network, precision, meta)
+
+    def save(self, path: str | Path) -> None:
+        save_checkpoint(path, self.network, self.meta)
+
+    def weights_changed(self) -> None:
+        """Call after loading new weights into `network` (drops the bfloat16 encoder copy)."""
+        self._encoder_bf16 = None
+
+    def _encode_bf16(self, obs: torch.Tensor) -> torch.Tensor:
+        if self._encoder_bf16 is None:
+            # A bfloat16, channels-last copy: what oneDNN's AMX / AVX-512 BF16 kernels want.
+            self._encoder_bf16 = copy.deepcopy(self.network.encoder).to(torch.bfloat16).to(
+                memory_format=torch.channels_last)
+        b, n = obs.shape[:2]
+        x = obs.reshape(b * n, *obs.shape[2:]).to(torch.bfloat16)
+        x = x.contiguous(memory_format=torch.channels_last)
+        return self._encoder_bf16(x).view(b, n, -1).to(torch.float32)
+
+    def reset(self) -> None:
+        """Forget every agent's memory (call at the start of an episode)."""
+        self.hidden = None
+        self.last_q = None
+
+    @torch.inference_mode()
+    def act(self, obs: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """obs (n, 6, 2r+1, 2r+1) and pos (n, 2) as `GridEnv.observe()` gives them -> (n,)
+        greedy actions (0 stay, 1 up, 2 down, 3 left, 4 right)."""
+        k = self.config.fov
+        if obs.ndim != 4 or obs.shape[1:] != (6, k, k):
+            raise ValueError(f"observations must be (n, 6, {k}, {k}) for this policy (obs "
+                             f"radius {self.config.obs_radius}), got {obs.shape}")
+        if pos.shape != (obs.shape[0], 2):
+            raise ValueError(f"positions must be ({obs.shape[0]}, 2), got {pos.shape}")
+        if self.hidden is not None and self.hidden.shape[1] != obs.shape[0]:
+            raise ValueError(f"policy holds memory for {self.hidden.shape[1]} agents, got "
+                             f"{obs.shape[0]}; call reset() between episodes")
+        obs_t = torch.from_numpy(np.ascontiguousarray(obs)).to(torch.float32)[None]
+        pos_t = torch.from_numpy(np.ascontiguousarray(pos)).to(torch.int64)[None]
+        stalk = self._encode_bf16(obs_t) if self.precision == "bfloat16" else None
+        q, self.hidden, _, _ = self.network.step(obs_t, pos_t, self.hidden, stalk=stalk)
+        self.last_q = q[0].numpy()
+        return q[0].argmax(-1).numpy()
