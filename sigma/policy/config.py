@@ -89,6 +89,8 @@ PRESETS: dict[str, NetworkConfig] = {
     "paper": NetworkConfig(),
     # Trainable on a CPU in hours: same structure, a quarter of the widths.
     "small": NetworkConfig(cnn_channels=32, res_blocks=2, hidden_dim=64, comm_head_dim=32),
+    # For tests and smoke runs: trains in minutes, not meant to ship.
+    "tiny": NetworkConfig(cnn_channels=16, res_blocks=1, hidden_dim=32, comm_head_dim=16),
 }
 
 

@@ -1,0 +1,26 @@
+"""Sheaf-informed DQN training (DHC/SIGMA): actors with per-actor epsilon, prioritized sequence
+replay with n-step returns, a double-DQN learner with the section loss, the curriculum, and
+optional PIBT demonstrations with a large-margin loss. Runs inline, on local processes or Ray.
+"""
+
+from .actor import Actor, Curriculum, actor_epsilon
+from .config import TrainConfig
+from .learner import Learner, build_network
+from .replay import Batch, Episode, SequenceReplay, SumTree
+from .runner import evaluate, train_inline, train_local
+
+__all__ = [
+    "Actor",
+    "Batch",
+    "Curriculum",
+    "Episode",
+    "Learner",
+    "SequenceReplay",
+    "SumTree",
+    "TrainConfig",
+    "actor_epsilon",
+    "build_network",
+    "evaluate",
+    "train_inline",
+    "train_local",
+]

@@ -1,0 +1,58 @@
+"""`python -m sigma.train --config FILE [--out DIR] [--backend inline|local|ray] [--resume]`
+
+Trains SIGMA (or an ablation variant) with the sheaf-informed DQN pipeline. The YAML config
+holds `sigma.train.TrainConfig` keys (unknown keys are rejected). Progress lines go to the
+terminal and to DIR/train.log; DIR/checkpoint.pt and DIR/policy.pt are rewritten as training
+goes. Ctrl-C stops cleanly after writing a final checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .config import TrainConfig
+from .runner import train_inline, train_local, train_ray
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sigma.train", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", type=Path, help="YAML file of TrainConfig keys (default: all "
+                   "defaults)")
+    p.add_argument("--out", type=Path, default=Path("runs/train"), help="output folder")
+    p.add_argument("--backend", choices=("inline", "local", "ray"), default="local")
+    p.add_argument("--ray-address", default=None, help="ray.init address (default: start a "
+                   "local Ray instance)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    p.add_argument("--updates", type=int, help="override total_updates")
+    args = p.parse_args(argv)
+    try:
+        cfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
+        if args.updates is not None:
+            cfg = TrainConfig.from_dict({**cfg.to_dict(), "total_updates": args.updates})
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        if args.backend == "inline":
+            result = train_inline(cfg, args.out, resume=args.resume)
+        elif args.backend == "local":
+            result = train_local(cfg, args.out, resume=args.resume)
+        else:
+            result = train_ray(cfg, args.out, resume=args.resume, address=args.ray_address)
+    except (FileNotFoundError, ValueError, RuntimeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"stopped; last checkpoint in {args.out}", file=sys.stderr)
+        return 130
+    print(f"done: {result['updates']} updates, {result['env_steps']} env steps, "
+          f"{result['episodes']} episodes; checkpoint {args.out / 'checkpoint.pt'}, policy "
+          f"{args.out / 'policy.pt'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

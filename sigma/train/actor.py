@@ -1,0 +1,140 @@
+"""Actors and the curriculum.
+
+An actor plays episodes on freshly sampled instances with its own exploration rate (Ape-X:
+actor i of N explores with eps_base ** (1 + alpha * i / (N - 1))) and hands them to the replay.
+A demonstration actor plays the PIBT expert instead. The curriculum (DHC/SIGMA) starts with a
+few agents on small maps and unlocks one more agent, or a map 5 cells larger, whenever a
+setting's recent pass rate reaches the threshold.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import torch
+
+from sigma.grid import GridEnv, random_map, room_map, sample_instance
+from sigma.planners import PIBT
+from sigma.policy import SigmaNetwork
+
+from .config import TrainConfig
+from .replay import Episode
+
+Setting = tuple[int, int]  # (agents, map size)
+
+
+def actor_epsilon(cfg: TrainConfig, index: int) -> float:
+    n = cfg.num_actors
+    if n == 1:
+        return cfg.epsilon_base
+    return cfg.epsilon_base ** (1 + cfg.epsilon_alpha * index / (n - 1))
+
+
+class Curriculum:
+    def __init__(self, cfg: TrainConfig) -> None:
+        self.cfg = cfg
+        self.results: dict[Setting, deque[bool]] = {
+            (cfg.start_agents, cfg.start_size): deque(maxlen=cfg.pass_window)}
+
+    @property
+    def settings(self) -> list[Setting]:
+        return sorted(self.results)
+
+    def record(self, setting: Setting, success: bool) -> None:
+        """Count an exploring actor's episode; unlock neighbours of settings that pass."""
+        if setting not in self.results:
+            return
+        window = self.results[setting]
+        window.append(bool(success))
+        if len(window) == self.cfg.pass_window and np.mean(window) >= self.cfg.pass_rate:
+            agents, size = setting
+            if agents + 1 <= self.cfg.max_agents:
+                self.results.setdefault((agents + 1, size), deque(maxlen=self.cfg.pass_window))
+            if size + self.cfg.size_step <= self.cfg.max_size:
+                self.results.setdefault((agents, size + self.cfg.size_step),
+                                        deque(maxlen=self.cfg.pass_window))
+
+    @property
+    def finished(self) -> bool:
+        """Every agent count passes on the largest map."""
+        for agents in range(self.cfg.start_agents, self.cfg.max_agents + 1):
+            window = self.results.get((agents, self.cfg.max_size))
+            if window is None or len(window) < self.cfg.pass_window or \
+                    np.mean(window) < self.cfg.pass_rate:
+                return False
+        return True
+
+    def state_dict(self) -> dict:
+        return {f"{a}x{s}": list(w) for (a, s), w in self.results.items()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.results = {}
+        for key, values in state.items():
+            a, s = (int(v) for v in key.split("x"))
+            self.results[(a, s)] = deque(values, maxlen=self.cfg.pass_window)
+
+    def describe(self) -> str:
+        parts = [f"{a}@{s}:{np.mean(w) if w else 0:.2f}/{len(w)}"
+                 for (a, s), w in sorted(self.results.items())]
+        return " ".join(parts)
+
+
+class Actor:
+    """Plays episodes with a local copy of the network (or the PIBT expert when `demo`)."""
+
+    def __init__(self, cfg: TrainConfig, index: int, network: SigmaNetwork | None,
+                 demo: bool = False, seed: int | None = None) -> None:
+        self.cfg = cfg
+        self.index = index
+        self.demo = demo
+        self.network = network
+        self.epsilon = 0.0 if demo else actor_epsilon(cfg, index)
+        self.rng = np.random.default_rng(seed if seed is not None else cfg.seed * 1000 + index)
+        self.env_steps = 0
+
+    def new_env(self, setting: Setting) -> GridEnv:
+        agents, size = setting
+        for _ in range(100):
+            grid = (room_map(size, seed=self.rng) if self.cfg.map_kind == "room"
+                    else random_map(size, seed=self.rng))
+            try:
+                inst = sample_instance(grid, agents, seed=self.rng)
+                break
+            except ValueError:
+                continue
+        else:
+            raise RuntimeError(f"no {size} x {size} map with room for {agents} agents")
+        return GridEnv(inst, obs_radius=self.cfg.obs_radius, max_steps=self.cfg.max_episode_steps)
+
+    @torch.inference_mode()
+    def play(self, setting: Setting, greedy: bool = False) -> Episode:
+        env = self.new_env(setting)
+        n = env.n_agents
+        obs, pos = env.observe()
+        obs_buf, pos_buf, act_buf, rew_buf = [obs], [pos], [], []
+        expert = PIBT(env.instance, seed=int(self.rng.integers(2**31))) if self.demo else None
+        hidden = None
+        done, info = False, None
+        while not done:
+            if expert is not None:
+                actions = expert.next_actions(pos)
+            else:
+                q, hidden, _, _ = self.network.step(
+                    torch.from_numpy(obs).float()[None], torch.from_numpy(pos)[None], hidden)
+                actions = q[0].argmax(-1).numpy()
+                if not greedy:
+                    explore = self.rng.random(n) < self.epsilon
+                    if not self.cfg.explore_all_agents:
+                        explore[1:] = False
+                    actions = np.where(explore, self.rng.integers(0, 5, n), actions)
+            (obs, pos), rewards, done, info = env.step(actions)
+            obs_buf.append(obs)
+            pos_buf.append(pos)
+            act_buf.append(actions.astype(np.uint8))
+            rew_buf.append(rewards)
+        self.env_steps += env.steps
+        return Episode(obs=np.stack(obs_buf), pos=np.stack(pos_buf).astype(np.int16),
+                       actions=np.stack(act_buf), rewards=np.stack(rew_buf).astype(np.float32),
+                       success=bool(info.success), demo=self.demo, setting=setting,
+                       actor=self.index)

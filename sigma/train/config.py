@@ -1,0 +1,152 @@
+"""Every training hyperparameter in one place, with the authors' values as defaults where their
+code sets one (marmotlab/SIGMA configs.py / worker.py), and YAML loading that rejects unknown
+keys naming the file, the key and the allowed ones."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import yaml
+
+from sigma.policy.config import PRESETS, VARIANTS
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    # --- network ---
+    preset: str = "small"
+    """Network size: 'paper' (128 channels, 3 residual blocks, hidden 256) or 'small'."""
+    variant: str = "sigma"
+    """sigma | dhc | es | wp | fi (the paper's ablations)."""
+    section_weight: float = 0.001
+    """Lambda in L = L_Q + Lambda * l_sec (authors: lambdas = 0.001)."""
+    section_in_q: bool = False
+    """The authors' code's way: l_sec inside each agent's Q instead of in the loss."""
+
+    # --- DQN ---
+    gamma: float = 0.99
+    n_step: int = 2
+    """n-step returns (authors: forward_steps = 2)."""
+    seq_len: int = 16
+    """Length of the replayed sequences the GRU runs over before the trained step."""
+    batch_size: int = 64
+    """Sequences per update (authors: 192 on a GPU)."""
+    lr: float = 1e-4
+    lr_milestones: tuple[int, ...] = (200_000, 400_000)
+    """Updates at which the learning rate halves (authors' MultiStepLR)."""
+    grad_clip: float = 40.0
+    target_update_every: int = 2000
+    """Learner updates between target-network copies (authors: 2000)."""
+    huber_kappa: float = 1.0
+
+    # --- replay ---
+    replay_transitions: int = 200_000
+    """Capacity in agent-transitions (one agent, one step)."""
+    learning_starts: int = 5_000
+    """Transitions in replay before the first update (authors: 50000)."""
+    priority_alpha: float = 0.6
+    priority_beta: float = 0.4
+    priority_eps: float = 1e-4
+
+    # --- actors ---
+    num_actors: int = 2
+    """Exploring actors (authors: 20 on a cluster)."""
+    epsilon_base: float = 0.4
+    epsilon_alpha: float = 7.0
+    """Ape-X: actor i of N explores with epsilon_base ** (1 + epsilon_alpha * i / (N - 1))."""
+    explore_all_agents: bool = False
+    """False: only agent 0 of an episode explores, as the authors' actors do."""
+    actor_sync_every: int = 400
+    """Env steps between an actor's weight refreshes (authors: 400)."""
+    max_episode_steps: int = 256
+    """Step limit of training episodes."""
+    obs_radius: int = 4
+
+    # --- demonstrations (DQfD, off in the paper's recipe) ---
+    demo_actors: int = 0
+    """Actors that play the PIBT expert instead of the policy; their episodes are marked."""
+    demo_margin: float = 0.8
+    demo_weight: float = 1.0
+    """Weight of the large-margin term on demonstrated actions (Hester et al. 2018)."""
+
+    # --- curriculum (authors: start at 3 agents on 10 x 10, up to 5 agents on 40 x 40) ---
+    start_agents: int = 3
+    start_size: int = 10
+    max_agents: int = 5
+    max_size: int = 40
+    size_step: int = 5
+    pass_rate: float = 0.9
+    pass_window: int = 200
+    """Episodes of a setting that count towards its pass rate."""
+    map_kind: str = "room"
+    """'room' (SIGMA trains on room maps) or 'random' (DHC)."""
+
+    # --- run ---
+    total_updates: int = 100_000
+    seed: int = 0
+    log_every_s: float = 10.0
+    checkpoint_every: int = 1000
+    eval_every: int = 2000
+    eval_episodes: int = 20
+    eval_setting: tuple[int, int] = (4, 10)
+    """(agents, map size) of the periodic greedy evaluation."""
+    threads_per_process: int = 1
+
+    extra: dict = field(default_factory=dict, compare=False)
+    """Free-form notes carried into checkpoints (e.g. which recipe this is)."""
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.preset in PRESETS, "preset", sorted(PRESETS)),
+            (self.variant in VARIANTS, "variant", sorted(VARIANTS)),
+            (self.map_kind in ("room", "random"), "map_kind", ["room", "random"]),
+        ]
+        for ok, key, allowed in checks:
+            if not ok:
+                raise ValueError(f"{key} = {getattr(self, key)!r}: allowed {allowed}")
+        positive = ("n_step", "seq_len", "batch_size", "target_update_every", "replay_transitions",
+                    "max_episode_steps", "start_agents", "start_size", "max_agents", "max_size",
+                    "pass_window", "total_updates", "threads_per_process", "size_step")
+        for key in positive:
+            if getattr(self, key) < 1:
+                raise ValueError(f"{key} = {getattr(self, key)}: must be >= 1")
+        if self.num_actors + self.demo_actors < 1:
+            raise ValueError("num_actors + demo_actors must be >= 1")
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"gamma = {self.gamma}: must be in (0, 1]")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "config") -> TrainConfig:
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(data) - set(known))
+        if unknown:
+            raise ValueError(f"{where}: unknown keys {unknown}; allowed: {', '.join(known)}")
+        values = {}
+        for key, value in data.items():
+            default = getattr(cls, key, None)
+            if isinstance(default, tuple) and isinstance(value, list):
+                value = tuple(value)
+            values[key] = value
+        try:
+            return cls(**values)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: {exc}") from None
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> TrainConfig:
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text())
+        except FileNotFoundError:
+            raise ValueError(f"{path}: no such config file") from None
+        except yaml.YAMLError as exc:
+            raise ValueError(f"{path}: not valid YAML ({exc})") from None
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise ValueError(f"{path}: expected a mapping of keys to values")
+        return cls.from_dict(data, where=str(path))

@@ -1,0 +1,126 @@
+"""The learner: SIGMA's loss, L = L_Q + Lambda * l_sec (+ the DQfD margin term when training
+with demonstrations), and one optimizer step. The whole update reads top to bottom in
+`Learner.update`.
+
+L_Q   double DQN on n-step returns, Huber, weighted by prioritized-replay importance weights
+l_sec global-section loss over every agent of the sequence's last trained step
+L_E   max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E), on demonstrated transitions only
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from sigma.policy import SigmaNetwork, fov_mask, preset, section_loss
+
+from .config import TrainConfig
+from .replay import Batch
+
+
+def _tensor(a: np.ndarray) -> torch.Tensor:
+    # Batches that crossed a process boundary may arrive read-only; torch wants its own.
+    return torch.from_numpy(a if a.flags.writeable else a.copy())
+
+
+def build_network(cfg: TrainConfig) -> SigmaNetwork:
+    return SigmaNetwork(preset(cfg.preset, cfg.variant, obs_radius=cfg.obs_radius,
+                               section_weight=cfg.section_weight,
+                               section_in_q=cfg.section_in_q))
+
+
+def unroll(net: SigmaNetwork, obs: torch.Tensor, pos: torch.Tensor, valid: torch.Tensor,
+           last: torch.Tensor):
+    """Run the network over sequences up to step `last[b]` of each: obs (B, L, N, ...) ->
+    q (B, L', N, 5), M(s) (B, L', N, R) with L' = max(last) + 1. The GRU starts from zeros at
+    each sequence's first step (the first steps are burn-in)."""
+    length = int(last.max()) + 1
+    obs, pos = obs[:, :length], pos[:, :length]
+    b, _, n = obs.shape[:3]
+    # Encode only real agents at steps that matter: padding is most of a curriculum batch.
+    needed = valid[:, None, :] & (torch.arange(length)[None, :, None] <= last[:, None, None])
+    stalks = obs.new_zeros(b, length, n, net.config.stalk_dim)
+    stalks[needed] = net.encoder(obs[needed])
+    hidden = None
+    qs, ms = [], []
+    for t in range(length):  # over time; agents and batch are tensor dimensions
+        q, hidden, m, _ = net.step(obs[:, t], pos[:, t], hidden, valid, stalk=stalks[:, t])
+        qs.append(q)
+        ms.append(m)
+    return torch.stack(qs, 1), torch.stack(ms, 1)
+
+
+class Learner:
+    def __init__(self, cfg: TrainConfig) -> None:
+        self.cfg = cfg
+        self.net = build_network(cfg)
+        self.target = copy.deepcopy(self.net)
+        for p in self.target.parameters():
+            p.requires_grad_(False)
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
+        self.scheduler = torch.optim.lr_scheduler.MultiStepLR(
+            self.optimizer, milestones=list(cfg.lr_milestones), gamma=0.5)
+        self.updates = 0
+
+    def update(self, batch: Batch) -> tuple[np.ndarray, dict]:
+        """One gradient step. Returns (|TD errors| for the priorities, stats)."""
+        cfg = self.cfg
+        obs, pos, valid = _tensor(batch.obs), _tensor(batch.pos), _tensor(batch.valid)
+        rows = torch.arange(obs.shape[0])
+        t_idx, n_idx, action = _tensor(batch.t_index), _tensor(batch.n_index), _tensor(batch.action)
+
+        q_seq, m_seq = unroll(self.net, obs, pos, valid, n_idx)
+        q = q_seq[rows, t_idx, 0]  # the focus agent is agent 0 of every sample
+        q_taken = q.gather(1, action[:, None])[:, 0]
+        with torch.no_grad():
+            best_next = q_seq[rows, n_idx, 0].argmax(-1, keepdim=True)  # double DQN
+            q_target_seq, _ = unroll(self.target, obs, pos, valid, n_idx)
+            q_next = q_target_seq[rows, n_idx, 0].gather(1, best_next)[:, 0]
+            y = _tensor(batch.ret) + _tensor(batch.discount) * q_next
+        td = q_taken - y
+        weights = _tensor(batch.weights).to(torch.float32)
+        loss_q = (weights * F.huber_loss(q_taken, y, reduction="none",
+                                         delta=cfg.huber_kappa)).mean()
+
+        m_t = m_seq[rows, t_idx]  # (B, N, R): every agent's M(s) at the trained step
+        neighbours = fov_mask(pos[rows, t_idx], cfg.obs_radius, valid)
+        l_sec = section_loss(m_t, neighbours, valid)
+        loss = loss_q
+        if self.net.config.uses_section_loss and not cfg.section_in_q:
+            loss = loss + cfg.section_weight * l_sec
+
+        demo = _tensor(batch.demo)
+        loss_e = torch.zeros(())
+        if demo.any() and cfg.demo_weight > 0:
+            margin = torch.full_like(q, cfg.demo_margin).scatter(1, action[:, None], 0.0)
+            loss_e = ((q + margin).max(-1).values - q_taken)[demo].mean()
+            loss = loss + cfg.demo_weight * loss_e
+
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = nn.utils.clip_grad_norm_(self.net.parameters(), cfg.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        self.updates += 1
+        if self.updates % cfg.target_update_every == 0:
+            self.target.load_state_dict(self.net.state_dict())
+        stats = {"loss": loss.item(), "loss_q": loss_q.item(), "l_sec": l_sec.item(),
+                 "loss_demo": loss_e.item(), "q": q_taken.mean().item(),
+                 "grad_norm": float(grad_norm)}
+        return td.detach().abs().numpy(), stats
+
+    def state_dict(self) -> dict:
+        return {"net": self.net.state_dict(), "target": self.target.state_dict(),
+                "optimizer": self.optimizer.state_dict(),
+                "scheduler": self.scheduler.state_dict(), "updates": self.updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.net.load_state_dict(state["net"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.updates = int(state["updates"])

@@ -1,0 +1,231 @@
+"""Replay of whole episodes, sampled as fixed-length sequences with prioritized replay
+(Schaul et al. 2016) over agent-transitions, as DHC and SIGMA train.
+
+A sample is (episode, step t, focus agent a): the sequence of every agent's observations from
+t - seq_len + 1 (clipped to the episode start) to t + n, with the focus agent moved to index 0,
+its action and n-step return. Observations are stored bit-packed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Episode:
+    """One episode as an actor played it. T steps, n agents."""
+
+    obs: np.ndarray
+    """(T+1, n, 6, k, k) bool, observations before each step and after the last."""
+    pos: np.ndarray
+    """(T+1, n, 2) int16 positions."""
+    actions: np.ndarray
+    """(T, n) uint8."""
+    rewards: np.ndarray
+    """(T, n) float32."""
+    success: bool
+    """All agents on their goals at the end (terminal); otherwise cut at the step limit."""
+    demo: bool = False
+    """Played by the expert: its actions get the large-margin loss."""
+    setting: tuple[int, int] = (0, 0)
+    """(agents, map size), for the curriculum."""
+    actor: int = -1
+
+    @property
+    def steps(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.actions.shape[1])
+
+
+@dataclass
+class Batch:
+    obs: np.ndarray
+    """(B, L, N, 6, k, k) float32: L = seq_len + n_step steps, N agents (padded)."""
+    pos: np.ndarray
+    """(B, L, N, 2) int64."""
+    valid: np.ndarray
+    """(B, N) bool: real agents."""
+    t_index: np.ndarray
+    """(B,) index of the trained step within the sequence."""
+    n_index: np.ndarray
+    """(B,) index of the bootstrap step (t + n', n' = steps actually available)."""
+    action: np.ndarray
+    """(B,) the focus agent's action at t."""
+    ret: np.ndarray
+    """(B,) discounted n'-step return of the focus agent."""
+    discount: np.ndarray
+    """(B,) gamma^n' times (1 - terminal)."""
+    demo: np.ndarray
+    """(B,) bool."""
+    weights: np.ndarray
+    """(B,) importance-sampling weights."""
+    slots: np.ndarray
+    """(B,) replay slots, to update priorities."""
+
+
+class SumTree:
+    """Binary sum tree over `capacity` priorities: O(log n) updates and proportional sampling,
+    both vectorized over many slots at once."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self.size = 1
+        while self.size < capacity:
+            self.size *= 2
+        self.tree = np.zeros(2 * self.size, dtype=np.float64)
+
+    @property
+    def total(self) -> float:
+        return float(self.tree[1])
+
+    def update(self, slots: np.ndarray, values: np.ndarray) -> None:
+        idx = np.asarray(slots, dtype=np.int64) + self.size
+        self.tree[idx] = values
+        idx = np.unique(idx // 2)
+        while idx[0] >= 1:
+            self.tree[idx] = self.tree[2 * idx] + self.tree[2 * idx + 1]
+            if idx[0] == 1:
+                break
+            idx = np.unique(idx // 2)
+
+    def get(self, slots: np.ndarray) -> np.ndarray:
+        return self.tree[np.asarray(slots, dtype=np.int64) + self.size]
+
+    def find(self, mass: np.ndarray) -> np.ndarray:
+        """Slots whose cumulative-priority interval contains each mass value."""
+        idx = np.ones(mass.shape[0], dtype=np.int64)
+        mass = mass.copy()
+        while idx[0] < self.size:
+            left = self.tree[2 * idx]
+            go_right = mass >= left
+            mass = np.where(go_right, mass - left, mass)
+            idx = 2 * idx + go_right
+        return idx - self.size
+
+
+class SequenceReplay:
+    """Prioritized replay of agent-transitions stored as whole episodes (FIFO eviction)."""
+
+    def __init__(self, capacity: int, seq_len: int, n_step: int, gamma: float,
+                 alpha: float = 0.6, beta: float = 0.4, eps: float = 1e-4,
+                 seed: int = 0) -> None:
+        self.capacity = capacity
+        self.seq_len, self.n_step, self.gamma = seq_len, n_step, gamma
+        self.alpha, self.beta, self.eps = alpha, beta, eps
+        self.rng = np.random.default_rng(seed)
+        self.tree = SumTree(capacity)
+        self.slot_episode = np.full(capacity, -1, dtype=np.int64)
+        self.slot_step = np.zeros(capacity, dtype=np.int32)
+        self.slot_agent = np.zeros(capacity, dtype=np.int32)
+        self.episodes: dict[int, tuple[Episode, np.ndarray, range]] = {}
+        self.next_id = 0
+        self.write = 0
+        self.max_priority = 1.0
+        self.transitions = 0
+        self.added_transitions = 0
+
+    def __len__(self) -> int:
+        return self.transitions
+
+    def add(self, ep: Episode) -> None:
+        m = ep.steps * ep.n_agents
+        if m == 0:
+            return
+        if m > self.capacity:
+            raise ValueError(f"episode of {m} agent-transitions exceeds replay capacity "
+                             f"{self.capacity}")
+        if self.write + m > self.capacity:
+            self._evict(range(self.write, self.capacity))
+            self.write = 0
+        slots = range(self.write, self.write + m)
+        self._evict(slots)
+        eid = self.next_id
+        self.next_id += 1
+        packed = np.packbits(ep.obs, axis=-1)  # (T+1, n, 6, k, ceil(k/8))
+        self.episodes[eid] = (ep, packed, slots)
+        steps, agents = np.divmod(np.arange(m), ep.n_agents)
+        s = np.arange(slots.start, slots.stop)
+        self.slot_episode[s] = eid
+        self.slot_step[s] = steps
+        self.slot_agent[s] = agents
+        self.tree.update(s, np.full(m, self.max_priority**self.alpha))
+        self.write += m
+        self.transitions += m
+        self.added_transitions += m
+
+    def _evict(self, slots: range) -> None:
+        if len(slots) == 0:
+            return
+        s = np.arange(slots.start, slots.stop)
+        for eid in np.unique(self.slot_episode[s]):
+            if eid < 0 or eid not in self.episodes:
+                continue
+            _, _, old = self.episodes.pop(int(eid))
+            o = np.arange(old.start, old.stop)
+            self.tree.update(o, np.zeros(o.size))
+            self.slot_episode[o] = -1
+            self.transitions -= o.size
+
+    def sample(self, batch_size: int, max_agents: int) -> Batch:
+        if self.transitions == 0:
+            raise ValueError("sample() on an empty replay")
+        total = self.tree.total
+        # Stratified: one draw per equal slice of the total priority mass.
+        mass = (np.arange(batch_size) + self.rng.random(batch_size)) * (total / batch_size)
+        slots = self.tree.find(np.minimum(mass, np.nextafter(total, 0)))
+        slots = np.where(self.slot_episode[slots] < 0, self._any_live(batch_size), slots)
+        p = self.tree.get(slots) / total
+        weights = (p * self.transitions) ** -self.beta
+        weights = weights / weights.max()
+        length = self.seq_len + self.n_step
+        k = next(iter(self.episodes.values()))[0].obs.shape[-1]
+        obs = np.zeros((batch_size, length, max_agents, 6, k, k), dtype=np.float32)
+        pos = np.zeros((batch_size, length, max_agents, 2), dtype=np.int64)
+        valid = np.zeros((batch_size, max_agents), dtype=bool)
+        t_index = np.zeros(batch_size, dtype=np.int64)
+        n_index = np.zeros(batch_size, dtype=np.int64)
+        action = np.zeros(batch_size, dtype=np.int64)
+        ret = np.zeros(batch_size, dtype=np.float32)
+        discount = np.zeros(batch_size, dtype=np.float32)
+        demo = np.zeros(batch_size, dtype=bool)
+        for b, slot in enumerate(slots):  # one small copy per sequence, not per agent
+            ep, packed, _ = self.episodes[int(self.slot_episode[slot])]
+            t, a = int(self.slot_step[slot]), int(self.slot_agent[slot])
+            n = ep.n_agents
+            if n > max_agents:
+                raise ValueError(f"episode has {n} agents, batches hold {max_agents}")
+            order = np.concatenate(([a], np.delete(np.arange(n), a)))  # focus agent first
+            start = max(0, t - self.seq_len + 1)
+            ahead = min(self.n_step, ep.steps - t)
+            stop = t + ahead + 1
+            seq = np.unpackbits(packed[start:stop][:, order], axis=-1, count=k).astype(bool)
+            obs[b, : stop - start, :n] = seq
+            pos[b, : stop - start, :n] = ep.pos[start:stop][:, order]
+            valid[b, :n] = True
+            t_index[b] = t - start
+            n_index[b] = t - start + ahead
+            action[b] = ep.actions[t, a]
+            r = ep.rewards[t : t + ahead, a]
+            ret[b] = float(np.sum(r * self.gamma ** np.arange(ahead)))
+            terminal = ep.success and t + ahead == ep.steps
+            discount[b] = 0.0 if terminal else self.gamma**ahead
+            demo[b] = ep.demo
+        return Batch(obs, pos, valid, t_index, n_index, action, ret, discount, demo, weights,
+                     slots)
+
+    def _any_live(self, count: int) -> np.ndarray:
+        live = np.flatnonzero(self.slot_episode >= 0)
+        return live[self.rng.integers(live.size, size=count)]
+
+    def update_priorities(self, slots: np.ndarray, td_errors: np.ndarray) -> None:
+        slots = np.asarray(slots)
+        keep = self.slot_episode[slots] >= 0  # evicted since sampling: leave at zero
+        priorities = np.abs(td_errors[keep]) + self.eps
+        if priorities.size:
+            self.max_priority = max(self.max_priority, float(priorities.max()))
+            self.tree.update(slots[keep], priorities**self.alpha)

@@ -1,0 +1,487 @@
+"""Running actors, replay and learner: in one process (`inline`, seeded and reproducible, for
+tests and debugging), as separate local processes (`local`, Python multiprocessing), or on a
+Ray cluster (`ray`). The three share `Actor`, `SequenceReplay`, `Curriculum` and `Learner`;
+only the plumbing between them differs.
+
+Progress goes to the log as periodic lines (env steps/s, updates/s, loss, l_sec, curriculum,
+evaluation SR); `checkpoint.pt` (learner, optimizer, curriculum, counters) and `policy.pt`
+(the current network as a SigmaPolicy checkpoint) are rewritten as training goes, so a run
+that stops loses at most `checkpoint_every` updates and resumes with `resume=True`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sigma.grid.metrics import EpisodeResult, summarize
+from sigma.policy import save_checkpoint
+
+from .actor import Actor, Curriculum
+from .config import TrainConfig
+from .learner import Learner, build_network
+from .replay import SequenceReplay
+
+CHECKPOINT_FORMAT = "sigma-train/1"
+
+
+def _replay(cfg: TrainConfig) -> SequenceReplay:
+    return SequenceReplay(cfg.replay_transitions, cfg.seq_len, cfg.n_step, cfg.gamma,
+                          cfg.priority_alpha, cfg.priority_beta, cfg.priority_eps, seed=cfg.seed)
+
+
+class Progress:
+    """Periodic progress lines with rates and an ETA, to a callback and a log file."""
+
+    def __init__(self, cfg: TrainConfig, out_dir: Path, emit: Callable[[str], None],
+                 updates: int = 0, env_steps: int = 0) -> None:
+        self.cfg, self.emit = cfg, emit
+        self.log = open(out_dir / "train.log", "a")  # noqa: SIM115 - closed in close()
+        self.t0 = self.t_last = time.perf_counter()
+        self.steps_last, self.updates_last = env_steps, updates
+        self.stats: list[dict] = []
+
+    def add(self, stats: dict) -> None:
+        self.stats.append(stats)
+
+    def maybe_report(self, updates: int, env_steps: int, curriculum: str, extra: str = "",
+                     force: bool = False) -> None:
+        now = time.perf_counter()
+        if not force and now - self.t_last < self.cfg.log_every_s:
+            return
+        dt = max(now - self.t_last, 1e-9)
+        sps = (env_steps - self.steps_last) / dt
+        ups = (updates - self.updates_last) / dt
+        eta = (self.cfg.total_updates - updates) / ups if ups > 0 else float("inf")
+        mean = {k: float(np.mean([s[k] for s in self.stats])) for k in self.stats[0]} \
+            if self.stats else {}
+        line = (f"[{now - self.t0:7.0f}s] updates {updates}/{self.cfg.total_updates} "
+                f"({ups:.1f}/s, ETA {eta / 60:.0f} min) env steps {env_steps} ({sps:.0f}/s) "
+                + (f"loss {mean['loss']:.4f} l_sec {mean['l_sec']:.5f} q {mean['q']:.2f} "
+                   if mean else "")
+                + f"curriculum {curriculum}" + (f" {extra}" if extra else ""))
+        self.emit(line)
+        self.log.write(line + "\n")
+        self.log.flush()
+        self.t_last, self.steps_last, self.updates_last = now, env_steps, updates
+        self.stats.clear()
+
+    def close(self) -> None:
+        self.log.close()
+
+
+def evaluate(cfg: TrainConfig, network, episodes: int | None = None) -> float:
+    """Greedy success rate on a fixed, seeded set of episodes of `cfg.eval_setting`."""
+    actor = Actor(cfg, index=-1, network=network, seed=cfg.seed + 12345)
+    results = []
+    for _ in range(episodes or cfg.eval_episodes):
+        ep = actor.play(tuple(cfg.eval_setting), greedy=True)
+        results.append(EpisodeResult(ep.success, ep.steps, int(ep.success) * ep.n_agents,
+                                     ep.n_agents, cfg.max_episode_steps))
+    return summarize(results).success_rate
+
+
+def save_training(out_dir: Path, cfg: TrainConfig, learner: Learner, curriculum: Curriculum,
+                  counters: dict) -> None:
+    state = {"format": CHECKPOINT_FORMAT, "config": json.dumps(cfg.to_dict()),
+             "learner": learner.state_dict(), "curriculum": curriculum.state_dict(),
+             "counters": dict(counters)}
+    tmp = out_dir / "checkpoint.pt.tmp"
+    torch.save(state, tmp)
+    os.replace(tmp, out_dir / "checkpoint.pt")  # never leave a half-written checkpoint
+    save_checkpoint(out_dir / "policy.pt", learner.net,
+                    {"updates": learner.updates, "variant": cfg.variant, "preset": cfg.preset,
+                     "env_steps": counters.get("env_steps", 0), "recipe": cfg.to_dict()})
+
+
+def load_training(out_dir: Path, cfg: TrainConfig, learner: Learner,
+                  curriculum: Curriculum) -> dict:
+    path = out_dir / "checkpoint.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"--resume: no {path}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - weights_only runs no code; report the damage
+        raise ValueError(f"{path}: unreadable training checkpoint ({exc})") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a training checkpoint")
+    saved = json.loads(state["config"])
+    for key in ("preset", "variant", "obs_radius"):
+        if saved.get(key) != getattr(cfg, key):
+            raise ValueError(f"{path}: was trained with {key} = {saved.get(key)!r}, the config "
+                             f"says {getattr(cfg, key)!r}")
+    learner.load_state_dict(state["learner"])
+    curriculum.load_state_dict(state["curriculum"])
+    return dict(state["counters"])
+
+
+def _setup(cfg: TrainConfig, out_dir: Path, resume: bool):
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads_per_process)
+    learner = Learner(cfg)
+    curriculum = Curriculum(cfg)
+    counters = {"env_steps": 0, "episodes": 0}
+    if resume:
+        counters.update(load_training(out_dir, cfg, learner, curriculum))
+    (out_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    return learner, curriculum, counters
+
+
+def _sync(actor: Actor, learner: Learner) -> None:
+    actor.network.load_state_dict(learner.net.state_dict())
+
+
+def train_inline(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
+                 updates_per_episode: int = 4, emit: Callable[[str], None] = print) -> dict:
+    """Everything in this process, in a fixed order: reproducible for a given seed."""
+    out_dir = Path(out_dir)
+    learner, curriculum, counters = _setup(cfg, out_dir, resume)
+    replay = _replay(cfg)
+    rng = np.random.default_rng(cfg.seed)
+    actors = [Actor(cfg, i, build_network(cfg)) for i in range(cfg.num_actors)]
+    actors += [Actor(cfg, cfg.num_actors + i, None, demo=True) for i in range(cfg.demo_actors)]
+    progress = Progress(cfg, out_dir, emit, learner.updates, counters["env_steps"])
+    last_sync = {id(a): -cfg.actor_sync_every for a in actors}
+    sr = None
+    try:
+        while learner.updates < cfg.total_updates and not curriculum.finished:
+            for actor in actors:
+                if actor.network is not None and \
+                        counters["env_steps"] - last_sync[id(actor)] >= cfg.actor_sync_every:
+                    _sync(actor, learner)
+                    last_sync[id(actor)] = counters["env_steps"]
+                settings = curriculum.settings
+                setting = settings[rng.integers(len(settings))]
+                ep = actor.play(setting)
+                replay.add(ep)
+                counters["env_steps"] += ep.steps
+                counters["episodes"] += 1
+                if not ep.demo:
+                    curriculum.record(ep.setting, ep.success)
+            if len(replay) < cfg.learning_starts:
+                continue
+            for _ in range(min(updates_per_episode, cfg.total_updates - learner.updates)):
+                batch = replay.sample(cfg.batch_size, cfg.max_agents)
+                td, stats = learner.update(batch)
+                replay.update_priorities(batch.slots, td)
+                progress.add(stats)
+                if learner.updates % cfg.eval_every == 0:
+                    sr = evaluate(cfg, learner.net)
+                if learner.updates % cfg.checkpoint_every == 0:
+                    save_training(out_dir, cfg, learner, curriculum, counters)
+            progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
+                                  f"eval SR {sr:.2f}" if sr is not None else "")
+        save_training(out_dir, cfg, learner, curriculum, counters)
+        progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
+                              force=True)
+    finally:
+        progress.close()
+    return {**counters, "updates": learner.updates, "eval_sr": sr,
+            "curriculum": curriculum.settings}
+
+
+# --------------------------------------------------------------------------------------------
+# Local processes: actors -> episode queue -> replay process -> batch queue -> learner (here).
+
+
+def _actor_process(cfg_dict: dict, index: int, demo: bool, shared_net, settings, episodes,
+                   stop) -> None:
+    cfg = TrainConfig.from_dict(cfg_dict)
+    torch.set_num_threads(1)
+    actor = Actor(cfg, index, None if demo else build_network(cfg), demo=demo)
+    rng = np.random.default_rng(cfg.seed * 7919 + index)
+    last_sync = -cfg.actor_sync_every
+    while not stop.is_set():
+        if actor.network is not None and actor.env_steps - last_sync >= cfg.actor_sync_every:
+            actor.network.load_state_dict(shared_net.state_dict())
+            last_sync = actor.env_steps
+        unlocked = _read_settings(settings)
+        ep = actor.play(unlocked[rng.integers(len(unlocked))])
+        while not stop.is_set():
+            try:
+                episodes.put(ep, timeout=0.5)
+                break
+            except queue.Full:
+                continue
+
+
+def _write_settings(array, settings: list[tuple[int, int]]) -> None:
+    with array.get_lock():
+        array[0] = len(settings)
+        for k, (a, s) in enumerate(settings[: (len(array) - 1) // 2]):
+            array[1 + 2 * k], array[2 + 2 * k] = a, s
+
+
+def _read_settings(array) -> list[tuple[int, int]]:
+    with array.get_lock():
+        n = array[0]
+        return [(array[1 + 2 * k], array[2 + 2 * k]) for k in range(n)]
+
+
+def _replay_process(cfg_dict: dict, curriculum_state: dict, episodes, batches, priorities,
+                    settings, status, stop) -> None:
+    cfg = TrainConfig.from_dict(cfg_dict)
+    torch.set_num_threads(1)
+    replay = _replay(cfg)
+    curriculum = Curriculum(cfg)
+    if curriculum_state:
+        curriculum.load_state_dict(curriculum_state)
+    _write_settings(settings, curriculum.settings)
+    while not stop.is_set():
+        moved = False
+        while True:
+            try:
+                ep = episodes.get_nowait()
+            except queue.Empty:
+                break
+            replay.add(ep)
+            moved = True
+            status.put(("episode", ep.steps, ep.demo))
+            if not ep.demo:
+                curriculum.record(ep.setting, ep.success)
+        while True:
+            try:
+                slots, td = priorities.get_nowait()
+            except queue.Empty:
+                break
+            replay.update_priorities(slots, td)
+        if moved:
+            _write_settings(settings, curriculum.settings)
+            status.put(("curriculum", curriculum.state_dict(), curriculum.finished))
+        if len(replay) >= cfg.learning_starts and not batches.full():
+            batches.put(replay.sample(cfg.batch_size, cfg.max_agents))
+        elif not moved:
+            time.sleep(0.01)
+
+
+def train_local(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
+                emit: Callable[[str], None] = print) -> dict:
+    """Actors and the replay in their own processes; the learner in this one."""
+    import torch.multiprocessing as mp
+
+    out_dir = Path(out_dir)
+    learner, curriculum, counters = _setup(cfg, out_dir, resume)
+    ctx = mp.get_context("spawn")
+    shared_net = build_network(cfg)
+    shared_net.load_state_dict(learner.net.state_dict())
+    shared_net.share_memory()
+    stop = ctx.Event()
+    episodes, batches = ctx.Queue(maxsize=64), ctx.Queue(maxsize=4)
+    priorities, status = ctx.Queue(), ctx.Queue()
+    settings = ctx.Array("i", 1 + 2 * 512)
+    _write_settings(settings, curriculum.settings)  # before any actor reads it
+    cfg_dict = cfg.to_dict()
+    procs = [ctx.Process(target=_replay_process, name="replay", daemon=True,
+                         args=(cfg_dict, curriculum.state_dict(), episodes, batches, priorities,
+                               settings, status, stop))]
+    roles = [(i, False) for i in range(cfg.num_actors)]
+    roles += [(cfg.num_actors + i, True) for i in range(cfg.demo_actors)]
+    procs += [ctx.Process(target=_actor_process, name=f"actor-{i}", daemon=True,
+                          args=(cfg_dict, i, demo, shared_net, settings, episodes, stop))
+              for i, demo in roles]
+    for p in procs:
+        p.start()
+    progress = Progress(cfg, out_dir, emit, learner.updates, counters["env_steps"])
+    sr = None
+    finished = False
+    try:
+        while learner.updates < cfg.total_updates and not finished:
+            while True:
+                try:
+                    kind, *payload = status.get_nowait()
+                except queue.Empty:
+                    break
+                if kind == "episode":
+                    counters["env_steps"] += payload[0]
+                    counters["episodes"] += 1
+                else:
+                    curriculum.load_state_dict(payload[0])
+                    finished = payload[1]
+            for p in procs:
+                if not p.is_alive():
+                    raise RuntimeError(f"training process {p.name} died (exit code "
+                                       f"{p.exitcode})")
+            try:
+                batch = batches.get(timeout=1.0)
+            except queue.Empty:
+                progress.maybe_report(learner.updates, counters["env_steps"],
+                                      curriculum.describe(), "waiting for replay")
+                continue
+            td, stats = learner.update(batch)
+            priorities.put((batch.slots, td))
+            progress.add(stats)
+            if learner.updates % 5 == 0:
+                with torch.no_grad():
+                    for dst, src in zip(shared_net.parameters(), learner.net.parameters(),
+                                        strict=True):
+                        dst.copy_(src)
+            if learner.updates % cfg.eval_every == 0:
+                sr = evaluate(cfg, learner.net)
+            if learner.updates % cfg.checkpoint_every == 0:
+                save_training(out_dir, cfg, learner, curriculum, counters)
+            progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
+                                  f"eval SR {sr:.2f}" if sr is not None else "")
+    finally:
+        stop.set()
+        save_training(out_dir, cfg, learner, curriculum, counters)
+        progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
+                              force=True)
+        for p in procs:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()
+        progress.close()
+    return {**counters, "updates": learner.updates, "eval_sr": sr,
+            "curriculum": curriculum.settings}
+
+
+# --------------------------------------------------------------------------------------------
+# Ray: the replay and a weight store are Ray actors, each actor a Ray actor; the learner is
+# this driver process. `address=None` starts a local Ray instance; "auto" or "host:port"
+# joins a cluster (ray.init(address=...)).
+
+
+class _ReplayService:
+    def __init__(self, cfg_dict: dict, curriculum_state: dict) -> None:
+        self.cfg = TrainConfig.from_dict(cfg_dict)
+        torch.set_num_threads(1)
+        self.replay = _replay(self.cfg)
+        self.curriculum = Curriculum(self.cfg)
+        if curriculum_state:
+            self.curriculum.load_state_dict(curriculum_state)
+        self.env_steps = self.episodes = 0
+
+    def add(self, ep) -> None:
+        self.replay.add(ep)
+        self.env_steps += ep.steps
+        self.episodes += 1
+        if not ep.demo:
+            self.curriculum.record(ep.setting, ep.success)
+
+    def sample(self):
+        if len(self.replay) < self.cfg.learning_starts:
+            return None
+        return self.replay.sample(self.cfg.batch_size, self.cfg.max_agents)
+
+    def update_priorities(self, slots, td) -> None:
+        self.replay.update_priorities(slots, td)
+
+    def settings(self) -> list:
+        return self.curriculum.settings
+
+    def status(self) -> tuple:
+        return (self.env_steps, self.episodes, self.curriculum.state_dict(),
+                self.curriculum.finished)
+
+
+class _WeightStore:
+    def __init__(self, state: dict) -> None:
+        self.state, self.version, self.stopped = state, 0, False
+
+    def set(self, state: dict) -> None:
+        self.state, self.version = state, self.version + 1
+
+    def get(self) -> tuple[int, dict]:
+        return self.version, self.state
+
+    def stop(self) -> None:
+        self.stopped = True
+
+    def is_stopped(self) -> bool:
+        return self.stopped
+
+
+class _ActorService:
+    def __init__(self, cfg_dict: dict, index: int, demo: bool, replay, weights) -> None:
+        import ray
+
+        self.ray = ray
+        self.cfg = TrainConfig.from_dict(cfg_dict)
+        torch.set_num_threads(1)
+        self.actor = Actor(self.cfg, index, None if demo else build_network(self.cfg), demo=demo)
+        self.replay, self.weights = replay, weights
+        self.rng = np.random.default_rng(self.cfg.seed * 7919 + index)
+
+    def run(self) -> int:
+        ray, cfg, actor = self.ray, self.cfg, self.actor
+        last_sync = -cfg.actor_sync_every
+        while not ray.get(self.weights.is_stopped.remote()):
+            if actor.network is not None and actor.env_steps - last_sync >= cfg.actor_sync_every:
+                _, state = ray.get(self.weights.get.remote())
+                actor.network.load_state_dict(state)
+                last_sync = actor.env_steps
+            settings = ray.get(self.replay.settings.remote())
+            ep = actor.play(tuple(settings[self.rng.integers(len(settings))]))
+            ray.get(self.replay.add.remote(ep))  # wait: back-pressure on a busy replay
+        return actor.env_steps
+
+
+def train_ray(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
+              address: str | None = None, emit: Callable[[str], None] = print) -> dict:
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("--backend ray needs Ray: pip install 'sigma-fleet[ray]'") from None
+    out_dir = Path(out_dir)
+    learner, curriculum, counters = _setup(cfg, out_dir, resume)
+    ray.init(address=address, ignore_reinit_error=True, include_dashboard=False,
+             log_to_driver=False)
+    cfg_dict = cfg.to_dict()
+    replay = ray.remote(num_cpus=0)(_ReplayService).remote(cfg_dict, curriculum.state_dict())
+    weights = ray.remote(num_cpus=0)(_WeightStore).remote(learner.net.state_dict())
+    roles = [(i, False) for i in range(cfg.num_actors)]
+    roles += [(cfg.num_actors + i, True) for i in range(cfg.demo_actors)]
+    service = ray.remote(num_cpus=1)(_ActorService)
+    actors = [service.remote(cfg_dict, i, demo, replay, weights) for i, demo in roles]
+    runs = [a.run.remote() for a in actors]
+    progress = Progress(cfg, out_dir, emit, learner.updates, counters["env_steps"])
+    sr = None
+    base_steps, base_episodes = counters["env_steps"], counters["episodes"]
+    finished = False
+    pending = replay.sample.remote()
+    try:
+        while learner.updates < cfg.total_updates and not finished:
+            batch = ray.get(pending)
+            pending = replay.sample.remote()  # prefetch the next batch while learning
+            steps, episodes, cur_state, finished = ray.get(replay.status.remote())
+            counters["env_steps"] = base_steps + steps
+            counters["episodes"] = base_episodes + episodes
+            curriculum.load_state_dict(cur_state)
+            done_runs, _ = ray.wait(runs, timeout=0)
+            if done_runs:
+                ray.get(done_runs)  # an actor that stopped early raises its error here
+                raise RuntimeError("a Ray actor stopped before training ended")
+            if batch is None:
+                progress.maybe_report(learner.updates, counters["env_steps"],
+                                      curriculum.describe(), "waiting for replay")
+                time.sleep(0.2)
+                continue
+            td, stats = learner.update(batch)
+            replay.update_priorities.remote(batch.slots, td)
+            progress.add(stats)
+            if learner.updates % 5 == 0:
+                weights.set.remote(learner.net.state_dict())
+            if learner.updates % cfg.eval_every == 0:
+                sr = evaluate(cfg, learner.net)
+            if learner.updates % cfg.checkpoint_every == 0:
+                save_training(out_dir, cfg, learner, curriculum, counters)
+            progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
+                                  f"eval SR {sr:.2f}" if sr is not None else "")
+    finally:
+        ray.get(weights.stop.remote())
+        ray.wait(runs, num_returns=len(runs), timeout=30)
+        save_training(out_dir, cfg, learner, curriculum, counters)
+        progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
+                              force=True)
+        progress.close()
+        ray.shutdown()
+    return {**counters, "updates": learner.updates, "eval_sr": sr,
+            "curriculum": curriculum.settings}

@@ -1,0 +1,77 @@
+import numpy as np
+import pytest
+
+from sigma.train import Episode, SequenceReplay, SumTree
+
+
+def episode(steps=6, n=3, success=True, demo=False, k=9):
+    rng = np.random.default_rng(steps * 10 + n)
+    return Episode(
+        obs=rng.random((steps + 1, n, 6, k, k)) < 0.3,
+        pos=np.stack([np.stack([np.full(n, t), np.arange(n)], -1) for t in range(steps + 1)])
+        .astype(np.int16),
+        actions=rng.integers(0, 5, (steps, n)).astype(np.uint8),
+        rewards=np.tile(np.arange(steps, dtype=np.float32)[:, None], (1, n)) + np.arange(n),
+        success=success, demo=demo, setting=(n, 10))
+
+
+def test_sum_tree_samples_in_proportion_to_priority():
+    tree = SumTree(5)
+    tree.update(np.arange(5), np.array([1.0, 0.0, 3.0, 0.0, 6.0]))
+    assert tree.total == pytest.approx(10.0)
+    draws = tree.find(np.random.default_rng(0).random(20000) * tree.total)
+    freq = np.bincount(draws, minlength=5) / draws.size
+    np.testing.assert_allclose(freq, [0.1, 0.0, 0.3, 0.0, 0.6], atol=0.01)
+
+
+def test_samples_put_the_focus_agent_first_with_its_n_step_return():
+    replay = SequenceReplay(1000, seq_len=4, n_step=2, gamma=0.5, seed=0)
+    ep = episode(steps=6, n=3, success=True)
+    replay.add(ep)
+    batch = replay.sample(64, max_agents=4)
+    assert batch.obs.shape == (64, 6, 4, 6, 9, 9) and batch.valid[:, :3].all()
+    assert not batch.valid[:, 3].any()
+    for b in range(64):
+        slot = batch.slots[b]
+        t, a = replay.slot_step[slot], replay.slot_agent[slot]
+        start = max(0, t - 3)
+        assert batch.t_index[b] == t - start
+        np.testing.assert_array_equal(batch.obs[b, batch.t_index[b], 0], ep.obs[t, a])
+        assert batch.action[b] == ep.actions[t, a]
+        ahead = min(2, 6 - t)
+        want = sum(ep.rewards[t + i, a] * 0.5**i for i in range(ahead))
+        assert batch.ret[b] == pytest.approx(want)
+        terminal = t + ahead == 6
+        assert batch.discount[b] == pytest.approx(0.0 if terminal else 0.5**ahead)
+        assert batch.n_index[b] == batch.t_index[b] + ahead
+
+
+def test_a_cut_off_episode_bootstraps_at_its_end():
+    replay = SequenceReplay(1000, seq_len=2, n_step=2, gamma=0.9, seed=0)
+    replay.add(episode(steps=3, n=1, success=False))
+    batch = replay.sample(200, max_agents=1)
+    last = replay.slot_step[batch.slots] == 2
+    assert last.any() and np.allclose(batch.discount[last], 0.9)
+
+
+def test_old_episodes_are_evicted_and_capacity_holds():
+    replay = SequenceReplay(40, seq_len=2, n_step=1, gamma=0.9, seed=0)
+    for _ in range(10):
+        replay.add(episode(steps=5, n=2))  # 10 transitions each
+    assert len(replay) <= 40 and len(replay.episodes) <= 4
+    assert replay.tree.total == pytest.approx(np.count_nonzero(replay.slot_episode >= 0))
+    batch = replay.sample(16, max_agents=2)
+    replay.update_priorities(batch.slots, np.full(16, 5.0))
+    assert replay.max_priority == pytest.approx(5.0 + replay.eps)
+
+
+def test_bad_use_is_reported():
+    replay = SequenceReplay(10, seq_len=2, n_step=1, gamma=0.9)
+    with pytest.raises(ValueError, match="empty replay"):
+        replay.sample(4, max_agents=2)
+    with pytest.raises(ValueError, match="exceeds replay capacity"):
+        replay.add(episode(steps=6, n=2))
+    replay = SequenceReplay(100, seq_len=2, n_step=1, gamma=0.9)
+    replay.add(episode(steps=3, n=3))
+    with pytest.raises(ValueError, match="3 agents"):
+        replay.sample(4, max_agents=2)

@@ -1,0 +1,175 @@
+"""Config, curriculum, the loss terms, and short seeded training runs."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from sigma.grid import GridEnv
+from sigma.policy import SigmaPolicy
+from sigma.train import (
+    Actor,
+    Curriculum,
+    Learner,
+    SequenceReplay,
+    TrainConfig,
+    actor_epsilon,
+    train_inline,
+)
+from sigma.train.runner import evaluate
+
+SMOKE = dict(preset="tiny", start_agents=2, max_agents=3, start_size=10, max_size=10,
+             num_actors=1, demo_actors=1, batch_size=16, seq_len=4, max_episode_steps=64,
+             log_every_s=1e9, lr=1e-3, target_update_every=200)
+
+
+def test_defaults_are_the_authors_values():
+    cfg = TrainConfig()
+    assert (cfg.gamma, cfg.n_step, cfg.seq_len, cfg.target_update_every, cfg.grad_clip) == \
+        (0.99, 2, 16, 2000, 40.0)
+    assert (cfg.priority_alpha, cfg.priority_beta, cfg.pass_rate) == (0.6, 0.4, 0.9)
+    assert (cfg.start_agents, cfg.start_size, cfg.max_agents, cfg.max_size) == (3, 10, 5, 40)
+    assert cfg.section_weight == 0.001 and cfg.actor_sync_every == 400
+
+
+def test_yaml_config_rejects_unknown_keys_and_bad_values(tmp_path):
+    (tmp_path / "a.yaml").write_text("gamma: 0.9\nlearning_rate: 3\n")
+    with pytest.raises(ValueError, match=r"a.yaml: unknown keys \['learning_rate'\]"):
+        TrainConfig.from_yaml(tmp_path / "a.yaml")
+    (tmp_path / "b.yaml").write_text("variant: foo\n")
+    with pytest.raises(ValueError, match=r"b.yaml: variant = 'foo': allowed"):
+        TrainConfig.from_yaml(tmp_path / "b.yaml")
+    (tmp_path / "c.yaml").write_text("lr_milestones: [10, 20]\nseq_len: 8\n")
+    cfg = TrainConfig.from_yaml(tmp_path / "c.yaml")
+    assert cfg.lr_milestones == (10, 20) and cfg.seq_len == 8
+
+
+def test_ape_x_epsilons():
+    cfg = TrainConfig(num_actors=8)
+    eps = [actor_epsilon(cfg, i) for i in range(8)]
+    assert eps[0] == pytest.approx(0.4) and eps[-1] == pytest.approx(0.4**8)
+    assert all(a > b for a, b in zip(eps, eps[1:], strict=False))
+
+
+def test_curriculum_unlocks_more_agents_and_larger_maps_at_the_pass_rate():
+    cfg = TrainConfig(start_agents=2, max_agents=3, start_size=10, max_size=15, pass_window=10)
+    cur = Curriculum(cfg)
+    for k in range(10):
+        cur.record((2, 10), k != 0)  # 90 %
+    assert cur.settings == [(2, 10), (2, 15), (3, 10)]
+    assert not cur.finished
+    for setting in [(2, 15), (3, 15)]:
+        cur.results.setdefault(setting, type(cur.results[(2, 10)])(maxlen=10))
+        for _ in range(10):
+            cur.record(setting, True)
+    assert cur.finished
+    restored = Curriculum(cfg)
+    restored.load_state_dict(cur.state_dict())
+    assert restored.settings == cur.settings
+
+
+def _batch(cfg, demo: bool):
+    actor = Actor(cfg, 0, None, demo=True, seed=0)
+    replay = SequenceReplay(10_000, cfg.seq_len, cfg.n_step, cfg.gamma, seed=0)
+    for _ in range(3):
+        ep = actor.play((2, 10))
+        ep.demo = demo
+        replay.add(ep)
+    return replay.sample(cfg.batch_size, cfg.max_agents)
+
+
+def test_learner_update_reports_the_loss_terms_and_learns_a_fixed_batch():
+    cfg = TrainConfig(**SMOKE)
+    learner = Learner(cfg)
+    batch = _batch(cfg, demo=True)
+    td0, s0 = learner.update(batch)
+    for _ in range(30):
+        _, s = learner.update(batch)
+    assert set(s0) >= {"loss", "loss_q", "l_sec", "loss_demo"}
+    assert s0["loss_demo"] > 0 and td0.shape == (cfg.batch_size,)
+    assert s["loss"] < s0["loss"]
+
+
+def test_margin_loss_only_on_demonstrations_and_section_loss_only_for_sheaf_variants():
+    cfg = TrainConfig(**{**SMOKE, "variant": "dhc"})
+    _, stats = Learner(cfg).update(_batch(cfg, demo=False))
+    assert stats["loss_demo"] == 0.0
+    # DHC has no section loss term: the total is the Q loss alone.
+    assert stats["loss"] == pytest.approx(stats["loss_q"])
+
+
+def test_a_short_training_run_clearly_beats_the_random_policy(tmp_path):
+    cfg = TrainConfig(**SMOKE, learning_starts=1000, total_updates=800, eval_setting=(2, 10),
+                      eval_every=10**9, eval_episodes=30, checkpoint_every=400, seed=0)
+    torch.manual_seed(0)
+    result = train_inline(cfg, tmp_path, updates_per_episode=8, emit=lambda line: None)
+    assert result["updates"] == 800
+    policy = SigmaPolicy.load(tmp_path / "policy.pt")
+    trained = evaluate(cfg, policy.network)
+
+    rng = np.random.default_rng(1)
+    actor = Actor(cfg, -1, None, seed=cfg.seed + 12345)  # the same evaluation instances
+    random_wins = 0
+    for _ in range(30):
+        env = actor.new_env((2, 10))
+        done = False
+        while not done:
+            _, _, done, info = env.step(rng.integers(0, 5, env.n_agents))
+        random_wins += info.success
+    assert trained >= 0.5 and trained >= random_wins / 30 + 0.3, (trained, random_wins)
+
+
+def test_training_resumes_from_its_checkpoint(tmp_path):
+    cfg = TrainConfig(**SMOKE, learning_starts=200, total_updates=10, checkpoint_every=5,
+                      eval_every=10**9)
+    first = train_inline(cfg, tmp_path, emit=lambda line: None)
+    cfg2 = TrainConfig(**{**cfg.to_dict(), "total_updates": 14})
+    second = train_inline(cfg2, tmp_path, resume=True, emit=lambda line: None)
+    assert first["updates"] == 10 and second["updates"] == 14
+    assert second["env_steps"] > first["env_steps"]
+    assert "updates 14/14" in (tmp_path / "train.log").read_text()
+    bad = TrainConfig(**{**cfg.to_dict(), "variant": "dhc"})
+    with pytest.raises(ValueError, match="variant"):
+        train_inline(bad, tmp_path, resume=True, emit=lambda line: None)
+
+
+def test_cli_rejects_a_bad_config_in_one_line(tmp_path):
+    (tmp_path / "bad.yaml").write_text("colour: red\n")
+    out = subprocess.run([sys.executable, "-m", "sigma.train", "--config",
+                          str(tmp_path / "bad.yaml"), "--out", str(tmp_path / "o")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "unknown keys ['colour']" in out.stderr
+
+
+def test_local_processes_train_end_to_end(tmp_path):
+    (tmp_path / "c.yaml").write_text("\n".join(f"{k}: {v}" for k, v in {
+        **SMOKE, "learning_starts": 200, "total_updates": 6, "checkpoint_every": 3,
+        "eval_every": 10**9, "log_every_s": 1}.items()))
+    out = subprocess.run([sys.executable, "-m", "sigma.train", "--config", str(tmp_path / "c.yaml"),
+                          "--backend", "local", "--out", str(tmp_path / "run")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "done: 6 updates" in out.stdout
+    policy = SigmaPolicy.load(tmp_path / "run" / "policy.pt")
+    assert policy.meta["updates"] == 6
+
+
+def test_ray_backend_trains_end_to_end(tmp_path):
+    pytest.importorskip("ray", reason="the ray extra is not installed")
+    from sigma.train.runner import train_ray
+
+    cfg = TrainConfig(**SMOKE, learning_starts=200, total_updates=5, checkpoint_every=5,
+                      eval_every=10**9)
+    result = train_ray(cfg, tmp_path, emit=lambda line: None)
+    assert result["updates"] == 5 and (tmp_path / "policy.pt").is_file()
+
+
+def test_policy_from_training_drives_the_env(tmp_path):
+    cfg = TrainConfig(**SMOKE, learning_starts=200, total_updates=2, eval_every=10**9)
+    train_inline(cfg, tmp_path, emit=lambda line: None)
+    policy = SigmaPolicy.load(tmp_path / "policy.pt")
+    env = Actor(cfg, 0, None, seed=3).new_env((2, 10))
+    obs, pos = env.observe()
+    assert isinstance(env, GridEnv) and policy.act(obs, pos).shape == (2,)
