@@ -1,0 +1,81 @@
+"""Room scenes from grid maps: merged walls, cameras, goal markers, robots at their starts, and
+collisions that hold robots out of walls and out of each other."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from robots.mecanum.fleet import MecanumFleet
+from scenes import build_room_scene, merge_rectangles
+from sigma.grid import room_map, sample_instance
+from sigma.grid.frames import cell_to_world
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_merged_rectangles_cover_exactly_the_obstacles(seed):
+    grid = room_map(40, seed=seed)
+    cover = np.zeros(grid.shape, dtype=int)
+    rects = merge_rectangles(grid)
+    for r, c, h, w in rects:
+        cover[r : r + h, c : c + w] += 1
+    assert np.array_equal(cover, grid.astype(int))  # every obstacle once, nothing else
+    assert len(rects) < grid.sum() / 10  # one-cell walls merge into long boxes
+
+
+def test_scene_holds_walls_cameras_goals_and_robots_at_their_starts():
+    inst = sample_instance(room_map(20, seed=1), 6, seed=1)
+    spec, info = build_room_scene(inst.map, inst.starts, inst.goals, fidelity="planar")
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    assert info.prefixes == [f"robot_{i:02d}/" for i in range(6)]
+    assert {model.camera(i).name for i in range(model.ncam)} >= {"top", "perspective"}
+    walls = [model.geom(i).name for i in range(model.ngeom) if model.geom(i).name.startswith(("wall_", "outer_"))]
+    assert len(walls) == info.wall_boxes + 4
+    for i in range(6):
+        goal = model.geom(f"goal_{i:02d}")
+        assert model.geom_contype[goal.id] == 0 and model.geom_conaffinity[goal.id] == 0
+        np.testing.assert_allclose(goal.pos[:2], cell_to_world(inst.goals[i], 20))
+    fleet = MecanumFleet(model, info.prefixes, "planar")
+    np.testing.assert_allclose(fleet.poses(data)[:, :2], cell_to_world(inst.starts, 20),
+                               atol=1e-9)
+    assert model.body("robot_03/base") is not None
+
+
+def test_rollers_robots_can_be_placed_too():
+    inst = sample_instance(room_map(10, seed=0), 2, seed=0)
+    spec, info = build_room_scene(inst.map, inst.starts, inst.goals, fidelity="rollers")
+    model = spec.compile()
+    assert model.actuator("robot_01/wheel_rr") is not None
+
+
+def test_robots_stop_at_walls_and_at_each_other():
+    grid = np.zeros((3, 6), dtype=np.uint8)
+    grid[1, 5] = 1  # a wall block at the east end of the middle row
+    spec, info = build_room_scene(grid, starts=[(1, 3), (1, 0)], fidelity="planar")
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    fleet = MecanumFleet(model, info.prefixes, "planar")
+    dt = model.opt.timestep
+    for _ in range(int(4.0 / dt)):  # both drive east: robot 0 into the wall, robot 1 into it
+        fleet.command_twists(data, np.array([[0.3, 0, 0], [0.3, 0, 0]]), dt)
+        mujoco.mj_step(model, data)
+    x = fleet.poses(data)[:, 0]
+    wall_face = 4.5 * 0.3  # west face of the block at column 5
+    half = 0.23 / 2
+    assert x[0] <= wall_face - half + 0.005  # held at the wall
+    assert x[1] <= x[0] - 2 * half + 0.005  # held behind the other robot
+
+
+def test_bad_start_cells_are_rejected():
+    grid = np.zeros((4, 4), dtype=np.uint8)
+    grid[0, 0] = 1
+    with pytest.raises(ValueError, match="every start must be a free cell"):
+        build_room_scene(grid, starts=[(0, 0)])
+
+
+def test_big_scene_compiles():
+    inst = sample_instance(room_map(80, seed=0), 128, seed=0)
+    spec, info = build_room_scene(inst.map, inst.starts, inst.goals, fidelity="planar")
+    model = spec.compile()
+    assert len(info.prefixes) == 128 and model.nu == 3 * 128
