@@ -180,5 +180,8 @@ def build_room_scene(
                                 quat=[np.cos(yaw[i] / 2), 0, 0, np.sin(yaw[i] / 2)])
         frame.attach_body(child.body("base"), prefix, "")
         prefixes.append(prefix)
+    # Every attached robot brings its own copy of the roller mesh: keep one, so the convex
+    # hull is computed once (128 rollers robots compile in half the time).
+    spec.dedup_assets()
     info = SceneInfo((h, w), cell_size, fidelity, prefixes, len(rects))
     return spec, info

@@ -14,6 +14,8 @@ meets rollers only; walls and chassis meet chassis.
 
 from __future__ import annotations
 
+import functools
+
 import mujoco
 import numpy as np
 
@@ -58,6 +60,7 @@ def roller_profile(params: RobotParams, s: np.ndarray) -> np.ndarray:
     return out
 
 
+@functools.lru_cache(maxsize=8)
 def roller_mesh(params: RobotParams, rings: int = 15, sides: int = 32) -> np.ndarray:
     """Vertices of one roller, axis along its local z: a barrel with the exact profile of
     `roller_profile`, fine enough (32 sides) that its facets do not make the wheel bump."""
@@ -68,7 +71,9 @@ def roller_mesh(params: RobotParams, rings: int = 15, sides: int = 32) -> np.nda
     ring = np.stack([np.cos(theta), np.sin(theta)], -1)  # (sides, 2)
     pts = np.concatenate([rho[:, None, None] * ring[None], np.broadcast_to(
         s[:, None, None], (rings, sides, 1))], -1)
-    return pts.reshape(-1, 3)
+    out = pts.reshape(-1, 3)
+    out.setflags(write=False)  # cached and shared by every robot built with these params
+    return out
 
 
 def build_robot(fidelity: str = "rollers", params: RobotParams | None = None,
