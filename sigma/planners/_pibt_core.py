@@ -104,7 +104,26 @@ def _swap_partner(i, v, u0, q_to, occ_now, nbrs, degree, goals, dist):
 
 
 @njit(cache=True)
-def _plan_agent(i, q_from, q_to, occ_now, occ_next, nbrs, dist, seed, cand, degree, goals, swap):
+def _closes_cycle(a, b, q_from, q_to, occ_now):
+    """Would agent a moving into agent b's cell close a rotation? Follow b's decided move, the
+    move of the agent in the cell b goes to, and so on: a cycle when the walk comes back to a."""
+    x = b
+    for _ in range(q_from.shape[0]):
+        w = q_to[x]
+        if w < 0 or w == q_from[x]:
+            return False  # undecided or staying: the chain ends here
+        y = occ_now[w]
+        if y == -1:
+            return False
+        if y == a:
+            return True
+        x = y
+    return False
+
+
+@njit(cache=True)
+def _plan_agent(i, q_from, q_to, occ_now, occ_next, nbrs, dist, seed, cand, degree, goals, swap,
+                rotations):
     """PIBT's funcPIBT: give agent i a next vertex, pushing the agent there if needed.
 
     Returns False when i had to stay put because every option was taken.
@@ -140,10 +159,14 @@ def _plan_agent(i, q_from, q_to, occ_now, occ_next, nbrs, dist, seed, cand, degr
         j = occ_now[u]
         if j != -1 and q_to[j] == v:
             continue  # j comes to my cell: that would be a swap
+        if not rotations and j != -1 and j != i and q_to[j] != -1 and \
+                _closes_cycle(i, j, q_from, q_to, occ_now):
+            continue  # a cycle of agents each entering the next one's cell
         occ_next[u] = i
         q_to[i] = u
         if j != -1 and u != v and q_to[j] == -1 and not _plan_agent(
-            j, q_from, q_to, occ_now, occ_next, nbrs, dist, seed, cand, degree, goals, swap
+            j, q_from, q_to, occ_now, occ_next, nbrs, dist, seed, cand, degree, goals, swap,
+            rotations
         ):
             continue  # j could not make way; try my next option
         if a == 0 and partner != -1 and q_to[partner] == -1 and occ_next[v] == -1:
@@ -157,7 +180,7 @@ def _plan_agent(i, q_from, q_to, occ_now, occ_next, nbrs, dist, seed, cand, degr
 
 @njit(cache=True)
 def configure(q_from, order, fixed_agents, fixed_vertices, nbrs, dist, seed, q_to, occ_now,
-              occ_next, cand, degree, goals, swap):
+              occ_next, cand, degree, goals, swap, rotations):
     """Next configuration from q_from: agents in `fixed_agents` go to `fixed_vertices`, the rest
     follow PIBT in `order`. Writes q_to; returns False if no valid configuration results.
 
@@ -184,9 +207,17 @@ def configure(q_from, order, fixed_agents, fixed_vertices, nbrs, dist, seed, q_t
         for k in range(n):
             i = order[k]
             if q_to[i] == -1 and not _plan_agent(i, q_from, q_to, occ_now, occ_next, nbrs, dist,
-                                                 seed, cand, degree, goals, swap):
+                                                 seed, cand, degree, goals, swap, rotations):
                 ok = False  # i was left where a constrained agent goes
                 break
+    if ok and not rotations:
+        # Constrained agents may still close a rotation among themselves.
+        for a in range(n):
+            if q_to[a] != q_from[a]:
+                b = occ_now[q_to[a]]
+                if b != -1 and b != a and _closes_cycle(a, b, q_from, q_to, occ_now):
+                    ok = False
+                    break
     for i in range(n):
         occ_now[q_from[i]] = -1
         if q_to[i] >= 0:

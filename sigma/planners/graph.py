@@ -13,9 +13,10 @@ from ._pibt_core import configure, neighbour_table
 class SearchSpace:
     """Neighbour table, distance tables and the scratch buffers of the compiled PIBT step."""
 
-    def __init__(self, instance: Instance, swap: bool = True) -> None:
+    def __init__(self, instance: Instance, swap: bool = True, rotations: bool = True) -> None:
         self.instance = instance
         self.swap = swap
+        self.rotations = rotations
         h, w = instance.shape
         self.width = w
         self.neighbours = neighbour_table(instance.map)
@@ -46,5 +47,5 @@ class SearchSpace:
             fixed_agents = fixed_vertices = self._no_agents
         ok = configure(q_from, order, fixed_agents, fixed_vertices, self.neighbours, self.dist,
                        seed, q_to, self._occ_now, self._occ_next, self._cand, self.degree,
-                       self.goals, self.swap)
+                       self.goals, self.swap, self.rotations)
         return q_to if ok else None

@@ -74,19 +74,23 @@ class LaCAMPlanner:
 
     `anytime=True` is LaCAM*: it refines the first solution until the time limit, or until it
     has proved the solution optimal for `objective` (makespan, or sum of loss: the steps agents
-    spend off their goals or moving).
+    spend off their goals or moving). `rotations=False` forbids cycles of agents each entering
+    the cell the next one leaves (the grid rules allow them; robots that can be late cannot
+    execute them), and completeness then holds over the rotation-free moves.
     """
 
     name = "lacam"
 
     def __init__(self, seed: int = 0, anytime: bool = False, objective: Objective = "makespan",
-                 swap: bool = True, default_time_limit: float = 10.0) -> None:
+                 swap: bool = True, rotations: bool = True,
+                 default_time_limit: float = 10.0) -> None:
         if objective not in ("makespan", "sum_of_loss"):
             raise ValueError(f"objective must be 'makespan' or 'sum_of_loss', got {objective!r}")
         self.seed = seed
         self.anytime = anytime
         self.objective = objective
         self.swap = swap
+        self.rotations = rotations
         self.default_time_limit = default_time_limit
         if anytime:
             self.name = "lacam*"
@@ -95,7 +99,7 @@ class LaCAMPlanner:
         t0 = time.perf_counter()
         limit = self.default_time_limit if time_limit is None else time_limit
         rng = np.random.default_rng(self.seed)
-        space = SearchSpace(instance, swap=self.swap)
+        space = SearchSpace(instance, swap=self.swap, rotations=self.rotations)
         n = instance.n_agents
         agents = np.arange(n)
         goals = space.goals

@@ -25,9 +25,9 @@ class PIBT:
     plus the number of steps since it was last on its goal; on the goal it drops back to eps_i.
     """
 
-    def __init__(self, instance: Instance, seed: int = 0) -> None:
+    def __init__(self, instance: Instance, seed: int = 0, rotations: bool = True) -> None:
         self.instance = instance
-        self.space = SearchSpace(instance)
+        self.space = SearchSpace(instance, rotations=rotations)
         self.seed = seed
         n = instance.n_agents
         start_dist = self.space.dist[np.arange(n), self.space.starts].astype(np.float64)
@@ -67,13 +67,14 @@ class PIBTPlanner:
 
     name = "pibt"
 
-    def __init__(self, max_steps: int = 512, seed: int = 0) -> None:
+    def __init__(self, max_steps: int = 512, seed: int = 0, rotations: bool = True) -> None:
         self.max_steps = max_steps
         self.seed = seed
+        self.rotations = rotations
 
     def plan(self, instance: Instance, time_limit: float | None = None) -> PlanResult:
         t0 = time.perf_counter()
-        pibt = PIBT(instance, seed=self.seed)
+        pibt = PIBT(instance, seed=self.seed, rotations=self.rotations)
         goals = pibt.space.goals
         q = pibt.space.starts.copy()
         configs = [q]

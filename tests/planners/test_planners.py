@@ -120,3 +120,20 @@ def test_planners_follow_the_protocol_and_registry():
     assert isinstance(make_planner("pibt", max_steps=10), Planner)
     with pytest.raises(ValueError, match="unknown planner 'cbs'"):
         make_planner("cbs")
+
+
+def test_rotation_free_planning():
+    from sigma.fleet import rotations
+
+    # Four agents filling a 2 x 2 block, each goal one step clockwise: only a rotation solves it.
+    grid = np.zeros((2, 2), dtype=np.uint8)
+    inst = Instance(grid, [(0, 0), (0, 1), (1, 1), (1, 0)], [(0, 1), (1, 1), (1, 0), (0, 0)])
+    assert LaCAMPlanner().plan(inst, time_limit=10).success
+    no_rotation = LaCAMPlanner(rotations=False).plan(inst, time_limit=10)
+    assert no_rotation.status == "unsolvable"
+    for seed in range(4):
+        dense = sample_instance(room_map(16, seed=seed), 60, seed=seed)
+        result = LaCAMPlanner(seed=seed, rotations=False).plan(dense, time_limit=10)
+        assert result.success
+        validate_plan(dense, result.plan)
+        assert rotations(result.plan.paths) == []

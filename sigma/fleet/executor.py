@@ -1,0 +1,186 @@
+"""Plan execution with an action dependency graph (Hoenig et al., "Persistent and robust
+execution of MAPF schedules in warehouses", RA-L 2019).
+
+The grid plan's timing is dropped and its order kept: each robot's path becomes its sequence of
+distinct cells, and a robot may move into a cell only after the robot that the plan puts there
+just before it has left it. Robots never wait for the whole fleet; any delay of any robot keeps
+every cell to one robot at a time. Progress is decided from measured poses: a robot holds every
+cell from the moment it may move in until its footprint is clear of it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sigma.grid.frames import DEFAULT_CELL_SIZE, cell_to_world
+
+
+@dataclass(frozen=True)
+class ActionDependencyGraph:
+    """Per robot, its cells in order; per visit, the visit of the same cell just before it."""
+
+    cells: np.ndarray
+    """(n, K, 2) row/col of each robot's k-th distinct cell (padded with its last cell)."""
+    lengths: np.ndarray
+    """(n,) number of cells of each robot's sequence (K_r, start included)."""
+    plan_step: np.ndarray
+    """(n, K) the plan step at which the robot enters each cell."""
+    prev_robot: np.ndarray
+    """(n, K) the robot that visits this cell just before, in plan order (-1: nobody)."""
+    prev_visit: np.ndarray
+    """(n, K) which of that robot's visits it is."""
+
+    @classmethod
+    def from_paths(cls, paths: np.ndarray) -> ActionDependencyGraph:
+        """`paths` (T+1, n, 2): a valid plan (see sigma.planners.validate_plan)."""
+        paths = np.asarray(paths, dtype=np.int64)
+        t_total, n = paths.shape[0], paths.shape[1]
+        moved = np.ones((t_total, n), dtype=bool)
+        moved[1:] = np.any(paths[1:] != paths[:-1], axis=2)
+        lengths = moved.sum(axis=0)
+        k_max = int(lengths.max())
+        cells = np.empty((n, k_max, 2), dtype=np.int64)
+        steps = np.empty((n, k_max), dtype=np.int64)
+        for r in range(n):  # once per plan, not per control step
+            t = np.flatnonzero(moved[:, r])
+            cells[r, : t.size] = paths[t, r]
+            cells[r, t.size :] = paths[-1, r]
+            steps[r, : t.size] = t
+            steps[r, t.size :] = t[-1]
+        valid = np.arange(k_max)[None, :] < lengths[:, None]
+        # Order every visit of every cell by plan step; within a cell, each visit depends on the
+        # one before it.
+        w = int(paths[..., 1].max()) + 1
+        key = cells[..., 0] * w + cells[..., 1]
+        robots, visits = np.nonzero(valid)
+        order = np.lexsort((steps[robots, visits], key[robots, visits]))
+        robots, visits = robots[order], visits[order]
+        same_cell = np.zeros(robots.size, dtype=bool)
+        same_cell[1:] = key[robots[1:], visits[1:]] == key[robots[:-1], visits[:-1]]
+        prev_robot = np.full((n, k_max), -1, dtype=np.int64)
+        prev_visit = np.full((n, k_max), -1, dtype=np.int64)
+        idx = np.flatnonzero(same_cell)
+        prev_robot[robots[idx], visits[idx]] = robots[idx - 1]
+        prev_visit[robots[idx], visits[idx]] = visits[idx - 1]
+        return cls(cells, lengths, steps, prev_robot, prev_visit)
+
+    @property
+    def n_robots(self) -> int:
+        return int(self.cells.shape[0])
+
+
+@dataclass
+class ExecutorEvents:
+    """What changed in one update, for the log."""
+
+    allowed: list[tuple[int, int]]
+    """(robot, visit) pairs newly allowed to move in."""
+    released: list[tuple[int, int]]
+    """(robot, visit) pairs whose cell the robot has now left."""
+    waiting: list[tuple[int, int, int]]
+    """(robot, visit, blocking robot) for robots that now wait on another."""
+    arrived: list[int]
+
+
+class Executor:
+    """Tracks each robot's progress through its cells and what it may do next.
+
+    allowed[r]: the last of r's cells it may be in or move into; released[r]: how many of its
+    cells (from the start) it has left for good. r holds cells released[r]..allowed[r].
+    """
+
+    def __init__(self, adg: ActionDependencyGraph, height: int,
+                 cell_size: float = DEFAULT_CELL_SIZE, footprint_half: float = 0.125,
+                 arrive_tolerance: float = 0.03) -> None:
+        self.adg = adg
+        self.height = height
+        self.cell_size = cell_size
+        self.release_distance = cell_size / 2 + footprint_half
+        self.arrive_tolerance = arrive_tolerance
+        n = adg.n_robots
+        self.centres = cell_to_world(adg.cells, height, cell_size)  # (n, K, 2)
+        self.allowed = np.zeros(n, dtype=np.int64)
+        self.released = np.zeros(n, dtype=np.int64)
+        self.arrived = np.zeros(n, dtype=bool)
+        self.waiting_on = np.full(n, -1, dtype=np.int64)
+        self.last_xy: np.ndarray | None = None
+        self._rows = np.arange(n)
+
+    @property
+    def last(self) -> np.ndarray:
+        return self.adg.lengths - 1
+
+    def update(self, xy: np.ndarray, stopped: np.ndarray | None = None) -> ExecutorEvents:
+        """Advance with the measured positions (n, 2); `stopped` (n,) marks robots that must
+        not be given new cells (a stale pose, an e-stop)."""
+        adg, rows = self.adg, self._rows
+        self.last_xy = np.asarray(xy, dtype=np.float64).copy()
+        events = ExecutorEvents([], [], [], [])
+        # Release cells whose footprint is clear (never the cell a robot may still be in).
+        for _ in range(2):
+            idx = np.minimum(self.released, adg.cells.shape[1] - 1)
+            far = np.abs(xy - self.centres[rows, idx]).max(axis=1) >= self.release_distance
+            can = far & (self.released < self.allowed)
+            for r in np.flatnonzero(can):
+                events.released.append((int(r), int(self.released[r])))
+            self.released += can
+        # Allow the next cell where the previous visitor of that cell has left it; a few rounds
+        # so that straight runs open up ahead of a moving robot.
+        blocked_by = np.full(rows.size, -1, dtype=np.int64)
+        for _ in range(3):
+            nxt = np.minimum(self.allowed + 1, adg.cells.shape[1] - 1)
+            pending = self.allowed < self.last
+            if stopped is not None:
+                pending &= ~stopped
+            pr, pv = adg.prev_robot[rows, nxt], adg.prev_visit[rows, nxt]
+            free = (pr < 0) | (self.released[np.maximum(pr, 0)] > pv)
+            # A robot looks ahead at most two cells beyond the one it is leaving.
+            near = self.allowed - self.released < 2
+            go = pending & free & near
+            blocked_by = np.where(pending & ~free & (blocked_by < 0), pr, blocked_by)
+            for r in np.flatnonzero(go):
+                events.allowed.append((int(r), int(nxt[r])))
+            self.allowed += go
+            if not go.any():
+                break
+        newly_waiting = (blocked_by >= 0) & (self.waiting_on != blocked_by)
+        for r in np.flatnonzero(newly_waiting):
+            events.waiting.append((int(r), int(self.allowed[r] + 1), int(blocked_by[r])))
+        self.waiting_on = blocked_by
+        at_end = (self.allowed == self.last) & ~self.arrived
+        goal_xy = self.centres[rows, self.last]
+        there = np.linalg.norm(xy - goal_xy, axis=1) < self.arrive_tolerance
+        for r in np.flatnonzero(at_end & there):
+            events.arrived.append(int(r))
+        self.arrived |= at_end & there
+        return events
+
+    def held_cells(self) -> list[list[tuple[int, int]]]:
+        """Per robot, the (row, col) cells it holds now."""
+        return [[tuple(self.adg.cells[r, k].tolist()) for k in
+                 range(self.released[r], self.allowed[r] + 1)] for r in range(self.adg.n_robots)]
+
+    def targets(self) -> np.ndarray:
+        """(n, 2) world point each robot should drive to: its furthest allowed cell along the
+        straight run it is on (pass-through), never across a turn."""
+        adg, rows = self.adg, self._rows
+        k_max = adg.cells.shape[1]
+        base = np.minimum(self.released + 1, self.allowed)  # the cell it is heading into
+        target = base.copy()
+        for _ in range(k_max):
+            nxt = target + 1
+            ok = nxt <= self.allowed
+            if not ok.any():
+                break
+            nxt_c = np.minimum(nxt, k_max - 1)
+            prev_c = np.maximum(target - 1, 0)
+            d1 = adg.cells[rows, target] - adg.cells[rows, prev_c]
+            d2 = adg.cells[rows, nxt_c] - adg.cells[rows, target]
+            straight = np.all(d1 == d2, axis=1) | (target == 0)
+            ok &= straight
+            if not ok.any():
+                break
+            target = np.where(ok, nxt, target)
+        return self.centres[rows, target]

@@ -1,0 +1,180 @@
+"""The run log: one MCAP file per run, JSON messages on Foxglove's well-known schemas (the 3D
+panel shows walls, robots, goals and planned paths as they are) and on the project's own
+(plan, per-robot state, executor events). zstd chunks, small enough that a killed run loses
+at most about a second; `close()` (also on Ctrl-C) writes the summary and index.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from sigma.grid.frames import cell_to_world
+
+from .schemas import SCHEMAS
+
+LOG_LEVEL = {"debug": 1, "info": 2, "warning": 3, "error": 4}
+TOPICS = {
+    "/tf": "foxglove.FrameTransforms",
+    "/scene": "foxglove.SceneUpdate",
+    "/robots/markers": "foxglove.SceneUpdate",
+    "/map": "foxglove.Grid",
+    "/log": "foxglove.Log",
+    "/plan": "sigma.Plan",
+    "/robots/state": "sigma.RobotStates",
+    "/executor/events": "sigma.ExecutorEvent",
+}
+
+
+def stamp(t: float) -> dict:
+    sec = int(math.floor(t))
+    return {"sec": sec, "nsec": min(int(round((t - sec) * 1e9)), 999_999_999)}
+
+
+def _quat_z(yaw: float) -> dict:
+    return {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}
+
+
+def _pose(x: float, y: float, z: float, yaw: float = 0.0) -> dict:
+    return {"position": {"x": x, "y": y, "z": z}, "orientation": _quat_z(yaw)}
+
+
+def _color(rgb, a: float = 1.0) -> dict:
+    return {"r": float(rgb[0]), "g": float(rgb[1]), "b": float(rgb[2]), "a": float(a)}
+
+
+class Recorder:
+    """Writes a run to `path`; every write takes the simulated (or wall) time in seconds."""
+
+    def __init__(self, path: str | Path, metadata: dict[str, dict], chunk_size: int = 256 * 1024
+                 ) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file, chunk_size=chunk_size,
+                              compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="sigma-fleet")
+        self._channels: dict[str, int] = {}
+        schema_ids = {}
+        for topic, name in TOPICS.items():
+            if name not in schema_ids:
+                schema_ids[name] = self._writer.register_schema(
+                    name=name, encoding="jsonschema",
+                    data=json.dumps(SCHEMAS[name]).encode())
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=schema_ids[name])
+        for name, values in metadata.items():
+            self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
+        self._sequence = 0
+        self._closed = False
+        self.bytes_written_at_close = 0
+
+    def write(self, topic: str, t: float, message: dict) -> None:
+        ns = int(round(t * 1e9))
+        self._writer.add_message(self._channels[topic], log_time=ns, publish_time=ns,
+                                 data=json.dumps(message, separators=(",", ":")).encode(),
+                                 sequence=self._sequence)
+        self._sequence += 1
+
+    def log(self, t: float, message: str, level: str = "info") -> None:
+        self.write("/log", t, {"timestamp": stamp(t), "level": LOG_LEVEL[level],
+                               "message": message, "name": "fleet_sim"})
+
+    def event(self, t: float, kind: str, robot: int, visit: int = -1, cell=(-1, -1),
+              other: int = -1, detail: str = "") -> None:
+        self.write("/executor/events", t, {"t": t, "kind": kind, "robot": int(robot),
+                                           "visit": int(visit), "row": int(cell[0]),
+                                           "col": int(cell[1]), "other": int(other),
+                                           "detail": detail})
+
+    # -- the static parts of a run ----------------------------------------------------------
+
+    def write_world(self, t: float, grid: np.ndarray, cell_size: float, walls: list,
+                    goals: np.ndarray, paths: np.ndarray, colors: np.ndarray,
+                    wall_height: float, planner: str, grid_success: bool) -> None:
+        h, w = grid.shape
+        # Grid rows run along +y from the pose: map row h-1 first.
+        data = np.ascontiguousarray(grid[::-1].astype(np.uint8) * 100)
+        self.write("/map", t, {
+            "timestamp": stamp(t), "frame_id": "world",
+            "pose": _pose(-cell_size / 2, -cell_size / 2, 0.0), "column_count": w,
+            "cell_size": {"x": cell_size, "y": cell_size}, "row_stride": w, "cell_stride": 1,
+            "fields": [{"name": "occupancy", "offset": 0, "type": 1}],
+            "data": base64.b64encode(data.tobytes()).decode()})
+        cubes = []
+        for r, c, rh, rw in walls:
+            centre = cell_to_world(np.array([r + (rh - 1) / 2, c + (rw - 1) / 2]), h, cell_size)
+            cubes.append({"pose": _pose(float(centre[0]), float(centre[1]), wall_height / 2),
+                          "size": {"x": rw * cell_size, "y": rh * cell_size, "z": wall_height},
+                          "color": _color((0.55, 0.57, 0.62))})
+        entities = [{"timestamp": stamp(t), "frame_id": "world", "id": "walls",
+                     "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
+                     "cubes": cubes, "cylinders": [], "lines": [], "texts": []}]
+        goal_xy = cell_to_world(goals, h, cell_size)
+        for i, (x, y) in enumerate(goal_xy):
+            path_xy = cell_to_world(paths[:, i], h, cell_size)
+            entities.append({
+                "timestamp": stamp(t), "frame_id": "world", "id": f"robot_{i:02d}/goal",
+                "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+                "metadata": [{"key": "robot", "value": str(i)}],
+                "cubes": [],
+                "cylinders": [{"pose": _pose(float(x), float(y), 0.002),
+                               "size": {"x": cell_size * 0.6, "y": cell_size * 0.6, "z": 0.004},
+                               "bottom_scale": 1.0, "top_scale": 1.0,
+                               "color": _color(colors[i], 0.5)}],
+                "lines": [{"type": 0, "pose": _pose(0.0, 0.0, 0.01), "thickness": 0.015,
+                           "scale_invariant": False,
+                           "points": [{"x": float(px), "y": float(py), "z": 0.0}
+                                      for px, py in path_xy],
+                           "color": _color(colors[i], 0.8), "colors": [], "indices": []}],
+                "texts": []})
+        self.write("/scene", t, {"deletions": [], "entities": entities})
+        self.write("/plan", t, {"cell_size": cell_size, "height": h, "width": w,
+                                "paths": paths.transpose(1, 0, 2).tolist(), "planner": planner,
+                                "grid_success": bool(grid_success),
+                                "makespan_steps": int(paths.shape[0] - 1)})
+
+    def write_robot_markers(self, t: float, n: int, colors: np.ndarray, size_xyz) -> None:
+        """One entity per robot in its own frame (moved by /tf)."""
+        entities = [{
+            "timestamp": stamp(t), "frame_id": f"robot_{i:02d}", "id": f"robot_{i:02d}",
+            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True, "metadata": [],
+            "cubes": [{"pose": _pose(0.0, 0.0, size_xyz[2] / 2), "color": _color(colors[i]),
+                       "size": {"x": size_xyz[0], "y": size_xyz[1], "z": size_xyz[2]}}],
+            "cylinders": [], "lines": [],
+            "texts": [{"pose": _pose(0.0, 0.0, size_xyz[2] + 0.05), "billboard": True,
+                       "font_size": 14.0, "scale_invariant": True,
+                       "color": _color((0.1, 0.1, 0.1)), "text": str(i)}]}
+            for i in range(n)]
+        self.write("/robots/markers", t, {"deletions": [], "entities": entities})
+
+    # -- the moving parts --------------------------------------------------------------------
+
+    def write_state(self, t: float, poses: np.ndarray, twists: np.ndarray, wheels: np.ndarray,
+                    targets: np.ndarray, held: list, arrived: np.ndarray) -> None:
+        ts = stamp(t)
+        self.write("/tf", t, {"transforms": [
+            {"timestamp": ts, "parent_frame_id": "world", "child_frame_id": f"robot_{i:02d}",
+             "translation": {"x": float(p[0]), "y": float(p[1]), "z": 0.0},
+             "rotation": _quat_z(float(p[2]))} for i, p in enumerate(poses)]})
+        self.write("/robots/state", t, {"t": t, "robots": [
+            {"id": i, "x": float(p[0]), "y": float(p[1]), "yaw": float(p[2]),
+             "vx": float(v[0]), "vy": float(v[1]), "wz": float(v[2]),
+             "wheels": [float(x) for x in wl], "target_x": float(g[0]), "target_y": float(g[1]),
+             "held": [list(c) for c in hc], "arrived": bool(a)}
+            for i, (p, v, wl, g, hc, a) in enumerate(zip(poses, twists, wheels, targets, held,
+                                                        arrived, strict=True))]})
+
+    def close(self, summary: dict | None = None) -> None:
+        if self._closed:
+            return
+        if summary is not None:
+            self._writer.add_metadata("summary", {k: json.dumps(v) for k, v in summary.items()})
+        self._writer.finish()
+        self._file.close()
+        self._closed = True

@@ -1,0 +1,292 @@
+"""`python -m sigma.fleet.review RUN.mcap [--plot OUT.png] [--video OUT.mp4] [--json OUT]`
+
+Reviews a run from its log alone: the summary recomputed from the recorded events, a check
+that no cell was ever held by two robots at once over the whole run, a per-robot table, a plot
+of the trajectories over the map, and a video re-rendered from the recorded poses (no
+re-simulation). A truncated log (a killed run) is read as far as it goes, and the review says
+what it recovered.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import sys
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.stream_reader import StreamReader
+
+from sigma.grid.frames import cell_to_world
+
+
+@dataclass
+class RunLog:
+    plan: dict | None = None
+    grid: np.ndarray | None = None
+    states: list[tuple[float, list[dict]]] = field(default_factory=list)
+    events: list[dict] = field(default_factory=list)
+    logs: list[dict] = field(default_factory=list)
+    metadata: dict[str, dict] = field(default_factory=dict)
+    messages: int = 0
+    complete: bool = True
+    problem: str = ""
+
+
+def read_log(path: str | Path) -> RunLog:
+    """Every message of a run log; a truncated file yields what came before the cut."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such run log")
+    log = RunLog()
+    schemas, channels = {}, {}
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                kind = type(record).__name__
+                if kind == "Schema":
+                    schemas[record.id] = record.name
+                elif kind == "Channel":
+                    channels[record.id] = record.topic
+                elif kind == "Metadata":
+                    log.metadata[record.name] = dict(record.metadata)
+                elif kind == "Message":
+                    _take(log, channels.get(record.channel_id, ""), record)
+                elif kind == "Chunk":
+                    _take_chunk(log, record, schemas, channels)
+        except (McapError, EOFError, ValueError, KeyError) as exc:
+            log.complete = False
+            log.problem = f"{type(exc).__name__}: {exc}"
+    if log.complete and "summary" not in log.metadata:
+        log.complete = False
+        log.problem = "no summary record: the run did not finish writing its log"
+    return log
+
+
+def _take_chunk(log: RunLog, chunk, schemas, channels) -> None:
+    import io
+
+    import zstandard
+
+    data = chunk.data
+    if chunk.compression == "zstd":
+        data = zstandard.ZstdDecompressor().decompress(
+            data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(data)
+    for record in StreamReader(io.BytesIO(data), skip_magic=True).records:
+        kind = type(record).__name__
+        if kind == "Schema":
+            schemas[record.id] = record.name
+        elif kind == "Channel":
+            channels[record.id] = record.topic
+        elif kind == "Message":
+            _take(log, channels.get(record.channel_id, ""), record)
+
+
+def _take(log: RunLog, topic: str, record) -> None:
+    msg = json.loads(record.data)
+    log.messages += 1
+    if topic == "/plan":
+        log.plan = msg
+    elif topic == "/map":
+        raw = np.frombuffer(base64.b64decode(msg["data"]), dtype=np.uint8)
+        w = msg["column_count"]
+        log.grid = (raw.reshape(-1, w)[::-1] > 0).astype(np.uint8)
+    elif topic == "/robots/state":
+        log.states.append((msg["t"], msg["robots"]))
+    elif topic == "/executor/events":
+        log.events.append(msg)
+    elif topic == "/log":
+        log.logs.append(msg)
+
+
+def exclusivity_violations(log: RunLog) -> list[str]:
+    """Cells held by two robots at once, from the allowed / released events: a robot holds a
+    cell from being allowed in until it has released it."""
+    holds: dict[tuple[int, int], list[tuple[float, float, int]]] = defaultdict(list)
+    open_: dict[tuple[int, int], tuple[float, tuple[int, int]]] = {}
+    end = max((e["t"] for e in log.events), default=0.0)
+    paths = log.plan["paths"] if log.plan else []
+    for robot, path in enumerate(paths):  # every robot holds its start cell from t = 0
+        open_[(robot, 0)] = (0.0, tuple(path[0]))
+    for e in sorted(log.events, key=lambda e: e["t"]):
+        key = (e["robot"], e["visit"])
+        if e["kind"] == "allowed":
+            open_[key] = (e["t"], (e["row"], e["col"]))
+        elif e["kind"] == "released" and key in open_:
+            start, cell = open_.pop(key)
+            holds[cell].append((start, e["t"], e["robot"]))
+    for (robot, _), (start, cell) in open_.items():
+        holds[cell].append((start, end + 1.0, robot))
+    problems = []
+    for cell, spans in holds.items():
+        spans.sort()
+        for (_s1, e1, r1), (s2, _e2, r2) in zip(spans, spans[1:], strict=False):
+            if r1 != r2 and s2 < e1:
+                problems.append(f"cell {cell}: robot {r2} allowed in at {s2:.2f} s while robot "
+                                f"{r1} held it until {e1:.2f} s")
+    return problems
+
+
+def summarize_log(log: RunLog) -> dict:
+    n = len(log.plan["paths"]) if log.plan else (len(log.states[-1][1]) if log.states else 0)
+    arrival = [None] * n
+    for e in log.events:
+        if e["kind"] == "arrived":
+            arrival[e["robot"]] = e["t"]
+    contacts = [e for e in log.events if e["kind"] == "contact"]
+    rr = sum(1 for e in contacts if e["detail"] == "robot-robot")
+    rw = sum(1 for e in contacts if e["detail"] == "robot-wall")
+    # Distance driven per robot, from the recorded states.
+    dist = np.zeros(n)
+    if len(log.states) > 1:
+        xy = np.array([[(r["x"], r["y"]) for r in robots] for _, robots in log.states])
+        dist = np.linalg.norm(np.diff(xy, axis=0), axis=2).sum(axis=0)
+    done = all(a is not None for a in arrival) and n > 0
+    return {
+        "success": bool(done and log.plan and log.plan["grid_success"]),
+        "robots": n,
+        "planner": log.plan["planner"] if log.plan else None,
+        "makespan_steps": log.plan["makespan_steps"] if log.plan else None,
+        "makespan_s": max(a for a in arrival) if done else None,
+        "arrival_s": arrival,
+        "distance_m": [round(float(d), 3) for d in dist],
+        "robot_robot_contacts": rr,
+        "robot_wall_contacts": rw,
+        "sim_s": log.states[-1][0] if log.states else 0.0,
+        "messages": log.messages,
+        "complete_log": log.complete,
+    }
+
+
+def plot(log: RunLog, path: Path, px: int = 24) -> None:
+    import cv2
+
+    if log.grid is None or log.plan is None:
+        raise ValueError("the log has no map or plan to plot")
+    h, w = log.grid.shape
+    cell = log.plan["cell_size"]
+    img = np.full((h * px, w * px, 3), 245, dtype=np.uint8)
+    img[np.repeat(np.repeat(log.grid, px, 0), px, 1) == 1] = (150, 145, 140)
+    for k in range(h + 1):
+        img[min(k * px, h * px - 1), :] = (225, 225, 225)
+    for k in range(w + 1):
+        img[:, min(k * px, w * px - 1)] = (225, 225, 225)
+    palette = [(64, 77, 230), (230, 140, 51), (89, 191, 64), (51, 179, 242), (204, 102, 153),
+               (191, 191, 51), (166, 115, 217), (77, 140, 140)]
+
+    def to_px(xy: np.ndarray) -> np.ndarray:
+        col = xy[..., 0] / cell
+        row = h - 1 - xy[..., 1] / cell
+        return np.stack(((col + 0.5) * px, (row + 0.5) * px), -1).astype(np.int32)
+
+    xy = np.array([[(r["x"], r["y"]) for r in robots] for _, robots in log.states]) \
+        if log.states else np.zeros((0, 0, 2))
+    for i, cells in enumerate(log.plan["paths"]):
+        color = palette[i % len(palette)]
+        plan_px = to_px(cell_to_world(np.array(cells), h, cell))
+        cv2.polylines(img, [plan_px], False, tuple(int(c * 0.5 + 120) for c in color), 1)
+        if xy.size:
+            cv2.polylines(img, [to_px(xy[:, i])], False, color, 2, cv2.LINE_AA)
+        start, goal = plan_px[0], plan_px[-1]
+        cv2.circle(img, tuple(int(v) for v in start), px // 4, color, -1)
+        cv2.rectangle(img, tuple(int(v) - px // 4 for v in goal),
+                      tuple(int(v) + px // 4 for v in goal), color, 2)
+        cv2.putText(img, str(i), tuple(int(v) + 3 for v in start), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.35, (20, 20, 20), 1, cv2.LINE_AA)
+    cv2.imwrite(str(path), img)
+
+
+def rerender(log: RunLog, path: Path) -> int:
+    """Re-render the run from its recorded poses (planar robots placed, not simulated)."""
+    import mujoco
+
+    from robots.mecanum.fleet import MecanumFleet
+    from scenes import build_room_scene
+
+    from .video import VideoWriter
+
+    if log.grid is None or log.plan is None or not log.states:
+        raise ValueError("the log has no map, plan or states to render")
+    paths = np.array(log.plan["paths"])
+    starts, goals = paths[:, 0], paths[:, -1]
+    spec, info = build_room_scene(log.grid, starts, goals, "planar", log.plan["cell_size"])
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    fleet = MecanumFleet(model, info.prefixes, "planar")
+    video = VideoWriter(path, model, data)
+
+    class _Poses:  # what VideoWriter reads for the robot ids
+        last_xy = None
+
+    shown = _Poses()
+    origin = model.body_pos[fleet.base_bodies, :2]
+    for t, robots in log.states:
+        pose = np.array([(r["x"], r["y"], r["yaw"]) for r in robots])
+        data.qpos[fleet._qpos[:, 0]] = pose[:, 0] - origin[:, 0]
+        data.qpos[fleet._qpos[:, 1]] = pose[:, 1] - origin[:, 1]
+        data.qpos[fleet._qpos[:, 2]] = pose[:, 2]
+        mujoco.mj_forward(model, data)
+        shown.last_xy = pose[:, :2]
+        video.frame(t, shown)
+    video.close()
+    return len(log.states)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sigma.fleet.review", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("log", type=Path)
+    p.add_argument("--plot", type=Path, help="PNG of the trajectories over the map")
+    p.add_argument("--video", type=Path, help="MP4 re-rendered from the log")
+    p.add_argument("--json", type=Path, help="write the recomputed summary as JSON")
+    args = p.parse_args(argv)
+    try:
+        log = read_log(args.log)
+    except FileNotFoundError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if log.plan is None:
+        print(f"error: {args.log}: no plan in the log ({log.messages} messages read"
+              + (f"; {log.problem}" if log.problem else "") + ")", file=sys.stderr)
+        return 2
+    if not log.complete:
+        print(f"warning: {args.log} is incomplete ({log.problem}); recovered {log.messages} "
+              f"messages up to t = {log.states[-1][0] if log.states else 0:.2f} s")
+    summary = summarize_log(log)
+    violations = exclusivity_violations(log)
+    summary["cell_exclusivity_violations"] = len(violations)
+    print(f"{args.log}: {summary['robots']} robots, planner {summary['planner']}, "
+          f"{summary['sim_s']:.1f} sim s, {summary['messages']} messages")
+    print(f"success {summary['success']}, makespan {summary['makespan_steps']} steps / "
+          + (f"{summary['makespan_s']:.2f} s" if summary["makespan_s"] is not None
+             else "not finished")
+          + f", contacts robot-robot {summary['robot_robot_contacts']} robot-wall "
+            f"{summary['robot_wall_contacts']}")
+    print("cell exclusivity: " + ("held over the whole run" if not violations else
+                                  f"{len(violations)} violations"))
+    for v in violations[:10]:
+        print(f"  {v}")
+    print(" robot  arrival (s)  distance (m)")
+    for i, (a, d) in enumerate(zip(summary["arrival_s"], summary["distance_m"], strict=True)):
+        print(f" {i:5d}  {'-' if a is None else f'{a:10.2f}':>11}  {d:12.2f}")
+    if args.plot:
+        plot(log, args.plot)
+        print(f"wrote {args.plot}")
+    if args.video:
+        frames = rerender(log, args.video)
+        print(f"wrote {args.video} ({frames} frames)")
+    if args.json:
+        args.json.write_text(json.dumps(summary, indent=2))
+    return 0 if not violations else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

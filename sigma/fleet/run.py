@@ -1,0 +1,331 @@
+"""One fleet run: plan on the grid, build the room scene, execute the plan through the action
+dependency graph with cell tracking on a backend, record everything, and summarize.
+
+    scenario -> Instance -> Planner -> Plan -> Executor (ADG) -> CellTracker -> Backend -> MCAP
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from tqdm import tqdm
+
+import sigma
+from robots.mecanum.controller import PoseController
+from robots.mecanum.params import RobotParams
+from scenes import build_room_scene, merge_rectangles, robot_color
+from scenes.room import WALL_HEIGHT
+from sigma.grid import GridEnv, Instance
+from sigma.grid.frames import cell_to_world
+from sigma.planners import Plan, make_planner, validate_plan
+
+from .backend import MujocoBackend
+from .executor import ActionDependencyGraph, Executor
+from .recorder import Recorder
+from .scenario import Scenario
+
+
+@dataclass(frozen=True)
+class GridPlan:
+    plan: Plan
+    planner: str
+    grid_success: bool
+    note: str = ""
+    checkpoint_sha256: str = ""
+
+
+def rotations(paths: np.ndarray) -> list[tuple[int, list[int]]]:
+    """Steps at which robots move in a cycle (each into the cell the next one leaves): a grid
+    plan may do that, robots that can be late cannot."""
+    found = []
+    for t in range(1, paths.shape[0]):
+        prev, cur = paths[t - 1], paths[t]
+        lookup = {tuple(p): i for i, p in enumerate(prev.tolist())}
+        succ = {i: lookup.get(tuple(c)) for i, c in enumerate(cur.tolist())
+                if tuple(c) != tuple(prev[i])}
+        seen: set[int] = set()
+        for start in succ:
+            chain, i = [], start
+            while i is not None and i in succ and i not in chain:
+                chain.append(i)
+                i = succ[i]
+            if i == start and len(chain) > 1 and not seen.intersection(chain):
+                found.append((t, sorted(chain)))
+                seen.update(chain)
+    return found
+
+
+def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -> GridPlan:
+    """Plan with the scenario's planner. With planner sigma/dhc and no checkpoint given, the
+    shipped policy is used; if none is shipped yet, LaCAM plans instead, and the run says so."""
+    name = scenario.planner
+    if name in ("sigma", "dhc"):
+        from sigma.policy import CheckpointError, SigmaPolicy
+
+        try:
+            policy = SigmaPolicy.load(scenario.checkpoint)
+        except CheckpointError as exc:
+            if scenario.checkpoint is not None:
+                raise RuntimeError(str(exc)) from None
+            note = f"{exc}; planning with LaCAM instead"
+            emit(f"note: {note}")
+            result = make_planner("lacam", rotations=False).plan(
+                inst, time_limit=scenario.plan_time_limit_s)
+            if not result.success:
+                raise RuntimeError(
+                    f"LaCAM found no plan ({result.status}: {result.message})") from None
+            return GridPlan(result.plan, "lacam", True, note)
+        from sigma.policy.policy import SHIPPED_CHECKPOINT
+
+        used = Path(scenario.checkpoint) if scenario.checkpoint else SHIPPED_CHECKPOINT
+        sha = hashlib.sha256(used.read_bytes()).hexdigest()
+        env = GridEnv(inst, obs_radius=policy.config.obs_radius, max_steps=scenario.max_plan_steps)
+        policy.reset()
+        obs, pos = env.observe()
+        steps, done, info = [pos], False, None
+        while not done:
+            (obs, pos), _, done, info = env.step(policy.act(obs, pos))
+            steps.append(pos)
+        return GridPlan(Plan(np.stack(steps)), name, bool(info.success),
+                        checkpoint_sha256=sha)
+    # Robots that can be late cannot execute rotations: plan without them.
+    result = make_planner(name, rotations=False).plan(inst, time_limit=scenario.plan_time_limit_s)
+    if not result.success:
+        raise RuntimeError(f"{name} found no plan ({result.status}: {result.message})")
+    return GridPlan(result.plan, name, True)
+
+
+def _cross_track(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of points xy from segments a-b (all (n, 2))."""
+    ab = b - a
+    denom = np.maximum((ab * ab).sum(1), 1e-12)
+    s = np.clip(((xy - a) * ab).sum(1) / denom, 0.0, 1.0)
+    return np.linalg.norm(xy - (a + s[:, None] * ab), axis=1)
+
+
+class Faults:
+    """Injected faults: `delay` (a robot starts late), `stop` (halts for a while), `slip`
+    (moves at `factor` of what it is commanded for a while)."""
+
+    def __init__(self, specs: tuple, n: int) -> None:
+        self.specs = []
+        for k, f in enumerate(specs):
+            robot = int(f.get("robot", 0))
+            if not 0 <= robot < n:
+                raise ValueError(f"faults[{k}]: robot {robot} does not exist ({n} robots)")
+            self.specs.append({"kind": f["kind"], "robot": robot,
+                               "start_s": float(f.get("start_s", 0.0)),
+                               "duration_s": float(f.get("duration_s", 1.0)),
+                               "factor": float(f.get("factor", 0.5))})
+        self.active: set[int] = set()
+
+    def apply(self, t: float, twists: np.ndarray) -> tuple[np.ndarray, list[tuple[int, str]]]:
+        out = twists.copy()
+        changes = []
+        for k, f in enumerate(self.specs):
+            if f["kind"] == "delay":
+                on = t < f["start_s"] + f["duration_s"]
+            else:
+                on = f["start_s"] <= t < f["start_s"] + f["duration_s"]
+            if on:
+                out[f["robot"]] *= f["factor"] if f["kind"] == "slip" else 0.0
+            if on and k not in self.active:
+                self.active.add(k)
+                changes.append((f["robot"], f"{f['kind']} begins"))
+            elif not on and k in self.active:
+                self.active.discard(k)
+                changes.append((f["robot"], f"{f['kind']} ends"))
+        return out, changes
+
+
+def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], None] = print,
+              progress: bool = True, params: RobotParams | None = None) -> dict:
+    """Run a scenario end to end; returns the summary (also written into the MCAP file)."""
+    t_wall = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    params = params or RobotParams.load()
+    inst = scenario.instance()
+    h, w = inst.shape
+    n = inst.n_agents
+    grid_plan = plan_grid(scenario, inst, emit)
+    paths = grid_plan.plan.paths
+    validate_plan_or_partial(inst, grid_plan)
+    cycles = rotations(paths)
+    if cycles:
+        t, robots = cycles[0]
+        raise RuntimeError(f"the {grid_plan.planner} plan moves robots {robots} in a rotation at "
+                           f"step {t}; the executor needs plans without rotations")
+    emit(f"planned with {grid_plan.planner}: {n} robots, makespan {grid_plan.plan.makespan} "
+         f"steps (lower bound {inst.makespan_lower_bound}), grid success "
+         f"{grid_plan.grid_success}")
+
+    spec, info = build_room_scene(inst.map, inst.starts, inst.goals, scenario.fidelity,
+                                  scenario.cell_size, params)
+    model = spec.compile()
+    backend = MujocoBackend(model, info.prefixes, scenario.fidelity, params)
+    adg = ActionDependencyGraph.from_paths(paths)
+    executor = Executor(adg, h, scenario.cell_size)
+    controller = PoseController(params.controller, n)
+    faults = Faults(scenario.faults, n)
+    colors = np.array([robot_color(i) for i in range(n)])
+
+    metadata = {
+        "scenario": {k: json.dumps(v) for k, v in scenario.to_dict().items()},
+        "versions": {"sigma-fleet": sigma.__version__, "mujoco": mujoco.__version__,
+                     "numpy": np.__version__, "python": platform.python_version()},
+        "planner": {"name": grid_plan.planner, "note": grid_plan.note,
+                    "checkpoint_sha256": grid_plan.checkpoint_sha256},
+    }
+    recorder = Recorder(out_dir / "run.mcap", metadata)
+    video = None
+    if scenario.video:
+        from .video import VideoWriter
+
+        video = VideoWriter(out_dir / "video.mp4", model, backend.data)
+    recorder.write_world(0.0, inst.map, scenario.cell_size, merge_rectangles(inst.map),
+                         inst.goals, paths, colors, WALL_HEIGHT, grid_plan.planner,
+                         grid_plan.grid_success)
+    c = params.chassis
+    recorder.write_robot_markers(0.0, n, colors, (c.length, c.width, c.height))
+    recorder.log(0.0, f"start: {n} robots, planner {grid_plan.planner}, fidelity "
+                      f"{scenario.fidelity}")
+
+    dt = 1.0 / scenario.control_hz
+    log_every = max(1, round(scenario.control_hz / 20))  # state at 20 Hz
+    arrival = np.full(n, np.nan)
+    track_err_sum, track_err_max, track_samples = 0.0, 0.0, 0
+    contacts_seen = 0
+    interrupted = False
+    tick = 0
+    bar = tqdm(total=scenario.time_limit_s, unit="sim s", disable=not progress,
+               bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}<{remaining}]")
+    try:
+        while True:
+            t = backend.clock.now()
+            reading = backend.poses()
+            xy = reading.xyyaw[:, :2]
+            events = executor.update(xy, stopped=~reading.valid)
+            for r, k in events.allowed:
+                recorder.event(t, "allowed", r, k, adg.cells[r, k])
+            for r, k in events.released:
+                recorder.event(t, "released", r, k, adg.cells[r, k])
+            for r, k, other in events.waiting:
+                recorder.event(t, "waiting", r, k, adg.cells[r, k], other)
+                recorder.log(t, f"robot {r} waits for robot {other} to clear cell "
+                                f"{tuple(adg.cells[r, k].tolist())}", "debug")
+            for r in events.arrived:
+                arrival[r] = t
+                recorder.event(t, "arrived", r, int(adg.lengths[r] - 1), adg.cells[r, -1])
+                recorder.log(t, f"robot {r} arrived at t = {t:.2f} s")
+            if executor.arrived.all() or t >= scenario.time_limit_s:
+                break
+            targets = executor.targets()
+            target_poses = np.column_stack((targets, np.zeros(n)))
+            twists = controller(reading.xyyaw, target_poses, dt)
+            twists, changes = faults.apply(t, twists)
+            for r, what in changes:
+                recorder.event(t, "fault", r, detail=what)
+                recorder.log(t, f"fault: robot {r} {what}", "warning")
+            backend.command(twists)
+            # Cross-track error: distance from the line between the held cells' centres.
+            frm = executor.centres[np.arange(n), executor.released]
+            err = _cross_track(xy, frm, targets)
+            track_err_sum += float(err.sum())
+            track_err_max = max(track_err_max, float(err.max()))
+            track_samples += n
+            if tick % log_every == 0:
+                recorder.write_state(t, reading.xyyaw, backend.fleet.twists(backend.data),
+                                     backend.wheel_speeds(), targets, executor.held_cells(),
+                                     executor.arrived)
+                if video is not None:
+                    video.frame(t, executor)
+            backend.advance(dt)
+            for when, kind, a, b in backend.contact_events[contacts_seen:]:
+                recorder.event(when, "contact", a, other=b, detail=kind)
+                recorder.log(when, f"contact {kind}: robot {a}" +
+                             (f" and robot {b}" if b >= 0 else ""), "warning")
+            contacts_seen = len(backend.contact_events)
+            tick += 1
+            bar.update(dt)
+    except KeyboardInterrupt:
+        interrupted = True
+        backend.stop()
+        emit("interrupted: stopping the robots and closing the log")
+    finally:
+        bar.close()
+    t_end = backend.clock.now()
+    wall = time.perf_counter() - t_wall
+    arrived = executor.arrived.copy()
+    summary = {
+        "success": bool(arrived.all() and grid_plan.grid_success and not interrupted),
+        "grid_success": grid_plan.grid_success,
+        "interrupted": interrupted,
+        "planner": grid_plan.planner,
+        "fidelity": scenario.fidelity,
+        "robots": n,
+        "makespan_steps": int(grid_plan.plan.makespan),
+        "makespan_lower_bound": int(inst.makespan_lower_bound),
+        "makespan_s": float(np.nanmax(arrival)) if arrived.all() else None,
+        "arrival_s": [None if np.isnan(a) else round(float(a), 3) for a in arrival],
+        "tracking_error_mean_m": track_err_sum / max(track_samples, 1),
+        "tracking_error_max_m": track_err_max,
+        "robot_robot_contacts": backend.robot_robot_contacts,
+        "robot_wall_contacts": backend.robot_wall_contacts,
+        "sim_s": t_end,
+        "wall_s": wall,
+        "realtime_factor": t_end / wall if wall > 0 else None,
+        "log": str(out_dir / "run.mcap"),
+    }
+    recorder.log(t_end, "stop: " + ("interrupted" if interrupted else
+                                    "all robots arrived" if arrived.all() else "time limit"))
+    if video is not None:
+        video.close()
+        summary["video"] = str(out_dir / "video.mp4")
+    recorder.close(summary)
+    return summary
+
+
+def validate_plan_or_partial(inst: Instance, grid_plan: GridPlan) -> None:
+    """A solved plan must be valid; a learned policy's unfinished rollout must be valid up to
+    where it stopped (it does not end on every goal)."""
+    if grid_plan.grid_success:
+        validate_plan(inst, grid_plan.plan)
+        return
+    partial = Instance(inst.map, inst.starts, grid_plan.plan.paths[-1], name=inst.name)
+    validate_plan(partial, grid_plan.plan)
+
+
+def describe(summary: dict) -> str:
+    lines = [
+        f"success            {summary['success']} (grid plan "
+        f"{'solved' if summary['grid_success'] else 'not solved'}, planner "
+        f"{summary['planner']}, {summary['fidelity']} robots)",
+        f"makespan           {summary['makespan_steps']} steps (lower bound "
+        f"{summary['makespan_lower_bound']}), "
+        + (f"{summary['makespan_s']:.2f} s" if summary["makespan_s"] is not None
+           else "not finished"),
+        "arrivals (s)       " + " ".join("-" if a is None else f"{a:.1f}"
+                                         for a in summary["arrival_s"]),
+        f"tracking error     mean {100 * summary['tracking_error_mean_m']:.1f} cm, max "
+        f"{100 * summary['tracking_error_max_m']:.1f} cm",
+        f"contacts           robot-robot {summary['robot_robot_contacts']}, robot-wall "
+        f"{summary['robot_wall_contacts']}",
+        f"time               {summary['sim_s']:.1f} sim s in {summary['wall_s']:.1f} wall s "
+        f"(real-time factor {summary['realtime_factor']:.1f})",
+        f"log                {summary['log']}",
+    ]
+    if "video" in summary:
+        lines.append(f"video              {summary['video']}")
+    return "\n".join(lines)
+
+
+__all__ = ["GridPlan", "cell_to_world", "describe", "plan_grid", "rotations", "run_fleet"]

@@ -1,0 +1,116 @@
+"""A fleet run's scenario: map, robots, planner, robot fidelity, limits, outputs. One validated
+dataclass, from YAML (unknown keys rejected with the allowed ones named) or from CLI flags."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from sigma.grid import Instance, load_instances, room_map, sample_instance
+from sigma.grid.formats import read_movingai_map
+
+PLANNERS = ("sigma", "dhc", "lacam", "pibt")
+FIDELITIES = ("planar", "rollers")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    map: str = "room"
+    """'room' (generated, seeded), 'random', a MovingAI .map file, or a test-set / .scen file."""
+    map_size: int = 12
+    seed: int = 0
+    robots: int = 6
+    instance_index: int = 0
+    """Which instance of a multi-instance file."""
+    starts: tuple | None = None
+    """Explicit start cells [[row, col], ...] (with goals), instead of sampling."""
+    goals: tuple | None = None
+    planner: str = "sigma"
+    """sigma | dhc | lacam | pibt; sigma/dhc need a checkpoint (the shipped one by default)."""
+    checkpoint: str | None = None
+    fidelity: str = "planar"
+    cell_size: float = 0.3
+    control_hz: float = 50.0
+    time_limit_s: float = 120.0
+    plan_time_limit_s: float = 10.0
+    max_plan_steps: int = 512
+    faults: tuple = ()
+    """[{kind: delay|stop|slip, robot: i, start_s: t, duration_s: d, factor: f}, ...]"""
+    video: bool = False
+    headless: bool = True
+
+    def __post_init__(self) -> None:
+        if self.planner not in PLANNERS:
+            raise ValueError(f"planner = {self.planner!r}: allowed {list(PLANNERS)}")
+        if self.fidelity not in FIDELITIES:
+            raise ValueError(f"fidelity = {self.fidelity!r}: allowed {list(FIDELITIES)}")
+        for key in ("map_size", "robots", "control_hz", "time_limit_s", "cell_size",
+                    "max_plan_steps", "plan_time_limit_s"):
+            if getattr(self, key) <= 0:
+                raise ValueError(f"{key} = {getattr(self, key)}: must be positive")
+        if (self.starts is None) != (self.goals is None):
+            raise ValueError("starts and goals: give both or neither")
+        for k, f in enumerate(self.faults):
+            if not isinstance(f, dict) or f.get("kind") not in ("delay", "stop", "slip"):
+                raise ValueError(f"faults[{k}]: expected {{kind: delay|stop|slip, robot, "
+                                 f"start_s, duration_s, factor}}, got {f!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict, where: str = "scenario") -> Scenario:
+        known = [f.name for f in fields(cls)]
+        unknown = sorted(set(data) - set(known))
+        if unknown:
+            raise ValueError(f"{where}: unknown keys {unknown}; allowed: {', '.join(known)}")
+        values = {k: (tuple(map(tuple, v)) if k in ("starts", "goals") and v is not None
+                      else tuple(v) if k == "faults" else v) for k, v in data.items()}
+        try:
+            return cls(**values)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: {exc}") from None
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> Scenario:
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text())
+        except FileNotFoundError:
+            raise ValueError(f"{path}: no such scenario file") from None
+        except yaml.YAMLError as exc:
+            raise ValueError(f"{path}: not valid YAML ({exc})") from None
+        if not isinstance(data, dict):
+            raise ValueError(f"{path}: expected a mapping of scenario keys")
+        return cls.from_dict(data, where=str(path))
+
+    def with_overrides(self, **overrides) -> Scenario:
+        return replace(self, **{k: v for k, v in overrides.items() if v is not None})
+
+    def instance(self) -> Instance:
+        """The grid instance this scenario runs."""
+        if self.map in ("room", "random"):
+            rng = np.random.default_rng(self.seed)
+            from sigma.grid import random_map
+
+            grid = room_map(self.map_size, seed=rng) if self.map == "room" else \
+                random_map(self.map_size, 0.2, seed=rng)
+        else:
+            path = Path(self.map)
+            if path.suffix.lower() == ".map":
+                grid = read_movingai_map(path)
+            else:
+                instances = load_instances(path)
+                if not 0 <= self.instance_index < len(instances):
+                    raise ValueError(f"{path}: instance_index {self.instance_index} out of range "
+                                     f"({len(instances)} instances)")
+                inst = instances[self.instance_index]
+                if self.starts is None:
+                    return inst
+                grid = inst.map
+        if self.starts is not None:
+            return Instance(grid, np.array(self.starts), np.array(self.goals), name="scenario")
+        return sample_instance(grid, self.robots, seed=self.seed, name=f"{self.map}-{self.seed}")

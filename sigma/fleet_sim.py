@@ -1,0 +1,62 @@
+"""`python -m sigma.fleet_sim`: SIGMA plans on the grid, mecanum robots in MuJoCo drive the
+plan, the run is logged to MCAP (open it in Foxglove).
+
+With no arguments it runs the embedded default: a generated 12 x 12 room, 6 robots, the shipped
+SIGMA policy (LaCAM while none is shipped, and the run says so), planar robots, and writes
+runs/<timestamp>/run.mcap. Flags override the scenario; `--scenario FILE` reads a YAML of
+`sigma.fleet.Scenario` keys (unknown keys are rejected).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from sigma.fleet.run import describe, run_fleet
+from sigma.fleet.scenario import FIDELITIES, PLANNERS, Scenario
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sigma.fleet_sim", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", type=Path, help="YAML scenario file")
+    p.add_argument("--map", help="room | random | a MovingAI .map | a test-set or .scen file")
+    p.add_argument("--map-size", type=int)
+    p.add_argument("--index", type=int, dest="instance_index", help="instance of a test set")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--robots", type=int)
+    p.add_argument("--planner", choices=PLANNERS)
+    p.add_argument("--checkpoint", help="policy checkpoint for --planner sigma/dhc")
+    p.add_argument("--fidelity", choices=FIDELITIES)
+    p.add_argument("--time-limit", type=float, dest="time_limit_s", help="simulated seconds")
+    p.add_argument("--out", type=Path, help="output folder (default runs/<timestamp>)")
+    p.add_argument("--video", action="store_true", default=None, help="also write video.mp4")
+    p.add_argument("--headless", action="store_true", default=None,
+                   help="no viewer window (the default: runs render offscreen only)")
+    p.add_argument("--summary-json", type=Path, help="write the summary as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    try:
+        scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario()
+        overrides = {k: getattr(args, k) for k in (
+            "map", "map_size", "instance_index", "seed", "robots", "planner", "checkpoint",
+            "fidelity", "time_limit_s", "video", "headless")}
+        scenario = Scenario.from_dict({**scenario.to_dict(),
+                                       **{k: v for k, v in overrides.items() if v is not None}},
+                                      where="command line")
+        out = args.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+        summary = run_fleet(scenario, out, progress=not args.quiet)
+    except (ValueError, RuntimeError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(describe(summary))
+    if args.summary_json:
+        args.summary_json.write_text(json.dumps(summary, indent=2))
+    return 0 if summary["success"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

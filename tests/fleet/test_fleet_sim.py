@@ -1,0 +1,143 @@
+"""`python -m sigma.fleet_sim` end to end: the default run, faults, the MCAP log (every message
+fits its schema), Ctrl-C, truncated logs, review from the log alone, bad scenarios."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from mcap.reader import make_reader
+
+from sigma.fleet import Scenario, run_fleet
+from sigma.fleet.review import exclusivity_violations, read_log, summarize_log
+from sigma.fleet.schemas import validate
+
+
+def fleet_sim(*args, timeout=240):
+    return subprocess.run([sys.executable, "-m", "sigma.fleet_sim", "--quiet", *args],
+                          capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, "MUJOCO_GL": "egl"})
+
+
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("default")
+    proc = fleet_sim("--out", str(out), "--summary-json", str(out / "summary.json"))
+    return out, proc
+
+
+def test_default_run_succeeds_without_contacts_and_writes_its_log(default_run):
+    out, proc = default_run
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("success", "makespan_steps", "makespan_s", "robot_robot_contacts", "wall_s",
+                "realtime_factor", "arrival_s", "tracking_error_mean_m"):
+        assert key in summary
+    assert summary["success"] and summary["robot_robot_contacts"] == 0
+    assert (out / "run.mcap").is_file()
+    assert "success            True" in proc.stdout
+
+
+def test_every_logged_message_fits_its_schema(default_run):
+    out, _ = default_run
+    topics = set()
+    with open(out / "run.mcap", "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages():
+            validate(schema.name, json.loads(message.data))
+            topics.add(channel.topic)
+        names = {m.name for m in reader.iter_metadata()}
+    assert {"/tf", "/scene", "/map", "/log", "/plan", "/robots/state",
+            "/executor/events"} <= topics
+    assert {"scenario", "versions", "planner", "summary"} <= names
+
+
+def test_review_recomputes_the_summary_from_the_log(default_run, tmp_path):
+    out, _ = default_run
+    summary = json.loads((out / "summary.json").read_text())
+    log = read_log(out / "run.mcap")
+    assert log.complete
+    again = summarize_log(log)
+    assert again["success"] == summary["success"]
+    assert again["robot_robot_contacts"] == summary["robot_robot_contacts"]
+    assert again["arrival_s"] == pytest.approx(summary["arrival_s"], abs=1e-6)
+    assert exclusivity_violations(log) == []
+    proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(out / "run.mcap"),
+                           "--plot", str(tmp_path / "plot.png")], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "held over the whole run" in proc.stdout and (tmp_path / "plot.png").stat().st_size
+
+
+def test_review_reads_a_truncated_log_and_says_so(default_run, tmp_path):
+    out, _ = default_run
+    data = (out / "run.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[: len(data) * 2 // 3])
+    log = read_log(tmp_path / "cut.mcap")
+    assert not log.complete and log.messages > 0 and log.plan is not None
+    proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(tmp_path / "cut.mcap")],
+                          capture_output=True, text=True, timeout=120)
+    assert "incomplete" in proc.stdout and "recovered" in proc.stdout
+
+
+def test_a_manufactured_double_booking_is_caught(default_run):
+    out, _ = default_run
+    log = read_log(out / "run.mcap")
+    r0 = log.plan["paths"][0][0]
+    log.events.append({"t": 0.5, "kind": "allowed", "robot": 1, "visit": 99,
+                       "row": r0[0], "col": r0[1], "other": -1, "detail": ""})
+    assert exclusivity_violations(log)
+
+
+def test_faults_delay_stop_and_slip_still_complete_without_contacts(tmp_path):
+    scenario = Scenario(robots=6, seed=3, faults=(
+        {"kind": "delay", "robot": 0, "start_s": 0.0, "duration_s": 4.0},
+        {"kind": "stop", "robot": 1, "start_s": 2.0, "duration_s": 3.0},
+        {"kind": "slip", "robot": 2, "start_s": 1.0, "duration_s": 6.0, "factor": 0.4}))
+    summary = run_fleet(scenario, tmp_path, emit=lambda s: None, progress=False)
+    assert summary["success"] and summary["robot_robot_contacts"] == 0
+    log = read_log(tmp_path / "run.mcap")
+    assert exclusivity_violations(log) == []
+    assert sum(e["kind"] == "fault" for e in log.events) == 6  # begin and end of each
+
+
+def test_ctrl_c_leaves_a_finished_log(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--out",
+                             str(tmp_path), "--fidelity", "rollers", "--robots", "4"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not (tmp_path / "run.mcap").exists() and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert "interrupted" in stderr + stdout
+    log = read_log(tmp_path / "run.mcap")
+    assert log.complete and json.loads(log.metadata["summary"]["interrupted"]) is True
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("robots: 4\ncolour: red\n", r"unknown keys \['colour'\]"),
+    ("planner: astar\n", "planner = 'astar': allowed"),
+    ("faults: [{kind: explode}]\n", r"faults\[0\]"),
+])
+def test_bad_scenarios_are_rejected_naming_the_key(tmp_path, text, message):
+    (tmp_path / "s.yaml").write_text(text)
+    with pytest.raises(ValueError, match=message):
+        Scenario.from_yaml(tmp_path / "s.yaml")
+    proc = fleet_sim("--scenario", str(tmp_path / "s.yaml"), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and "error:" in proc.stderr
+
+
+def test_video_is_h264(tmp_path):
+    import imageio_ffmpeg
+
+    summary = run_fleet(Scenario(robots=2, map_size=10, seed=1, video=True), tmp_path,
+                        emit=lambda s: None, progress=False)
+    reader = imageio_ffmpeg.read_frames(summary["video"])
+    meta = next(reader)
+    assert meta["codec"] == "h264" and meta["size"] == (1280, 480)
+    assert sum(1 for _ in reader) > 10
