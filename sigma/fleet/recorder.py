@@ -1,7 +1,8 @@
 """The run log: one MCAP file per run, JSON messages on Foxglove's well-known schemas (the 3D
 panel shows walls, robots, goals and planned paths as they are) and on the project's own
-(plan, per-robot state, executor events). zstd chunks, small enough that a killed run loses
-at most about a second; `close()` (also on Ctrl-C) writes the summary and index.
+(plan, per-robot state, executor events). zstd chunks, closed and flushed to the file at least
+every second of wall time, so a killed run loses at most about a second and its file stays
+readable by a streaming reader; `close()` (also on Ctrl-C) writes the summary and index.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -51,8 +53,8 @@ def _color(rgb, a: float = 1.0) -> dict:
 class Recorder:
     """Writes a run to `path`; every write takes the simulated (or wall) time in seconds."""
 
-    def __init__(self, path: str | Path, metadata: dict[str, dict], chunk_size: int = 256 * 1024
-                 ) -> None:
+    def __init__(self, path: str | Path, metadata: dict[str, dict], chunk_size: int = 256 * 1024,
+                 flush_every_s: float = 1.0) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
@@ -71,15 +73,26 @@ class Recorder:
         for name, values in metadata.items():
             self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
         self._sequence = 0
+        self._flush_every = flush_every_s
+        self._last_flush = time.perf_counter()
+        self.seconds = 0.0
+        """Wall time spent serializing and writing messages."""
         self._closed = False
         self.bytes_written_at_close = 0
 
     def write(self, topic: str, t: float, message: dict) -> None:
+        t0 = time.perf_counter()
         ns = int(round(t * 1e9))
         self._writer.add_message(self._channels[topic], log_time=ns, publish_time=ns,
                                  data=json.dumps(message, separators=(",", ":")).encode(),
                                  sequence=self._sequence)
         self._sequence += 1
+        now = time.perf_counter()
+        if now - self._last_flush >= self._flush_every:
+            # Close the chunk and push it to the file: a killed run loses at most this much.
+            self._writer.flush()
+            self._last_flush = now
+        self.seconds += time.perf_counter() - t0
 
     def log(self, t: float, message: str, level: str = "info") -> None:
         self.write("/log", t, {"timestamp": stamp(t), "level": LOG_LEVEL[level],

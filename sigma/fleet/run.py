@@ -283,6 +283,7 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
         "sim_s": t_end,
         "wall_s": wall,
         "realtime_factor": t_end / wall if wall > 0 else None,
+        "logging_s": recorder.seconds,
         "log": str(out_dir / "run.mcap"),
     }
     recorder.log(t_end, "stop: " + ("interrupted" if interrupted else

@@ -141,3 +141,18 @@ def test_video_is_h264(tmp_path):
     meta = next(reader)
     assert meta["codec"] == "h264" and meta["size"] == (1280, 480)
     assert sum(1 for _ in reader) > 10
+
+
+def test_a_killed_run_leaves_a_log_readable_up_to_its_last_second(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--out",
+                             str(tmp_path), "--fidelity", "rollers", "--robots", "4"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while not (tmp_path / "run.mcap").exists() and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(4.0)
+    proc.kill()  # no chance to close the file
+    proc.wait(timeout=30)
+    log = read_log(tmp_path / "run.mcap")
+    assert not log.complete and log.plan is not None
+    assert log.states and log.states[-1][0] > 0.5  # simulated seconds recovered

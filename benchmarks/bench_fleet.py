@@ -1,0 +1,54 @@
+"""Fleet runs at scale: 32 robots on 40 x 40 room maps at the planar fidelity, over several
+seeds, with and without injected delays. Physical success whenever the grid plan succeeds,
+robot-robot contacts, makespan, real-time factor and the share of wall time spent logging.
+
+    python benchmarks/bench_fleet.py [--seeds 5] [--robots 32] [--size 40]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+import numpy as np
+
+from sigma.fleet import Scenario, run_fleet
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--robots", type=int, default=32)
+    p.add_argument("--size", type=int, default=40)
+    p.add_argument("--planner", default="lacam")
+    args = p.parse_args()
+    print(f"# bench_fleet: {args.robots} robots, {args.size} x {args.size} rooms, planner "
+          f"{args.planner}, planar, {time.strftime('%Y-%m-%d')}")
+    print("| seed | faults | grid plan | physical success | robot-robot contacts | makespan "
+          "(steps / s) | real-time factor | logging share of wall time |")
+    print("|---|---|---|---|---|---|---|---|")
+    shares = []
+    for seed in range(args.seeds):
+        rng = np.random.default_rng(seed)
+        delays = tuple({"kind": "stop", "robot": int(r), "start_s": float(rng.uniform(0, 20)),
+                        "duration_s": float(rng.uniform(2, 8))}
+                       for r in rng.choice(args.robots, size=args.robots // 4, replace=False))
+        for label, faults in (("none", ()), (f"{len(delays)} robots stopped 2-8 s", delays)):
+            scenario = Scenario(map_size=args.size, robots=args.robots, seed=seed,
+                                planner=args.planner, faults=faults, time_limit_s=600)
+            with tempfile.TemporaryDirectory() as out:
+                s = run_fleet(scenario, out, emit=lambda line: None, progress=False)
+            share = s["logging_s"] / s["wall_s"]
+            shares.append(share)
+            mk = f"{s['makespan_steps']} / " + (f"{s['makespan_s']:.1f}" if s["makespan_s"]
+                                                 else "-")
+            print(f"| {seed} | {label} | {'solved' if s['grid_success'] else 'failed'} | "
+                  f"{s['success']} | {s['robot_robot_contacts']} | {mk} | "
+                  f"{s['realtime_factor']:.1f} | {100 * share:.1f} % |", flush=True)
+    print(f"logging share of wall time: median {100 * np.median(shares):.1f} %, max "
+          f"{100 * np.max(shares):.1f} %")
+
+
+if __name__ == "__main__":
+    main()
