@@ -1,6 +1,7 @@
 """Fleet runs at scale: 32 robots on 40 x 40 room maps at the planar fidelity, over several
 seeds, with and without injected delays. Physical success whenever the grid plan succeeds,
-robot-robot contacts, makespan, real-time factor and the share of wall time spent logging.
+robot-robot contacts, makespan, real-time factor, and what logging costs: the wall time of the
+same run with and without the MCAP recorder, side by side.
 
     python benchmarks/bench_fleet.py [--seeds 5] [--robots 32] [--size 40]
 """
@@ -26,7 +27,7 @@ def main() -> None:
     print(f"# bench_fleet: {args.robots} robots, {args.size} x {args.size} rooms, planner "
           f"{args.planner}, planar, {time.strftime('%Y-%m-%d')}")
     print("| seed | faults | grid plan | physical success | robot-robot contacts | makespan "
-          "(steps / s) | real-time factor | logging share of wall time |")
+          "(steps / s) | real-time factor | logging cost (1 - wall without log / with) |")
     print("|---|---|---|---|---|---|---|---|")
     shares = []
     for seed in range(args.seeds):
@@ -39,7 +40,9 @@ def main() -> None:
                                 planner=args.planner, faults=faults, time_limit_s=600)
             with tempfile.TemporaryDirectory() as out:
                 s = run_fleet(scenario, out, emit=lambda line: None, progress=False)
-            share = s["logging_s"] / s["wall_s"]
+                bare = run_fleet(scenario, out, emit=lambda line: None, progress=False,
+                                 record=False)
+            share = 1.0 - bare["wall_s"] / s["wall_s"]
             shares.append(share)
             mk = f"{s['makespan_steps']} / " + (f"{s['makespan_s']:.1f}" if s["makespan_s"]
                                                  else "-")

@@ -12,17 +12,29 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 WHEELS = ("fl", "fr", "rl", "rr")
 
 
+@functools.lru_cache(maxsize=16)
 def _matrix(radius: float, lx: float, ly: float) -> np.ndarray:
     k = lx + ly
-    return np.array([[1.0, -1.0, -k],
-                     [1.0, 1.0, k],
-                     [1.0, 1.0, -k],
-                     [1.0, -1.0, k]]) / radius
+    m = np.array([[1.0, -1.0, -k],
+                  [1.0, 1.0, k],
+                  [1.0, 1.0, -k],
+                  [1.0, -1.0, k]]) / radius
+    m.setflags(write=False)
+    return m
+
+
+@functools.lru_cache(maxsize=16)
+def _pinv(radius: float, lx: float, ly: float) -> np.ndarray:
+    m = np.linalg.pinv(_matrix(radius, lx, ly))
+    m.setflags(write=False)
+    return m
 
 
 def inverse(twist: np.ndarray, radius: float, lx: float, ly: float,
@@ -40,7 +52,7 @@ def inverse(twist: np.ndarray, radius: float, lx: float, ly: float,
 def forward(wheels: np.ndarray, radius: float, lx: float, ly: float) -> np.ndarray:
     """(..., 4) wheel speeds -> (..., 3) body twist (least squares; exact for consistent
     wheel speeds)."""
-    return np.asarray(wheels, dtype=np.float64) @ np.linalg.pinv(_matrix(radius, lx, ly)).T
+    return np.asarray(wheels, dtype=np.float64) @ _pinv(radius, lx, ly).T
 
 
 def body_to_world(twist: np.ndarray, yaw: np.ndarray) -> np.ndarray:

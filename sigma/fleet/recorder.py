@@ -33,6 +33,24 @@ TOPICS = {
 }
 
 
+def _timed(method):
+    """Count the wall time of a public write call (outermost only) in `self.seconds`."""
+
+    def wrapper(self, *args, **kwargs):
+        if self._timing:
+            return method(self, *args, **kwargs)
+        self._timing = True
+        t0 = time.perf_counter()
+        try:
+            return method(self, *args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - t0
+            self._timing = False
+
+    wrapper.__name__, wrapper.__doc__ = method.__name__, method.__doc__
+    return wrapper
+
+
 def stamp(t: float) -> dict:
     sec = int(math.floor(t))
     return {"sec": sec, "nsec": min(int(round((t - sec) * 1e9)), 999_999_999)}
@@ -77,33 +95,37 @@ class Recorder:
         self._last_flush = time.perf_counter()
         self.seconds = 0.0
         """Wall time spent serializing and writing messages."""
+        self._timing = False
         self._closed = False
         self.bytes_written_at_close = 0
 
+    @_timed
     def write(self, topic: str, t: float, message: dict) -> None:
-        t0 = time.perf_counter()
+        self.write_bytes(topic, t, json.dumps(message, separators=(",", ":")).encode())
+
+    @_timed
+    def write_bytes(self, topic: str, t: float, data: bytes) -> None:
         ns = int(round(t * 1e9))
         self._writer.add_message(self._channels[topic], log_time=ns, publish_time=ns,
-                                 data=json.dumps(message, separators=(",", ":")).encode(),
-                                 sequence=self._sequence)
+                                 data=data, sequence=self._sequence)
         self._sequence += 1
         now = time.perf_counter()
         if now - self._last_flush >= self._flush_every:
             # Close the chunk and push it to the file: a killed run loses at most this much.
             self._writer.flush()
             self._last_flush = now
-        self.seconds += time.perf_counter() - t0
 
     def log(self, t: float, message: str, level: str = "info") -> None:
         self.write("/log", t, {"timestamp": stamp(t), "level": LOG_LEVEL[level],
                                "message": message, "name": "fleet_sim"})
 
+    @_timed
     def event(self, t: float, kind: str, robot: int, visit: int = -1, cell=(-1, -1),
               other: int = -1, detail: str = "") -> None:
-        self.write("/executor/events", t, {"t": t, "kind": kind, "robot": int(robot),
-                                           "visit": int(visit), "row": int(cell[0]),
-                                           "col": int(cell[1]), "other": int(other),
-                                           "detail": detail})
+        self.write_raw("/executor/events", t,
+                       f'{{"t":{t:.4f},"kind":"{kind}","robot":{int(robot)},"visit":{int(visit)},'
+                       f'"row":{int(cell[0])},"col":{int(cell[1])},"other":{int(other)},'
+                       f'"detail":{json.dumps(detail)}}}')
 
     # -- the static parts of a run ----------------------------------------------------------
 
@@ -168,20 +190,38 @@ class Recorder:
 
     # -- the moving parts --------------------------------------------------------------------
 
+    def write_raw(self, topic: str, t: float, text: str) -> None:
+        """A message already serialized as JSON text (the hot per-tick path)."""
+        self.write_bytes(topic, t, text.encode())
+
+    @_timed
     def write_state(self, t: float, poses: np.ndarray, twists: np.ndarray, wheels: np.ndarray,
-                    targets: np.ndarray, held: list, arrived: np.ndarray) -> None:
-        ts = stamp(t)
-        self.write("/tf", t, {"transforms": [
-            {"timestamp": ts, "parent_frame_id": "world", "child_frame_id": f"robot_{i:02d}",
-             "translation": {"x": float(p[0]), "y": float(p[1]), "z": 0.0},
-             "rotation": _quat_z(float(p[2]))} for i, p in enumerate(poses)]})
-        self.write("/robots/state", t, {"t": t, "robots": [
-            {"id": i, "x": float(p[0]), "y": float(p[1]), "yaw": float(p[2]),
-             "vx": float(v[0]), "vy": float(v[1]), "wz": float(v[2]),
-             "wheels": [float(x) for x in wl], "target_x": float(g[0]), "target_y": float(g[1]),
-             "held": [list(c) for c in hc], "arrived": bool(a)}
-            for i, (p, v, wl, g, hc, a) in enumerate(zip(poses, twists, wheels, targets, held,
-                                                        arrived, strict=True))]})
+                    targets: np.ndarray, held_from: np.ndarray, held_to: np.ndarray,
+                    arrived: np.ndarray) -> None:
+        """Per robot: pose (also as /tf), twist, wheel speeds, target point, and the visits of
+        its plan path it holds (held_from..held_to)."""
+        # The hot per-tick path: /tf formatted directly (json.dumps of nested dicts costs
+        # several times more), the robot states as columns of rounded floats.
+        sec = int(math.floor(t))
+        nsec = min(int(round((t - sec) * 1e9)), 999_999_999)
+        head = f'{{"timestamp":{{"sec":{sec},"nsec":{nsec}}},"parent_frame_id":"world",'
+        p = np.round(poses, 4)
+        qz = np.round(np.sin(poses[:, 2] / 2), 5).tolist()
+        qw = np.round(np.cos(poses[:, 2] / 2), 5).tolist()
+        xs, ys = p[:, 0].tolist(), p[:, 1].tolist()
+        tf = ",".join(
+            f'{head}"child_frame_id":"robot_{i:02d}","translation":{{"x":{x},"y":{y},'
+            f'"z":0.0}},"rotation":{{"x":0.0,"y":0.0,"z":{z},"w":{w}}}}}'
+            for i, (x, y, z, w) in enumerate(zip(xs, ys, qz, qw, strict=True)))
+        self.write_raw("/tf", t, f'{{"transforms":[{tf}]}}')
+        v = np.round(twists, 4)
+        g = np.round(targets, 4)
+        state = {"t": round(t, 4), "x": xs, "y": ys, "yaw": p[:, 2].tolist(),
+                 "vx": v[:, 0].tolist(), "vy": v[:, 1].tolist(), "wz": v[:, 2].tolist(),
+                 "wheels": np.round(wheels, 3).tolist(), "target_x": g[:, 0].tolist(),
+                 "target_y": g[:, 1].tolist(), "held_from": held_from.tolist(),
+                 "held_to": held_to.tolist(), "arrived": arrived.tolist()}
+        self.write_raw("/robots/state", t, json.dumps(state, separators=(",", ":")))
 
     def close(self, summary: dict | None = None) -> None:
         if self._closed:
@@ -191,3 +231,16 @@ class Recorder:
         self._writer.finish()
         self._file.close()
         self._closed = True
+
+
+class NullRecorder:
+    """Takes every call a Recorder takes and keeps nothing: for measuring what logging costs."""
+
+    seconds = 0.0
+
+    def __init__(self, *args, **kwargs) -> None:
+        pass
+
+    def __getattr__(self, name: str):
+        return lambda *args, **kwargs: None
+

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import base64
 import json
+import struct
 import sys
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -58,7 +59,7 @@ def read_log(path: str | Path) -> RunLog:
                     _take(log, channels.get(record.channel_id, ""), record)
                 elif kind == "Chunk":
                     _take_chunk(log, record, schemas, channels)
-        except (McapError, EOFError, ValueError, KeyError) as exc:
+        except (McapError, EOFError, ValueError, KeyError, struct.error) as exc:
             log.complete = False
             log.problem = f"{type(exc).__name__}: {exc}"
     if log.complete and "summary" not in log.metadata:
@@ -100,7 +101,11 @@ def _take(log: RunLog, topic: str, record) -> None:
         w = msg["column_count"]
         log.grid = (raw.reshape(-1, w)[::-1] > 0).astype(np.uint8)
     elif topic == "/robots/state":
-        log.states.append((msg["t"], msg["robots"]))
+        # Back to one record per robot, from the columns.
+        robots = [{"x": x, "y": y, "yaw": yaw, "arrived": a}
+                  for x, y, yaw, a in zip(msg["x"], msg["y"], msg["yaw"], msg["arrived"],
+                                          strict=True)]
+        log.states.append((msg["t"], robots))
     elif topic == "/executor/events":
         log.events.append(msg)
     elif topic == "/log":

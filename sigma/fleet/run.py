@@ -29,7 +29,7 @@ from sigma.planners import Plan, make_planner, validate_plan
 
 from .backend import MujocoBackend
 from .executor import ActionDependencyGraph, Executor
-from .recorder import Recorder
+from .recorder import NullRecorder, Recorder
 from .scenario import Scenario
 
 
@@ -147,8 +147,10 @@ class Faults:
 
 
 def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], None] = print,
-              progress: bool = True, params: RobotParams | None = None) -> dict:
-    """Run a scenario end to end; returns the summary (also written into the MCAP file)."""
+              progress: bool = True, params: RobotParams | None = None,
+              record: bool = True) -> dict:
+    """Run a scenario end to end; returns the summary (also written into the MCAP file).
+    `record=False` writes no log (to measure what logging costs)."""
     t_wall = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -185,12 +187,12 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
         "planner": {"name": grid_plan.planner, "note": grid_plan.note,
                     "checkpoint_sha256": grid_plan.checkpoint_sha256},
     }
-    recorder = Recorder(out_dir / "run.mcap", metadata)
+    recorder = Recorder(out_dir / "run.mcap", metadata) if record else NullRecorder()
     video = None
     if scenario.video:
         from .video import VideoWriter
 
-        video = VideoWriter(out_dir / "video.mp4", model, backend.data)
+        video = VideoWriter(out_dir / "video.mp4", model, backend.data, fps=scenario.log_hz)
     recorder.write_world(0.0, inst.map, scenario.cell_size, merge_rectangles(inst.map),
                          inst.goals, paths, colors, WALL_HEIGHT, grid_plan.planner,
                          grid_plan.grid_success)
@@ -200,10 +202,11 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
                       f"{scenario.fidelity}")
 
     dt = 1.0 / scenario.control_hz
-    log_every = max(1, round(scenario.control_hz / 20))  # state at 20 Hz
+    log_every = max(1, round(scenario.control_hz / scenario.log_hz))
     arrival = np.full(n, np.nan)
     track_err_sum, track_err_max, track_samples = 0.0, 0.0, 0
     contacts_seen = 0
+    gather_s = 0.0
     interrupted = False
     tick = 0
     bar = tqdm(total=scenario.time_limit_s, unit="sim s", disable=not progress,
@@ -243,9 +246,11 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
             track_err_max = max(track_err_max, float(err.max()))
             track_samples += n
             if tick % log_every == 0:
-                recorder.write_state(t, reading.xyyaw, backend.fleet.twists(backend.data),
-                                     backend.wheel_speeds(), targets, executor.held_cells(),
-                                     executor.arrived)
+                t_log = time.perf_counter()
+                state = (backend.fleet.twists(backend.data), backend.wheel_speeds())
+                gather_s += time.perf_counter() - t_log  # the recorder times its own writes
+                recorder.write_state(t, reading.xyyaw, state[0], state[1], targets,
+                                     executor.released, executor.allowed, executor.arrived)
                 if video is not None:
                     video.frame(t, executor)
             backend.advance(dt)
@@ -283,8 +288,8 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
         "sim_s": t_end,
         "wall_s": wall,
         "realtime_factor": t_end / wall if wall > 0 else None,
-        "logging_s": recorder.seconds,
-        "log": str(out_dir / "run.mcap"),
+        "logging_s": gather_s + recorder.seconds,
+        "log": str(out_dir / "run.mcap") if record else None,
     }
     recorder.log(t_end, "stop: " + ("interrupted" if interrupted else
                                     "all robots arrived" if arrived.all() else "time limit"))

@@ -34,6 +34,8 @@ class Scenario:
     fidelity: str = "planar"
     cell_size: float = 0.3
     control_hz: float = 50.0
+    log_hz: float = 10.0
+    """Rate of the pose / state channels in the log (and of video frames)."""
     time_limit_s: float = 120.0
     plan_time_limit_s: float = 10.0
     max_plan_steps: int = 512
@@ -47,7 +49,7 @@ class Scenario:
             raise ValueError(f"planner = {self.planner!r}: allowed {list(PLANNERS)}")
         if self.fidelity not in FIDELITIES:
             raise ValueError(f"fidelity = {self.fidelity!r}: allowed {list(FIDELITIES)}")
-        for key in ("map_size", "robots", "control_hz", "time_limit_s", "cell_size",
+        for key in ("map_size", "robots", "control_hz", "log_hz", "time_limit_s", "cell_size",
                     "max_plan_steps", "plan_time_limit_s"):
             if getattr(self, key) <= 0:
                 raise ValueError(f"{key} = {getattr(self, key)}: must be positive")

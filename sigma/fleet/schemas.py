@@ -88,14 +88,14 @@ SCHEMAS: dict[str, dict] = {
         "makespan_steps": _int(0)},
         ["cell_size", "height", "width", "paths", "planner", "grid_success", "makespan_steps"]),
     "sigma.RobotStates": _obj("sigma.RobotStates", {
-        "t": _num(),
-        "robots": _arr(_obj("sigma.RobotState", {
-            "id": _int(0), "x": _num(), "y": _num(), "yaw": _num(), "vx": _num(), "vy": _num(),
-            "wz": _num(), "wheels": _arr(_num()), "target_x": _num(), "target_y": _num(),
-            "held": _arr(_arr(_int(0))), "arrived": {"type": "boolean"}},
-            ["id", "x", "y", "yaw", "vx", "vy", "wz", "wheels", "target_x", "target_y", "held",
-             "arrived"]))},
-        ["t", "robots"]),
+        # Columns: element i of every array is robot i.
+        "t": _num(), "x": _arr(_num()), "y": _arr(_num()), "yaw": _arr(_num()),
+        "vx": _arr(_num()), "vy": _arr(_num()), "wz": _arr(_num()),
+        "wheels": _arr(_arr(_num())), "target_x": _arr(_num()), "target_y": _arr(_num()),
+        # Robot i holds the cells of its plan path's visits held_from[i]..held_to[i].
+        "held_from": _arr(_int(0)), "held_to": _arr(_int(0)), "arrived": _arr({"type": "boolean"})},
+        ["t", "x", "y", "yaw", "vx", "vy", "wz", "wheels", "target_x", "target_y", "held_from",
+         "held_to", "arrived"]),
     "sigma.ExecutorEvent": _obj("sigma.ExecutorEvent", {
         "t": _num(),
         "kind": {"type": "string", "enum": ["allowed", "released", "waiting", "arrived",

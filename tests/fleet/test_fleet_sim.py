@@ -156,3 +156,12 @@ def test_a_killed_run_leaves_a_log_readable_up_to_its_last_second(tmp_path):
     log = read_log(tmp_path / "run.mcap")
     assert not log.complete and log.plan is not None
     assert log.states and log.states[-1][0] > 0.5  # simulated seconds recovered
+
+
+@pytest.mark.parametrize("fraction", [0.1, 0.35, 0.5, 0.8, 0.97])
+def test_logs_cut_anywhere_are_read_as_far_as_they_go(default_run, tmp_path, fraction):
+    out, _ = default_run
+    data = (out / "run.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[: int(len(data) * fraction)])
+    log = read_log(tmp_path / "cut.mcap")
+    assert not log.complete and log.problem
