@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-import yaml
+from sigma.yamlconf import read_mapping
 
 DEFAULT_PARAMS = Path(__file__).resolve().parent / "params.yaml"
 
@@ -94,14 +94,7 @@ class RobotParams:
     @classmethod
     def load(cls, path: str | Path = DEFAULT_PARAMS) -> RobotParams:
         path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except FileNotFoundError:
-            raise ValueError(f"{path}: no such parameter file") from None
-        except yaml.YAMLError as exc:
-            raise ValueError(f"{path}: not valid YAML ({exc})") from None
-        if not isinstance(data, dict):
-            raise ValueError(f"{path}: expected sections {[f.name for f in fields(cls)]}")
+        data = read_mapping(path, "robot parameter")
         sections = {}
         for f in fields(cls):
             section_cls = f.type if isinstance(f.type, type) else globals()[f.type]

@@ -44,21 +44,11 @@ def read_log(path: str | Path) -> RunLog:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such run log")
     log = RunLog()
-    schemas, channels = {}, {}
+    schemas: dict[int, str] = {}
+    channels: dict[int, str] = {}
     with open(path, "rb") as f:
         try:
-            for record in StreamReader(f, skip_magic=False).records:
-                kind = type(record).__name__
-                if kind == "Schema":
-                    schemas[record.id] = record.name
-                elif kind == "Channel":
-                    channels[record.id] = record.topic
-                elif kind == "Metadata":
-                    log.metadata[record.name] = dict(record.metadata)
-                elif kind == "Message":
-                    _take(log, channels.get(record.channel_id, ""), record)
-                elif kind == "Chunk":
-                    _take_chunk(log, record, schemas, channels)
+            _records(log, StreamReader(f, skip_magic=False).records, schemas, channels)
         except (McapError, EOFError, ValueError, KeyError, struct.error) as exc:
             log.complete = False
             log.problem = f"{type(exc).__name__}: {exc}"
@@ -68,27 +58,37 @@ def read_log(path: str | Path) -> RunLog:
     return log
 
 
-def _take_chunk(log: RunLog, chunk, schemas, channels) -> None:
+def _records(log: RunLog, records, schemas: dict, channels: dict) -> None:
+    """Take schemas, channels, metadata and messages, chunks opened on the way."""
     import io
 
-    import zstandard
-
-    data = chunk.data
-    if chunk.compression == "zstd":
-        data = zstandard.ZstdDecompressor().decompress(
-            data, max_output_size=chunk.uncompressed_size)
-    elif chunk.compression == "lz4":
-        import lz4.frame
-
-        data = lz4.frame.decompress(data)
-    for record in StreamReader(io.BytesIO(data), skip_magic=True).records:
+    for record in records:
         kind = type(record).__name__
         if kind == "Schema":
             schemas[record.id] = record.name
         elif kind == "Channel":
             channels[record.id] = record.topic
+        elif kind == "Metadata":
+            log.metadata[record.name] = dict(record.metadata)
         elif kind == "Message":
             _take(log, channels.get(record.channel_id, ""), record)
+        elif kind == "Chunk":
+            data = _decompress(record)
+            _records(log, StreamReader(io.BytesIO(data), skip_magic=True).records, schemas,
+                     channels)
+
+
+def _decompress(chunk) -> bytes:
+    if chunk.compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress(
+            chunk.data, max_output_size=chunk.uncompressed_size)
+    if chunk.compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress(chunk.data)
+    return chunk.data
 
 
 def _take(log: RunLog, topic: str, record) -> None:

@@ -3,14 +3,14 @@ dataclass, from YAML (unknown keys rejected with the allowed ones named) or from
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from sigma.grid import Instance, load_instances, room_map, sample_instance
 from sigma.grid.formats import read_movingai_map
+from sigma.yamlconf import build_strict, read_mapping
 
 PLANNERS = ("sigma", "dhc", "lacam", "pibt")
 FIDELITIES = ("planar", "rollers")
@@ -65,29 +65,16 @@ class Scenario:
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "scenario") -> Scenario:
-        known = [f.name for f in fields(cls)]
-        unknown = sorted(set(data) - set(known))
-        if unknown:
-            raise ValueError(f"{where}: unknown keys {unknown}; allowed: {', '.join(known)}")
-        values = {k: (tuple(map(tuple, v)) if k in ("starts", "goals") and v is not None
-                      else tuple(v) if k == "faults" else v) for k, v in data.items()}
-        try:
-            return cls(**values)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{where}: {exc}") from None
+        def convert(key: str, value):
+            if key in ("starts", "goals") and value is not None:
+                return tuple(map(tuple, value))
+            return tuple(value) if key == "faults" else value
+
+        return build_strict(cls, data, where, convert)
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> Scenario:
-        path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except FileNotFoundError:
-            raise ValueError(f"{path}: no such scenario file") from None
-        except yaml.YAMLError as exc:
-            raise ValueError(f"{path}: not valid YAML ({exc})") from None
-        if not isinstance(data, dict):
-            raise ValueError(f"{path}: expected a mapping of scenario keys")
-        return cls.from_dict(data, where=str(path))
+        return cls.from_dict(read_mapping(path, "scenario"), where=str(path))
 
     def with_overrides(self, **overrides) -> Scenario:
         return replace(self, **{k: v for k, v in overrides.items() if v is not None})

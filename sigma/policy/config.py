@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Literal
+
+from sigma.yamlconf import build_strict
 
 Variant = Literal["sigma", "dhc", "es", "wp", "fi"]
 
@@ -76,12 +78,7 @@ class NetworkConfig:
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "config") -> NetworkConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"{where}: unknown network config keys {unknown} (known: "
-                             f"{', '.join(sorted(known))})")
-        return cls(**data)
+        return build_strict(cls, data, where)
 
 
 PRESETS: dict[str, NetworkConfig] = {

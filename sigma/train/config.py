@@ -4,12 +4,11 @@ keys naming the file, the key and the allowed ones."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import yaml
-
 from sigma.policy.config import PRESETS, VARIANTS
+from sigma.yamlconf import build_strict, read_mapping
 
 
 @dataclass(frozen=True)
@@ -121,32 +120,12 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "config") -> TrainConfig:
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(data) - set(known))
-        if unknown:
-            raise ValueError(f"{where}: unknown keys {unknown}; allowed: {', '.join(known)}")
-        values = {}
-        for key, value in data.items():
+        def convert(key: str, value):
             default = getattr(cls, key, None)
-            if isinstance(default, tuple) and isinstance(value, list):
-                value = tuple(value)
-            values[key] = value
-        try:
-            return cls(**values)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{where}: {exc}") from None
+            return tuple(value) if isinstance(default, tuple) and isinstance(value, list) else value
+
+        return build_strict(cls, data, where, convert)
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> TrainConfig:
-        path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except FileNotFoundError:
-            raise ValueError(f"{path}: no such config file") from None
-        except yaml.YAMLError as exc:
-            raise ValueError(f"{path}: not valid YAML ({exc})") from None
-        if data is None:
-            data = {}
-        if not isinstance(data, dict):
-            raise ValueError(f"{path}: expected a mapping of keys to values")
-        return cls.from_dict(data, where=str(path))
+        return cls.from_dict(read_mapping(path, "config"), where=str(path))

@@ -169,7 +169,7 @@ def test_acceleration_limit_ramps_wheel_commands():
 
 @pytest.mark.parametrize(("text", "message"), [
     ("chassis: {length: 1}\n", "missing section 'wheels'|section 'chassis'"),
-    ("- a\n", "expected sections"),
+    ("- a\n", "expected a mapping of robot parameter keys"),
 ])
 def test_bad_parameter_files_are_reported(tmp_path, text, message):
     (tmp_path / "p.yaml").write_text(text)
