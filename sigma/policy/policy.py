@@ -47,9 +47,9 @@ def load_checkpoint(path: str | Path) -> tuple[SigmaNetwork, dict]:
         raise CheckpointError(f"{path}: not a SIGMA policy checkpoint (format {found!r}, "
                               f"expected {CHECKPOINT_FORMAT!r})")
     try:
-        config = NetworkConfig.from_dict(data["network"], where=f"{path}: network")
+        config = NetworkConfig.from_dict(data["network"], where="network config")
     except (KeyError, TypeError, ValueError) as exc:
-        raise CheckpointError(f"{path}: bad network config: {exc}") from None
+        raise CheckpointError(f"{path}: {exc}") from None
     network = SigmaNetwork(config)
     try:
         network.load_state_dict(data["state_dict"], strict=True)

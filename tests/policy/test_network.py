@@ -162,7 +162,7 @@ def test_bad_checkpoints_are_refused_with_the_reason(tmp_path):
         SigmaPolicy.load(tmp_path / "mismatch.pt")
     blob["network"]["colour"] = "red"
     torch.save(blob, tmp_path / "unknown.pt")
-    with pytest.raises(CheckpointError, match="unknown network config keys"):
+    with pytest.raises(CheckpointError, match=r"unknown.pt: network config: unknown keys \['colour'\]"):
         SigmaPolicy.load(tmp_path / "unknown.pt")
     with pytest.raises(CheckpointError, match="no such checkpoint"):
         SigmaPolicy.load(tmp_path / "missing.pt")
