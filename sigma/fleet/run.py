@@ -24,7 +24,6 @@ from robots.mecanum.params import RobotParams
 from scenes import build_room_scene, merge_rectangles, robot_color
 from scenes.room import WALL_HEIGHT
 from sigma.grid import GridEnv, Instance
-from sigma.grid.frames import cell_to_world
 from sigma.planners import Plan, make_planner, validate_plan
 
 from .backend import MujocoBackend
@@ -334,4 +333,4 @@ def describe(summary: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["GridPlan", "cell_to_world", "describe", "plan_grid", "rotations", "run_fleet"]
+__all__ = ["GridPlan", "describe", "plan_grid", "rotations", "run_fleet"]

@@ -3,7 +3,7 @@ dataclass, from YAML (unknown keys rejected with the allowed ones named) or from
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -75,9 +75,6 @@ class Scenario:
     @classmethod
     def from_yaml(cls, path: str | Path) -> Scenario:
         return cls.from_dict(read_mapping(path, "scenario"), where=str(path))
-
-    def with_overrides(self, **overrides) -> Scenario:
-        return replace(self, **{k: v for k, v in overrides.items() if v is not None})
 
     def instance(self) -> Instance:
         """The grid instance this scenario runs."""

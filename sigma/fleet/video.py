@@ -40,7 +40,7 @@ class VideoWriter:
         half_h = cam_pos[2] * np.tan(fovy / 2)
         w, h = self.size
         scale = (h / 2) / half_h
-        poses = executor_poses(self.data, executor)
+        poses = executor.last_xy if executor.last_xy is not None else np.zeros((0, 2))
         for i, (x, y) in enumerate(poses):
             u = int(w / 2 + (x - cam_pos[0]) * scale)
             v = int(h / 2 - (y - cam_pos[1]) * scale)
@@ -63,6 +63,3 @@ class VideoWriter:
         self._encoder.close()
         self.renderer.close()
 
-
-def executor_poses(data: mujoco.MjData, executor) -> np.ndarray:
-    return executor.last_xy if getattr(executor, "last_xy", None) is not None else np.zeros((0, 2))
