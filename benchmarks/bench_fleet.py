@@ -27,9 +27,10 @@ def main() -> None:
     print(f"# bench_fleet: {args.robots} robots, {args.size} x {args.size} rooms, planner "
           f"{args.planner}, planar, {time.strftime('%Y-%m-%d')}")
     print("| seed | faults | grid plan | physical success | robot-robot contacts | makespan "
-          "(steps / s) | real-time factor | logging cost (1 - wall without log / with) |")
-    print("|---|---|---|---|---|---|---|---|")
-    shares = []
+          "(steps / s) | real-time factor | logging time / wall time | "
+          "1 - wall without log / with |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    shares, pairs = [], []
     for seed in range(args.seeds):
         rng = np.random.default_rng(seed)
         delays = tuple({"kind": "stop", "robot": int(r), "start_s": float(rng.uniform(0, 20)),
@@ -42,15 +43,20 @@ def main() -> None:
                 s = run_fleet(scenario, out, emit=lambda line: None, progress=False)
                 bare = run_fleet(scenario, out, emit=lambda line: None, progress=False,
                                  record=False)
-            share = 1.0 - bare["wall_s"] / s["wall_s"]
+            # The recorder's own account of its time (serializing, compressing, writing), and
+            # the same run without a recorder as a cross-check (noisier: one pair per row).
+            share = s["logging_s"] / s["wall_s"]
             shares.append(share)
+            paired = 1.0 - bare["wall_s"] / s["wall_s"]
+            pairs.append(paired)
             mk = f"{s['makespan_steps']} / " + (f"{s['makespan_s']:.1f}" if s["makespan_s"]
                                                  else "-")
             print(f"| {seed} | {label} | {'solved' if s['grid_success'] else 'failed'} | "
                   f"{s['success']} | {s['robot_robot_contacts']} | {mk} | "
-                  f"{s['realtime_factor']:.1f} | {100 * share:.1f} % |", flush=True)
-    print(f"logging share of wall time: median {100 * np.median(shares):.1f} %, max "
-          f"{100 * np.max(shares):.1f} %")
+                  f"{s['realtime_factor']:.1f} | {100 * share:.1f} % | {100 * paired:.1f} % |",
+                  flush=True)
+    print(f"logging time / wall time: median {100 * np.median(shares):.1f} %, max "
+          f"{100 * np.max(shares):.1f} %; paired runs: median {100 * np.median(pairs):.1f} %")
 
 
 if __name__ == "__main__":

@@ -195,32 +195,35 @@ class Recorder:
         self.write_bytes(topic, t, text.encode())
 
     @_timed
-    def write_state(self, t: float, poses: np.ndarray, twists: np.ndarray, wheels: np.ndarray,
-                    targets: np.ndarray, held_from: np.ndarray, held_to: np.ndarray,
-                    arrived: np.ndarray) -> None:
-        """Per robot: pose (also as /tf), twist, wheel speeds, target point, and the visits of
-        its plan path it holds (held_from..held_to)."""
-        # The hot per-tick path: /tf formatted directly (json.dumps of nested dicts costs
-        # several times more), the robot states as columns of rounded floats.
+    def write_transforms(self, t: float, poses: np.ndarray) -> None:
+        """world -> robot_NN for every robot: what moves the robots in Foxglove's 3D panel."""
+        # The hot path: formatted directly (json.dumps of nested dicts costs several times
+        # more), from rounded Python floats (their repr is short and quick).
         sec = int(math.floor(t))
         nsec = min(int(round((t - sec) * 1e9)), 999_999_999)
         head = f'{{"timestamp":{{"sec":{sec},"nsec":{nsec}}},"parent_frame_id":"world",'
-        p = np.round(poses, 4)
+        p = np.round(poses[:, :2], 4)
         qz = np.round(np.sin(poses[:, 2] / 2), 5).tolist()
         qw = np.round(np.cos(poses[:, 2] / 2), 5).tolist()
-        xs, ys = p[:, 0].tolist(), p[:, 1].tolist()
         tf = ",".join(
             f'{head}"child_frame_id":"robot_{i:02d}","translation":{{"x":{x},"y":{y},'
             f'"z":0.0}},"rotation":{{"x":0.0,"y":0.0,"z":{z},"w":{w}}}}}'
-            for i, (x, y, z, w) in enumerate(zip(xs, ys, qz, qw, strict=True)))
+            for i, ((x, y), z, w) in enumerate(zip(p.tolist(), qz, qw, strict=True)))
         self.write_raw("/tf", t, f'{{"transforms":[{tf}]}}')
-        v = np.round(twists, 4)
-        g = np.round(targets, 4)
-        state = {"t": round(t, 4), "x": xs, "y": ys, "yaw": p[:, 2].tolist(),
-                 "vx": v[:, 0].tolist(), "vy": v[:, 1].tolist(), "wz": v[:, 2].tolist(),
-                 "wheels": np.round(wheels, 3).tolist(), "target_x": g[:, 0].tolist(),
-                 "target_y": g[:, 1].tolist(), "held_from": held_from.tolist(),
-                 "held_to": held_to.tolist(), "arrived": arrived.tolist()}
+
+    @_timed
+    def write_state(self, t: float, poses: np.ndarray, twists: np.ndarray, wheels: np.ndarray,
+                    targets: np.ndarray, held_from: np.ndarray, held_to: np.ndarray,
+                    arrived: np.ndarray) -> None:
+        """Per robot, as columns: pose, twist, wheel speeds, target point, and the visits of
+        its plan path it holds (held_from..held_to)."""
+        p, v, g = np.round(poses, 4), np.round(twists, 4), np.round(targets, 4)
+        state = {"t": round(t, 4), "x": p[:, 0].tolist(), "y": p[:, 1].tolist(),
+                 "yaw": p[:, 2].tolist(), "vx": v[:, 0].tolist(), "vy": v[:, 1].tolist(),
+                 "wz": v[:, 2].tolist(), "wheels": np.round(wheels, 3).tolist(),
+                 "target_x": g[:, 0].tolist(), "target_y": g[:, 1].tolist(),
+                 "held_from": held_from.tolist(), "held_to": held_to.tolist(),
+                 "arrived": arrived.tolist()}
         self.write_raw("/robots/state", t, json.dumps(state, separators=(",", ":")))
 
     def close(self, summary: dict | None = None) -> None:

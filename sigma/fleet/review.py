@@ -100,12 +100,15 @@ def _take(log: RunLog, topic: str, record) -> None:
         raw = np.frombuffer(base64.b64decode(msg["data"]), dtype=np.uint8)
         w = msg["column_count"]
         log.grid = (raw.reshape(-1, w)[::-1] > 0).astype(np.uint8)
-    elif topic == "/robots/state":
-        # Back to one record per robot, from the columns.
-        robots = [{"x": x, "y": y, "yaw": yaw, "arrived": a}
-                  for x, y, yaw, a in zip(msg["x"], msg["y"], msg["yaw"], msg["arrived"],
-                                          strict=True)]
-        log.states.append((msg["t"], robots))
+    elif topic == "/tf":
+        # The poses, at the log's full rate: one record per robot.
+        t = msg["transforms"][0]["timestamp"] if msg["transforms"] else {"sec": 0, "nsec": 0}
+        robots = []
+        for tr in msg["transforms"]:
+            q = tr["rotation"]
+            robots.append({"x": tr["translation"]["x"], "y": tr["translation"]["y"],
+                           "yaw": 2.0 * np.arctan2(q["z"], q["w"])})
+        log.states.append((t["sec"] + t["nsec"] * 1e-9, robots))
     elif topic == "/executor/events":
         log.events.append(msg)
     elif topic == "/log":

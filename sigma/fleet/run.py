@@ -191,7 +191,7 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
     if scenario.video:
         from .video import VideoWriter
 
-        video = VideoWriter(out_dir / "video.mp4", model, backend.data, fps=scenario.log_hz)
+        video = VideoWriter(out_dir / "video.mp4", model, backend.data, fps=scenario.video_hz)
     recorder.write_world(0.0, inst.map, scenario.cell_size, merge_rectangles(inst.map),
                          inst.goals, paths, colors, WALL_HEIGHT, grid_plan.planner,
                          grid_plan.grid_success)
@@ -202,6 +202,8 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
 
     dt = 1.0 / scenario.control_hz
     log_every = max(1, round(scenario.control_hz / scenario.log_hz))
+    state_every = max(1, round(scenario.control_hz / scenario.state_hz))
+    video_every = max(1, round(scenario.control_hz / scenario.video_hz))
     arrival = np.full(n, np.nan)
     track_err_sum, track_err_max, track_samples = 0.0, 0.0, 0
     contacts_seen = 0
@@ -245,13 +247,15 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
             track_err_max = max(track_err_max, float(err.max()))
             track_samples += n
             if tick % log_every == 0:
+                recorder.write_transforms(t, reading.xyyaw)
+            if video is not None and tick % video_every == 0:
+                video.frame(t, executor)
+            if tick % state_every == 0:
                 t_log = time.perf_counter()
                 state = (backend.fleet.twists(backend.data), backend.wheel_speeds())
                 gather_s += time.perf_counter() - t_log  # the recorder times its own writes
                 recorder.write_state(t, reading.xyyaw, state[0], state[1], targets,
                                      executor.released, executor.allowed, executor.arrived)
-                if video is not None:
-                    video.frame(t, executor)
             backend.advance(dt)
             for when, kind, a, b in backend.contact_events[contacts_seen:]:
                 recorder.event(when, "contact", a, other=b, detail=kind)

@@ -34,14 +34,18 @@ class Scenario:
     fidelity: str = "planar"
     cell_size: float = 0.3
     control_hz: float = 50.0
-    log_hz: float = 10.0
-    """Rate of the pose / state channels in the log (and of video frames)."""
+    log_hz: float = 5.0
+    """Rate of the robots' transforms in the log (Foxglove interpolates between them)."""
+    state_hz: float = 2.0
+    """Rate of the full per-robot state channel (twists, wheel speeds, targets, held cells)."""
     time_limit_s: float = 120.0
     plan_time_limit_s: float = 10.0
     max_plan_steps: int = 512
     faults: tuple = ()
     """[{kind: delay|stop|slip, robot: i, start_s: t, duration_s: d, factor: f}, ...]"""
     video: bool = False
+    video_hz: float = 10.0
+    """Frames per second of the video (simulated time)."""
     headless: bool = True
 
     def __post_init__(self) -> None:
@@ -49,7 +53,8 @@ class Scenario:
             raise ValueError(f"planner = {self.planner!r}: allowed {list(PLANNERS)}")
         if self.fidelity not in FIDELITIES:
             raise ValueError(f"fidelity = {self.fidelity!r}: allowed {list(FIDELITIES)}")
-        for key in ("map_size", "robots", "control_hz", "log_hz", "time_limit_s", "cell_size",
+        for key in ("map_size", "robots", "control_hz", "log_hz", "state_hz", "video_hz",
+                    "time_limit_s", "cell_size",
                     "max_plan_steps", "plan_time_limit_s"):
             if getattr(self, key) <= 0:
                 raise ValueError(f"{key} = {getattr(self, key)}: must be positive")
