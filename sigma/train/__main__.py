@@ -9,11 +9,16 @@ goes. Ctrl-C stops cleanly after writing a final checkpoint.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
 from .config import TrainConfig
 from .runner import train_inline, train_local, train_ray
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -28,6 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--updates", type=int, help="override total_updates")
     args = p.parse_args(argv)
+    # A scheduler's SIGTERM (or a background job, where SIGINT is ignored) stops training as
+    # Ctrl-C does: cleanly, with a final checkpoint.
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         cfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
         if args.updates is not None:

@@ -179,10 +179,11 @@ def train_inline(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                     save_training(out_dir, cfg, learner, curriculum, counters)
             progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
                                   f"eval SR {sr:.2f}" if sr is not None else "")
+    finally:
+        # Also on Ctrl-C or SIGTERM: whatever was learned is kept for --resume.
         save_training(out_dir, cfg, learner, curriculum, counters)
         progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
                               force=True)
-    finally:
         progress.close()
     return {**counters, "updates": learner.updates, "eval_sr": sr,
             "curriculum": curriculum.settings}

@@ -173,3 +173,28 @@ def test_policy_from_training_drives_the_env(tmp_path):
     env = Actor(cfg, 0, None, seed=3).new_env((2, 10))
     obs, pos = env.observe()
     assert isinstance(env, GridEnv) and policy.act(obs, pos).shape == (2,)
+
+
+def test_sigterm_stops_training_with_a_final_checkpoint(tmp_path):
+    import signal
+    import time
+
+    (tmp_path / "c.yaml").write_text("\n".join(f"{k}: {v}" for k, v in {
+        **SMOKE, "learning_starts": 200, "total_updates": 10**6, "checkpoint_every": 10**6,
+        "eval_every": 10**9, "log_every_s": 0.5}.items()))
+    proc = subprocess.Popen([sys.executable, "-m", "sigma.train", "--config",
+                             str(tmp_path / "c.yaml"), "--backend", "inline", "--out",
+                             str(tmp_path / "run")], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "run" / "train.log"
+    deadline = time.time() + 120
+    while time.time() < deadline:  # wait until it has made some updates
+        if log.exists() and any(" updates " in ln and not ln.split("updates ")[1].startswith("0/")
+                                for ln in log.read_text().splitlines()):
+            break
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-2000:]
+    policy = SigmaPolicy.load(tmp_path / "run" / "policy.pt")
+    assert policy.meta["updates"] > 0  # saved at the stop, not only at checkpoint_every
