@@ -122,10 +122,11 @@ class Recorder:
     @_timed
     def event(self, t: float, kind: str, robot: int, visit: int = -1, cell=(-1, -1),
               other: int = -1, detail: str = "") -> None:
-        self.write_raw("/executor/events", t,
-                       f'{{"t":{t:.4f},"kind":"{kind}","robot":{int(robot)},"visit":{int(visit)},'
-                       f'"row":{int(cell[0])},"col":{int(cell[1])},"other":{int(other)},'
-                       f'"detail":{json.dumps(detail)}}}')
+        text = json.dumps(detail) if detail else '""'
+        self.write_bytes("/executor/events", t, (
+            f'{{"t":{round(t, 4)},"kind":"{kind}","robot":{int(robot)},"visit":{int(visit)},'
+            f'"row":{int(cell[0])},"col":{int(cell[1])},"other":{int(other)},"detail":{text}}}'
+        ).encode())
 
     # -- the static parts of a run ----------------------------------------------------------
 
@@ -202,14 +203,14 @@ class Recorder:
         sec = int(math.floor(t))
         nsec = min(int(round((t - sec) * 1e9)), 999_999_999)
         head = f'{{"timestamp":{{"sec":{sec},"nsec":{nsec}}},"parent_frame_id":"world",'
-        p = np.round(poses[:, :2], 4)
-        qz = np.round(np.sin(poses[:, 2] / 2), 5).tolist()
-        qw = np.round(np.cos(poses[:, 2] / 2), 5).tolist()
+        p = np.round(poses[:, :2], 3)  # millimetres
+        qz = np.round(np.sin(poses[:, 2] / 2), 4).tolist()
+        qw = np.round(np.cos(poses[:, 2] / 2), 4).tolist()
         tf = ",".join(
             f'{head}"child_frame_id":"robot_{i:02d}","translation":{{"x":{x},"y":{y},'
             f'"z":0.0}},"rotation":{{"x":0.0,"y":0.0,"z":{z},"w":{w}}}}}'
             for i, ((x, y), z, w) in enumerate(zip(p.tolist(), qz, qw, strict=True)))
-        self.write_raw("/tf", t, f'{{"transforms":[{tf}]}}')
+        self.write_bytes("/tf", t, f'{{"transforms":[{tf}]}}'.encode())
 
     @_timed
     def write_state(self, t: float, poses: np.ndarray, twists: np.ndarray, wheels: np.ndarray,
