@@ -106,7 +106,8 @@ def test_faults_delay_stop_and_slip_still_complete_without_contacts(tmp_path):
 
 def test_ctrl_c_leaves_a_finished_log(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--out",
-                             str(tmp_path), "--fidelity", "rollers", "--robots", "4"],
+                             str(tmp_path), "--fidelity", "rollers", "--robots", "8",
+                             "--map-size", "20"],  # a run of half a minute or more
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
     while not (tmp_path / "run.mcap").exists() and time.time() < deadline:
@@ -145,7 +146,8 @@ def test_video_is_h264(tmp_path):
 
 def test_a_killed_run_leaves_a_log_readable_up_to_its_last_second(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--out",
-                             str(tmp_path), "--fidelity", "rollers", "--robots", "4"],
+                             str(tmp_path), "--fidelity", "rollers", "--robots", "8",
+                             "--map-size", "20"],  # a run of half a minute or more
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 60
     while not (tmp_path / "run.mcap").exists() and time.time() < deadline:
