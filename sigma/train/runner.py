@@ -139,6 +139,38 @@ def _sync(actor: Actor, learner: Learner) -> None:
     actor.network.load_state_dict(learner.net.state_dict())
 
 
+class _Bookkeeping:
+    """What every runner does around the learner's updates: progress, periodic evaluation,
+    checkpoints, and the final save (also on Ctrl-C / SIGTERM)."""
+
+    def __init__(self, cfg: TrainConfig, out_dir: Path, learner: Learner,
+                 curriculum: Curriculum, counters: dict, emit: Callable[[str], None]) -> None:
+        self.cfg, self.out_dir, self.learner = cfg, out_dir, learner
+        self.curriculum, self.counters = curriculum, counters
+        self.progress = Progress(cfg, out_dir, emit, learner.updates, counters["env_steps"])
+        self.sr: float | None = None
+
+    def after_update(self, stats: dict) -> None:
+        self.progress.add(stats)
+        if self.learner.updates % self.cfg.eval_every == 0:
+            self.sr = evaluate(self.cfg, self.learner.net)
+        if self.learner.updates % self.cfg.checkpoint_every == 0:
+            save_training(self.out_dir, self.cfg, self.learner, self.curriculum, self.counters)
+
+    def report(self, extra: str = "", force: bool = False) -> None:
+        if not extra and self.sr is not None:
+            extra = f"eval SR {self.sr:.2f}"
+        self.progress.maybe_report(self.learner.updates, self.counters["env_steps"],
+                                   self.curriculum.describe(), extra, force=force)
+
+    def finish(self) -> dict:
+        save_training(self.out_dir, self.cfg, self.learner, self.curriculum, self.counters)
+        self.report(force=True)
+        self.progress.close()
+        return {**self.counters, "updates": self.learner.updates, "eval_sr": self.sr,
+                "curriculum": self.curriculum.settings}
+
+
 def train_inline(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                  updates_per_episode: int = 4, emit: Callable[[str], None] = print) -> dict:
     """Everything in this process, in a fixed order: reproducible for a given seed."""
@@ -148,9 +180,8 @@ def train_inline(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     rng = np.random.default_rng(cfg.seed)
     actors = [Actor(cfg, i, build_network(cfg)) for i in range(cfg.num_actors)]
     actors += [Actor(cfg, cfg.num_actors + i, None, demo=True) for i in range(cfg.demo_actors)]
-    progress = Progress(cfg, out_dir, emit, learner.updates, counters["env_steps"])
+    book = _Bookkeeping(cfg, out_dir, learner, curriculum, counters, emit)
     last_sync = {id(a): -cfg.actor_sync_every for a in actors}
-    sr = None
     try:
         while learner.updates < cfg.total_updates and not curriculum.finished:
             for actor in actors:
@@ -172,21 +203,12 @@ def train_inline(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 batch = replay.sample(cfg.batch_size, cfg.max_agents)
                 td, stats = learner.update(batch)
                 replay.update_priorities(batch.slots, td)
-                progress.add(stats)
-                if learner.updates % cfg.eval_every == 0:
-                    sr = evaluate(cfg, learner.net)
-                if learner.updates % cfg.checkpoint_every == 0:
-                    save_training(out_dir, cfg, learner, curriculum, counters)
-            progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
-                                  f"eval SR {sr:.2f}" if sr is not None else "")
+                book.after_update(stats)
+            book.report()
     finally:
         # Also on Ctrl-C or SIGTERM: whatever was learned is kept for --resume.
-        save_training(out_dir, cfg, learner, curriculum, counters)
-        progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
-                              force=True)
-        progress.close()
-    return {**counters, "updates": learner.updates, "eval_sr": sr,
-            "curriculum": curriculum.settings}
+        result = book.finish()
+    return result
 
 
 # --------------------------------------------------------------------------------------------
@@ -290,8 +312,7 @@ def train_local(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
               for i, demo in roles]
     for p in procs:
         p.start()
-    progress = Progress(cfg, out_dir, emit, learner.updates, counters["env_steps"])
-    sr = None
+    book = _Bookkeeping(cfg, out_dir, learner, curriculum, counters, emit)
     finished = False
     try:
         while learner.updates < cfg.total_updates and not finished:
@@ -313,35 +334,25 @@ def train_local(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
             try:
                 batch = batches.get(timeout=1.0)
             except queue.Empty:
-                progress.maybe_report(learner.updates, counters["env_steps"],
-                                      curriculum.describe(), "waiting for replay")
+                book.report("waiting for replay")
                 continue
             td, stats = learner.update(batch)
             priorities.put((batch.slots, td))
-            progress.add(stats)
             if learner.updates % 5 == 0:
                 with torch.no_grad():
                     for dst, src in zip(shared_net.parameters(), learner.net.parameters(),
                                         strict=True):
                         dst.copy_(src)
-            if learner.updates % cfg.eval_every == 0:
-                sr = evaluate(cfg, learner.net)
-            if learner.updates % cfg.checkpoint_every == 0:
-                save_training(out_dir, cfg, learner, curriculum, counters)
-            progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
-                                  f"eval SR {sr:.2f}" if sr is not None else "")
+            book.after_update(stats)
+            book.report()
     finally:
         stop.set()
-        save_training(out_dir, cfg, learner, curriculum, counters)
-        progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
-                              force=True)
+        result = book.finish()
         for p in procs:
             p.join(timeout=5)
             if p.is_alive():
                 p.terminate()
-        progress.close()
-    return {**counters, "updates": learner.updates, "eval_sr": sr,
-            "curriculum": curriculum.settings}
+    return result
 
 
 # --------------------------------------------------------------------------------------------
@@ -443,8 +454,7 @@ def train_ray(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     service = ray.remote(num_cpus=1)(_ActorService)
     actors = [service.remote(cfg_dict, i, demo, replay, weights) for i, demo in roles]
     runs = [a.run.remote() for a in actors]
-    progress = Progress(cfg, out_dir, emit, learner.updates, counters["env_steps"])
-    sr = None
+    book = _Bookkeeping(cfg, out_dir, learner, curriculum, counters, emit)
     base_steps, base_episodes = counters["env_steps"], counters["episodes"]
     finished = False
     pending = replay.sample.remote()
@@ -461,28 +471,18 @@ def train_ray(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 ray.get(done_runs)  # an actor that stopped early raises its error here
                 raise RuntimeError("a Ray actor stopped before training ended")
             if batch is None:
-                progress.maybe_report(learner.updates, counters["env_steps"],
-                                      curriculum.describe(), "waiting for replay")
+                book.report("waiting for replay")
                 time.sleep(0.2)
                 continue
             td, stats = learner.update(batch)
             replay.update_priorities.remote(batch.slots, td)
-            progress.add(stats)
             if learner.updates % 5 == 0:
                 weights.set.remote(learner.net.state_dict())
-            if learner.updates % cfg.eval_every == 0:
-                sr = evaluate(cfg, learner.net)
-            if learner.updates % cfg.checkpoint_every == 0:
-                save_training(out_dir, cfg, learner, curriculum, counters)
-            progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
-                                  f"eval SR {sr:.2f}" if sr is not None else "")
+            book.after_update(stats)
+            book.report()
     finally:
         ray.get(weights.stop.remote())
         ray.wait(runs, num_returns=len(runs), timeout=30)
-        save_training(out_dir, cfg, learner, curriculum, counters)
-        progress.maybe_report(learner.updates, counters["env_steps"], curriculum.describe(),
-                              force=True)
-        progress.close()
+        result = book.finish()
         ray.shutdown()
-    return {**counters, "updates": learner.updates, "eval_sr": sr,
-            "curriculum": curriculum.settings}
+    return result
