@@ -140,11 +140,18 @@ class SigmaNetwork(nn.Module):
                 nn.init.xavier_uniform_(m.weight)
                 if m.bias is not None:
                     nn.init.zeros_(m.bias)
+        # oneDNN's convolutions run about twice as fast on channels-last tensors (4x to 8x in
+        # bfloat16); values, state dicts and checkpoints are the same in either layout.
+        self.encoder.to(memory_format=torch.channels_last)
+
+    def encode_images(self, images: torch.Tensor) -> torch.Tensor:
+        """(M, 6, k, k) observations -> (M, stalk_dim) stalks."""
+        return self.encoder(images.contiguous(memory_format=torch.channels_last))
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """(B, n, 6, k, k) -> stalks (B, n, stalk_dim)."""
         b, n = obs.shape[:2]
-        return self.encoder(obs.reshape(b * n, *obs.shape[2:])).view(b, n, -1)
+        return self.encode_images(obs.reshape(b * n, *obs.shape[2:])).view(b, n, -1)
 
     def step(self, obs: torch.Tensor, pos: torch.Tensor, hidden: torch.Tensor | None = None,
              valid: torch.Tensor | None = None, stalk: torch.Tensor | None = None

@@ -38,6 +38,17 @@ class TrainConfig:
     target_update_every: int = 2000
     """Learner updates between target-network copies (authors: 2000)."""
     huber_kappa: float = 1.0
+    burn_in_no_grad: bool = False
+    """True: the steps of a sequence before its trained step only warm up the GRU and their
+    encoder gets no gradient (R2D2's burn-in); the backward pass then covers the last steps."""
+    train_precision: str = "float32"
+    """'bfloat16': the learner's convolutional encoder runs in bfloat16 autocast (AMX /
+    AVX-512 BF16 CPUs); parameters, GRU, attention and the loss stay float32."""
+    train_all_agents: bool = False
+    """False: each replayed sequence trains its focus agent only, as DHC and SIGMA do. True:
+    every real agent at the sequence's trained step adds its TD (and demonstration) term,
+    which costs almost nothing more and gives the learner several times the targets per
+    update (a CPU recipe's choice)."""
 
     # --- replay ---
     replay_transitions: int = 200_000
@@ -68,6 +79,14 @@ class TrainConfig:
     demo_margin: float = 0.8
     demo_weight: float = 1.0
     """Weight of the large-margin term on demonstrated actions (Hester et al. 2018)."""
+    pretrain_updates: int = 0
+    """DQfD's pre-training phase: this many updates on expert episodes alone before any
+    actor plays (0: none)."""
+    pretrain_episodes: int = 200
+    """Expert episodes played for the pre-training replay."""
+    pretrain_settings: tuple[tuple[int, int], ...] = ()
+    """(agents, map size) settings of the pre-training episodes, cycled through; empty: the
+    curriculum's first setting."""
 
     # --- curriculum (authors: start at 3 agents on 10 x 10, up to 5 agents on 40 x 40) ---
     start_agents: int = 3
@@ -100,6 +119,8 @@ class TrainConfig:
             (self.preset in PRESETS, "preset", sorted(PRESETS)),
             (self.variant in VARIANTS, "variant", sorted(VARIANTS)),
             (self.map_kind in ("room", "random"), "map_kind", ["room", "random"]),
+            (self.train_precision in ("float32", "bfloat16"), "train_precision",
+             ["bfloat16", "float32"]),
         ]
         for ok, key, allowed in checks:
             if not ok:
@@ -112,6 +133,12 @@ class TrainConfig:
                 raise ValueError(f"{key} = {getattr(self, key)}: must be >= 1")
         if self.num_actors + self.demo_actors < 1:
             raise ValueError("num_actors + demo_actors must be >= 1")
+        for setting in self.pretrain_settings:
+            if len(setting) != 2 or not 1 <= setting[0] <= self.max_agents or setting[1] < 4:
+                raise ValueError(f"pretrain_settings: {list(setting)} is not [agents, size] "
+                                 f"with 1 <= agents <= max_agents ({self.max_agents}), size >= 4")
+        if self.pretrain_updates < 0 or self.pretrain_episodes < 1:
+            raise ValueError("pretrain_updates must be >= 0 and pretrain_episodes >= 1")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma = {self.gamma}: must be in (0, 1]")
 
@@ -122,6 +149,8 @@ class TrainConfig:
     def from_dict(cls, data: dict, where: str = "config") -> TrainConfig:
         def convert(key: str, value):
             default = getattr(cls, key, None)
+            if key == "pretrain_settings" and isinstance(value, list):
+                return tuple(tuple(v) if isinstance(v, list) else v for v in value)
             return tuple(value) if isinstance(default, tuple) and isinstance(value, list) else value
 
         return build_strict(cls, data, where, convert)

@@ -5,6 +5,9 @@ with demonstrations), and one optimizer step. The whole update reads top to bott
 L_Q   double DQN on n-step returns, Huber, weighted by prioritized-replay importance weights
 l_sec global-section loss over every agent of the sequence's last trained step
 L_E   max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E), on demonstrated transitions only
+
+The trained transitions are each sample's focus agent (the authors' way) or, with
+`train_all_agents`, every real agent at the sample's trained step.
 """
 
 from __future__ import annotations
@@ -34,17 +37,27 @@ def build_network(cfg: TrainConfig) -> SigmaNetwork:
 
 
 def unroll(net: SigmaNetwork, obs: torch.Tensor, pos: torch.Tensor, valid: torch.Tensor,
-           last: torch.Tensor):
+           last: torch.Tensor, first_trained: torch.Tensor | None = None,
+           bf16_encoder: bool = False):
     """Run the network over sequences up to step `last[b]` of each: obs (B, L, N, ...) ->
     q (B, L', N, 5), M(s) (B, L', N, R) with L' = max(last) + 1. The GRU starts from zeros at
-    each sequence's first step (the first steps are burn-in)."""
+    each sequence's first step (the first steps are burn-in). Steps before `first_trained[b]`
+    are encoded without gradient (R2D2's burn-in: they only warm up the GRU), and
+    `bf16_encoder` runs the convolutions in bfloat16 autocast (weights stay float32)."""
     length = int(last.max()) + 1
     obs, pos = obs[:, :length], pos[:, :length]
     b, _, n = obs.shape[:3]
+    steps = torch.arange(length)[None, :, None]
     # Encode only real agents at steps that matter: padding is most of a curriculum batch.
-    needed = valid[:, None, :] & (torch.arange(length)[None, :, None] <= last[:, None, None])
+    needed = valid[:, None, :] & (steps <= last[:, None, None])
     stalks = obs.new_zeros(b, length, n, net.config.stalk_dim)
-    stalks[needed] = net.encoder(obs[needed])
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16_encoder):
+        if first_trained is not None and torch.is_grad_enabled():
+            warm = needed & (steps < first_trained[:, None, None])
+            with torch.no_grad():
+                stalks[warm] = net.encode_images(obs[warm]).float()
+            needed = needed & ~warm
+        stalks[needed] = net.encode_images(obs[needed]).float()
     hidden = None
     qs, ms = [], []
     for t in range(length):  # over time; agents and batch are tensor dimensions
@@ -73,18 +86,28 @@ class Learner:
         rows = torch.arange(obs.shape[0])
         t_idx, n_idx, action = _tensor(batch.t_index), _tensor(batch.n_index), _tensor(batch.action)
 
-        q_seq, m_seq = unroll(self.net, obs, pos, valid, n_idx)
-        q = q_seq[rows, t_idx, 0]  # the focus agent is agent 0 of every sample
-        q_taken = q.gather(1, action[:, None])[:, 0]
+        bf16 = cfg.train_precision == "bfloat16"
+        q_seq, m_seq = unroll(self.net, obs, pos, valid, n_idx,
+                              t_idx if cfg.burn_in_no_grad else None, bf16)
         with torch.no_grad():
-            best_next = q_seq[rows, n_idx, 0].argmax(-1, keepdim=True)  # double DQN
-            q_target_seq, _ = unroll(self.target, obs, pos, valid, n_idx)
-            q_next = q_target_seq[rows, n_idx, 0].gather(1, best_next)[:, 0]
-            y = _tensor(batch.ret) + _tensor(batch.discount) * q_next
+            q_target_seq, _ = unroll(self.target, obs, pos, valid, n_idx, bf16_encoder=bf16)
+        if cfg.train_all_agents:  # every real agent at the trained step
+            trained, action = valid, _tensor(batch.actions)
+            ret = _tensor(batch.returns)
+        else:  # the focus agent (agent 0 of every sample) only
+            trained = torch.zeros_like(valid)
+            trained[:, 0] = True
+            action, ret = action[:, None].expand_as(valid), _tensor(batch.ret)[:, None]
+        q = q_seq[rows, t_idx]  # (B, N, 5)
+        q_taken = q.gather(2, action[..., None])[..., 0]
+        with torch.no_grad():
+            best_next = q_seq[rows, n_idx].argmax(-1, keepdim=True)  # double DQN
+            q_next = q_target_seq[rows, n_idx].gather(2, best_next)[..., 0]
+            y = ret + _tensor(batch.discount)[:, None] * q_next
         td = q_taken - y
-        weights = _tensor(batch.weights).to(torch.float32)
-        loss_q = (weights * F.huber_loss(q_taken, y, reduction="none",
-                                         delta=cfg.huber_kappa)).mean()
+        weights = _tensor(batch.weights).to(torch.float32)[:, None].expand_as(td)
+        huber = F.huber_loss(q_taken, y, reduction="none", delta=cfg.huber_kappa)
+        loss_q = (weights * huber)[trained].mean()
 
         m_t = m_seq[rows, t_idx]  # (B, N, R): every agent's M(s) at the trained step
         neighbours = fov_mask(pos[rows, t_idx], cfg.obs_radius, valid)
@@ -93,10 +116,10 @@ class Learner:
         if self.net.config.uses_section_loss and not cfg.section_in_q:
             loss = loss + cfg.section_weight * l_sec
 
-        demo = _tensor(batch.demo)
+        demo = _tensor(batch.demo)[:, None] & trained
         loss_e = torch.zeros(())
         if demo.any() and cfg.demo_weight > 0:
-            margin = torch.full_like(q, cfg.demo_margin).scatter(1, action[:, None], 0.0)
+            margin = torch.full_like(q, cfg.demo_margin).scatter(2, action[..., None], 0.0)
             loss_e = ((q + margin).max(-1).values - q_taken)[demo].mean()
             loss = loss + cfg.demo_weight * loss_e
 
@@ -109,9 +132,9 @@ class Learner:
         if self.updates % cfg.target_update_every == 0:
             self.target.load_state_dict(self.net.state_dict())
         stats = {"loss": loss.item(), "loss_q": loss_q.item(), "l_sec": l_sec.item(),
-                 "loss_demo": loss_e.item(), "q": q_taken.mean().item(),
+                 "loss_demo": loss_e.item(), "q": q_taken[trained].mean().item(),
                  "grad_norm": float(grad_norm)}
-        return td.detach().abs().numpy(), stats
+        return td[:, 0].detach().abs().numpy(), stats  # priorities: the sampled transition
 
     def state_dict(self) -> dict:
         return {"net": self.net.state_dict(), "target": self.target.state_dict(),

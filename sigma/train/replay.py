@@ -64,6 +64,10 @@ class Batch:
     """(B,) bool."""
     weights: np.ndarray
     """(B,) importance-sampling weights."""
+    actions: np.ndarray
+    """(B, N) every agent's action at t (in the sequence's agent order; padding 0)."""
+    returns: np.ndarray
+    """(B, N) every agent's discounted n'-step return."""
     slots: np.ndarray
     """(B,) replay slots, to update priorities."""
 
@@ -193,6 +197,8 @@ class SequenceReplay:
         ret = np.zeros(batch_size, dtype=np.float32)
         discount = np.zeros(batch_size, dtype=np.float32)
         demo = np.zeros(batch_size, dtype=bool)
+        actions = np.zeros((batch_size, max_agents), dtype=np.int64)
+        returns = np.zeros((batch_size, max_agents), dtype=np.float32)
         for b, slot in enumerate(slots):  # one small copy per sequence, not per agent
             ep, packed, _ = self.episodes[int(self.slot_episode[slot])]
             t, a = int(self.slot_step[slot]), int(self.slot_agent[slot])
@@ -209,14 +215,17 @@ class SequenceReplay:
             valid[b, :n] = True
             t_index[b] = t - start
             n_index[b] = t - start + ahead
-            action[b] = ep.actions[t, a]
-            r = ep.rewards[t : t + ahead, a]
-            ret[b] = float(np.sum(r * self.gamma ** np.arange(ahead)))
+            actions[b, :n] = ep.actions[t, order]
+            action[b] = actions[b, 0]
+            r = ep.rewards[t : t + ahead][:, order]
+            returns[b, :n] = (r * (self.gamma ** np.arange(ahead))[:, None]).sum(0)
+            ret[b] = returns[b, 0]
             terminal = ep.success and t + ahead == ep.steps
             discount[b] = 0.0 if terminal else self.gamma**ahead
             demo[b] = ep.demo
-        return Batch(obs, pos, valid, t_index, n_index, action, ret, discount, demo, weights,
-                     slots)
+        return Batch(obs=obs, pos=pos, valid=valid, t_index=t_index, n_index=n_index,
+                     action=action, ret=ret, discount=discount, demo=demo, weights=weights,
+                     actions=actions, returns=returns, slots=slots)
 
     def _any_live(self, count: int) -> np.ndarray:
         live = np.flatnonzero(self.slot_episode >= 0)

@@ -171,6 +171,39 @@ class _Bookkeeping:
                 "curriculum": self.curriculum.settings}
 
 
+def pretrain(cfg: TrainConfig, learner: Learner, book: _Bookkeeping) -> None:
+    """DQfD's pre-training phase (Hester et al. 2018): the learner trains on expert episodes
+    alone, with the TD, n-step and large-margin terms, for `pretrain_updates` updates before
+    any actor plays. Every runner calls it first; a resumed run skips what it has done."""
+    if learner.updates >= cfg.pretrain_updates:
+        return
+    settings = list(cfg.pretrain_settings) or [(cfg.start_agents, cfg.start_size)]
+    replay = _replay(cfg)
+    expert = Actor(cfg, index=-2, network=None, demo=True, seed=cfg.seed + 4242)
+    t0 = time.perf_counter()
+    for k in range(cfg.pretrain_episodes):
+        replay.add(expert.play(tuple(settings[k % len(settings)])))
+        if (k + 1) % max(1, cfg.pretrain_episodes // 10) == 0:
+            rate = (k + 1) / (time.perf_counter() - t0)
+            book.report(f"pre-training: expert episodes {k + 1}/{cfg.pretrain_episodes} "
+                        f"({rate:.1f}/s)", force=True)
+    while learner.updates < cfg.pretrain_updates:
+        batch = replay.sample(cfg.batch_size, cfg.max_agents)
+        td, stats = learner.update(batch)
+        replay.update_priorities(batch.slots, td)
+        book.after_update(stats)
+        book.report(f"pre-training{'' if book.sr is None else f' eval SR {book.sr:.2f}'}")
+
+
+def _pretrain_first(cfg: TrainConfig, learner: Learner, book: _Bookkeeping) -> None:
+    """Pre-training before any actor process starts; an interrupt still saves it."""
+    try:
+        pretrain(cfg, learner, book)
+    except BaseException:
+        book.finish()
+        raise
+
+
 def train_inline(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                  updates_per_episode: int = 4, emit: Callable[[str], None] = print) -> dict:
     """Everything in this process, in a fixed order: reproducible for a given seed."""
@@ -183,6 +216,7 @@ def train_inline(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     book = _Bookkeeping(cfg, out_dir, learner, curriculum, counters, emit)
     last_sync = {id(a): -cfg.actor_sync_every for a in actors}
     try:
+        pretrain(cfg, learner, book)
         while learner.updates < cfg.total_updates and not curriculum.finished:
             for actor in actors:
                 if actor.network is not None and \
@@ -292,6 +326,8 @@ def train_local(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
 
     out_dir = Path(out_dir)
     learner, curriculum, counters = _setup(cfg, out_dir, resume)
+    book = _Bookkeeping(cfg, out_dir, learner, curriculum, counters, emit)
+    _pretrain_first(cfg, learner, book)
     ctx = mp.get_context("spawn")
     shared_net = build_network(cfg)
     shared_net.load_state_dict(learner.net.state_dict())
@@ -312,7 +348,6 @@ def train_local(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
               for i, demo in roles]
     for p in procs:
         p.start()
-    book = _Bookkeeping(cfg, out_dir, learner, curriculum, counters, emit)
     finished = False
     try:
         while learner.updates < cfg.total_updates and not finished:
@@ -444,6 +479,8 @@ def train_ray(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
         raise RuntimeError("--backend ray needs Ray: pip install 'sigma-fleet[ray]'") from None
     out_dir = Path(out_dir)
     learner, curriculum, counters = _setup(cfg, out_dir, resume)
+    book = _Bookkeeping(cfg, out_dir, learner, curriculum, counters, emit)
+    _pretrain_first(cfg, learner, book)
     ray.init(address=address, ignore_reinit_error=True, include_dashboard=False,
              log_to_driver=False)
     cfg_dict = cfg.to_dict()
@@ -454,7 +491,6 @@ def train_ray(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     service = ray.remote(num_cpus=1)(_ActorService)
     actors = [service.remote(cfg_dict, i, demo, replay, weights) for i, demo in roles]
     runs = [a.run.remote() for a in actors]
-    book = _Bookkeeping(cfg, out_dir, learner, curriculum, counters, emit)
     base_steps, base_episodes = counters["env_steps"], counters["episodes"]
     finished = False
     pending = replay.sample.remote()

@@ -100,6 +100,64 @@ def test_margin_loss_only_on_demonstrations_and_section_loss_only_for_sheaf_vari
     assert stats["loss"] == pytest.approx(stats["loss_q"])
 
 
+def test_train_all_agents_trains_every_real_agent_and_no_padding():
+    import dataclasses
+
+    cfg = TrainConfig(**SMOKE, train_all_agents=True)
+    batch = _batch(cfg, demo=True)
+    assert batch.valid.sum(1).min() >= 2  # every sample has agents beside its focus agent
+    torch.manual_seed(0)
+    initial = Learner(cfg).state_dict()
+
+    def loss_q(batch, all_agents=True):
+        learner = Learner(dataclasses.replace(cfg, train_all_agents=all_agents))
+        learner.load_state_dict(initial)
+        return learner.update(batch)[1]["loss_q"]
+
+    base = loss_q(batch)
+    # The other agents' returns change the all-agents loss, and not the focus-only loss.
+    shifted = batch.returns.copy()
+    shifted[:, 1:] += 5.0
+    other = dataclasses.replace(batch, returns=shifted)
+    assert loss_q(other) > base + 1.0
+    assert loss_q(other, all_agents=False) == pytest.approx(loss_q(batch, all_agents=False))
+    # Padded agents never count, whatever their slots hold.
+    padded = dataclasses.replace(batch, returns=np.where(batch.valid, batch.returns, 1e6)
+                                 .astype(np.float32))
+    assert loss_q(padded) == pytest.approx(base)
+
+
+def test_burn_in_without_gradient_and_bf16_keep_the_forward_values():
+    import dataclasses
+
+    cfg = TrainConfig(**SMOKE)
+    batch = _batch(cfg, demo=True)
+    torch.manual_seed(0)
+    base = Learner(cfg)
+    losses = {}
+    for name, change in {"plain": {}, "burn-in": {"burn_in_no_grad": True},
+                         "bf16": {"train_precision": "bfloat16"}}.items():
+        learner = Learner(dataclasses.replace(cfg, **change))
+        learner.net.load_state_dict(base.net.state_dict())
+        learner.target.load_state_dict(base.target.state_dict())
+        losses[name] = learner.update(batch)[1]["loss"]
+    assert losses["burn-in"] == pytest.approx(losses["plain"], rel=1e-5)
+    assert losses["bf16"] == pytest.approx(losses["plain"], rel=0.05)
+
+
+def test_dqfd_pretraining_comes_before_any_actor(tmp_path):
+    cfg = TrainConfig(**SMOKE, learning_starts=10**9, total_updates=6, pretrain_updates=6,
+                      pretrain_episodes=4, pretrain_settings=((3, 10), (2, 12)),
+                      checkpoint_every=3, eval_every=10**9)
+    lines: list[str] = []
+    result = train_inline(cfg, tmp_path, emit=lines.append)
+    assert result["updates"] == 6
+    assert result["env_steps"] == 0  # no actor played: all six updates were on demonstrations
+    assert any("pre-training: expert episodes 4/4" in line for line in lines)
+    with pytest.raises(ValueError, match="pretrain_settings"):
+        TrainConfig(**SMOKE, pretrain_settings=((9, 10),))
+
+
 def test_a_short_training_run_clearly_beats_the_random_policy(tmp_path):
     cfg = TrainConfig(**SMOKE, learning_starts=1000, total_updates=800, eval_setting=(2, 10),
                       eval_every=10**9, eval_episodes=30, checkpoint_every=400, seed=0)
