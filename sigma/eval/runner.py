@@ -1,0 +1,371 @@
+"""Running an evaluation: a planner (a learned policy from a checkpoint, or PIBT / LaCAM) over
+the cases of every setting, in the paper's protocol, in one process or a pool of workers.
+
+Learned policies roll out greedily in `GridEnv` under DHC's rules until every agent is on its
+goal or the step limit. A classical planner plans the whole instance in its time limit; its plan
+counts as solved only if its makespan is within the step limit, EL is min(makespan, limit), and
+AR is the fraction of agents on their goals at step min(makespan, limit) of the plan. For an
+unsolved plan there are no paths: AR then takes the arrival count the planner reports (PIBT's
+"k/n agents on goal" at its step limit) or, where it reports none (timeout, unsolvable), counts
+0 agents arrived; such episodes carry `arrived_known = False`.
+
+Workers are spawned processes with one torch thread each, each loading the policy once; results
+are the same for any number of workers (the in-process run also uses one torch thread), except
+where a classical planner's time limit binds.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import multiprocessing as mp
+import re
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+import torch
+
+from sigma.grid import GridEnv, Instance
+from sigma.grid.metrics import EpisodeResult, Metrics, summarize
+from sigma.planners import PLANNERS, PlanViolation, make_planner, validate_plan
+from sigma.policy import VARIANTS, CheckpointError, SigmaPolicy
+from sigma.policy.policy import SHIPPED_CHECKPOINT
+
+from .suite import Case, EvalError, SettingKey, display_path
+
+LEARNED = tuple(VARIANTS)
+"""Learned planners: SIGMA and its ablation variants (each a checkpoint's `config.variant`)."""
+CLASSICAL = tuple(PLANNERS)
+PLANNER_NAMES = LEARNED + CLASSICAL
+_PIBT_ARRIVED = re.compile(r"^(\d+)/(\d+) agents on goal")
+
+Progress = Callable[[int, int, float], None]
+"""progress(done, total, elapsed_s), called after every finished episode."""
+
+
+@dataclass(frozen=True)
+class CheckpointInfo:
+    """The checkpoint a learned planner was evaluated with."""
+
+    path: str
+    sha256: str
+    variant: str
+    shipped: bool
+    config: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """A planner ready to evaluate (`prepare_planner` builds and checks one)."""
+
+    name: str
+    label: str
+    """The row name in tables (the name, or name and checkpoint when names repeat)."""
+    checkpoint: Path | None = None
+    """The file workers load (learned planners)."""
+    checkpoint_info: CheckpointInfo | None = None
+    precision: str = "float32"
+    time_limit: float = 10.0
+    """Seconds per instance (classical planners)."""
+
+    @property
+    def learned(self) -> bool:
+        return self.name in LEARNED
+
+
+def shipped_checkpoint(variant: str) -> Path:
+    """Where the package ships the trained checkpoint of a variant (`weights/<variant>.pt`)."""
+    return SHIPPED_CHECKPOINT.parent / f"{variant}.pt"
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def prepare_planner(name: str, checkpoint: str | Path | None = None,
+                    precision: str = "float32", time_limit: float = 10.0,
+                    label: str | None = None) -> PlannerSpec:
+    """Check a planner request and, for a learned one, load its checkpoint once: it must be
+    readable and hold the variant asked for. Raises `EvalError`."""
+    if name not in PLANNER_NAMES:
+        raise EvalError(f"unknown planner {name!r} (choose from {', '.join(PLANNER_NAMES)})")
+    if precision not in ("float32", "bfloat16"):
+        raise EvalError(f"precision must be float32 or bfloat16, got {precision!r}")
+    if name in CLASSICAL:
+        if checkpoint is not None:
+            raise EvalError(f"planner {name!r} is a classical planner: it takes no checkpoint")
+        if not time_limit > 0:
+            raise EvalError(f"time limit must be positive, got {time_limit}")
+        return PlannerSpec(name, label or name, precision=precision, time_limit=time_limit)
+    shipped = checkpoint is None
+    try:
+        if shipped and name == "sigma":
+            path = SHIPPED_CHECKPOINT
+            policy = SigmaPolicy.load(None, precision=precision)  # its own message if absent
+        else:
+            path = shipped_checkpoint(name) if shipped else Path(checkpoint)
+            if shipped and not path.is_file():
+                raise EvalError(f"no shipped {name} checkpoint (looked for {display_path(path)}); "
+                                f"pass --checkpoint FILE")
+            policy = SigmaPolicy.load(path, precision=precision)
+    except CheckpointError as exc:
+        raise EvalError(str(exc)) from None
+    variant = policy.config.variant
+    if variant != name:
+        raise EvalError(f"{display_path(path)}: checkpoint holds a {variant!r} policy, but the "
+                        f"planner asked for is {name!r} (use --planner {variant}, or a {name} "
+                        f"checkpoint)")
+    info = CheckpointInfo(display_path(path), file_sha256(path), variant, shipped,
+                          policy.config.to_dict(), dict(policy.meta))
+    return PlannerSpec(name, label or name, path, info, precision, time_limit)
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One episode's outcome and where its instance came from."""
+
+    setting: SettingKey
+    testset: str
+    index: int
+    instance: str
+    success: bool
+    steps: int
+    """Steps taken: the makespan when solved, otherwise the step limit."""
+    arrived: int
+    n_agents: int
+    max_steps: int
+    makespan_lower_bound: int
+    wall_s: float
+    status: str
+    """`solved` / `step_limit` (learned); a classical planner's status (`solved`, `timeout`,
+    `failed`, `unsolvable`), or `step_limit` for a plan longer than the limit."""
+    makespan: int | None = None
+    """A classical plan's full makespan (it can exceed the limit); None otherwise."""
+    arrived_known: bool = True
+    """False where a classical planner returned neither a plan nor an arrival count (AR counts
+    0 agents arrived)."""
+    message: str = ""
+
+    @property
+    def result(self) -> EpisodeResult:
+        return EpisodeResult(self.success, self.steps, self.arrived, self.n_agents,
+                             self.max_steps, self.makespan_lower_bound)
+
+    @property
+    def episode_length(self) -> int:
+        return self.result.episode_length
+
+    def comparable(self) -> dict:
+        """Everything but the wall time: equal for runs that behaved the same."""
+        d = asdict(self)
+        d.pop("wall_s")
+        return d
+
+
+@dataclass
+class EvalReport:
+    """A planner's episodes over a set of settings, and how the run went."""
+
+    planner: PlannerSpec
+    settings: list[SettingKey]
+    episodes: list[EpisodeRecord]
+    """Ordered by setting (as `settings`), then by case order within it."""
+    max_steps: int
+    seed: int
+    workers: int
+    wall_s: float
+
+    def episodes_of(self, setting: SettingKey) -> list[EpisodeRecord]:
+        return [e for e in self.episodes if e.setting == setting]
+
+    def summary(self) -> dict[SettingKey, Metrics]:
+        return {s: summarize(e.result for e in self.episodes_of(s)) for s in self.settings}
+
+    @property
+    def episodes_per_s(self) -> float:
+        return len(self.episodes) / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+# --------------------------------------------------------------------------------------------
+# One episode.
+
+
+class EpisodeRunner:
+    """Runs episodes of one planner: holds the loaded policy or the planner object."""
+
+    def __init__(self, spec: PlannerSpec, max_steps: int, seed: int) -> None:
+        self.spec, self.max_steps, self.seed = spec, max_steps, seed
+        if spec.learned:
+            self.policy = SigmaPolicy.load(spec.checkpoint, precision=spec.precision)
+        else:
+            options = {"max_steps": max_steps} if spec.name == "pibt" else {}
+            self.planner = make_planner(spec.name, seed=seed, **options)
+
+    def run(self, setting: SettingKey, case: Case) -> EpisodeRecord:
+        t0 = time.perf_counter()
+        if self.spec.learned:
+            fields = self._rollout(case.instance)
+        else:
+            fields = self._plan(case.instance)
+        inst = case.instance
+        return EpisodeRecord(setting=setting, testset=case.source, index=case.index,
+                             instance=case.name, n_agents=inst.n_agents,
+                             max_steps=self.max_steps,
+                             makespan_lower_bound=inst.makespan_lower_bound,
+                             wall_s=time.perf_counter() - t0, **fields)
+
+    def _rollout(self, inst: Instance) -> dict:
+        torch.manual_seed(self.seed)
+        env = GridEnv(inst, obs_radius=self.policy.config.obs_radius, max_steps=self.max_steps)
+        self.policy.reset()
+        obs, pos = env.observe()
+        done = bool(env.on_goal.all())
+        while not done:
+            (obs, pos), _, done, _ = env.step(self.policy.act(obs, pos))
+        r = EpisodeResult.from_env(env)
+        return {"success": r.success, "steps": r.steps, "arrived": r.arrived,
+                "status": "solved" if r.success else "step_limit"}
+
+    def _plan(self, inst: Instance) -> dict:
+        limit = self.max_steps
+        result = self.planner.plan(inst, time_limit=self.spec.time_limit)
+        if result.success:
+            plan = result.plan
+            try:
+                validate_plan(inst, plan)
+            except PlanViolation as exc:
+                return {"success": False, "steps": limit, "arrived": 0, "status": "invalid",
+                        "arrived_known": False, "message": f"invalid plan: {exc}"}
+            t = min(plan.makespan, limit)
+            arrived = int(np.all(plan.paths[t] == inst.goals, axis=1).sum())
+            ok = plan.makespan <= limit
+            return {"success": ok, "steps": t, "arrived": arrived, "makespan": plan.makespan,
+                    "status": "solved" if ok else "step_limit",
+                    "message": "" if ok else f"plan makespan {plan.makespan} > {limit} steps"}
+        m = _PIBT_ARRIVED.match(result.message)
+        known = bool(m) and int(m.group(2)) == inst.n_agents
+        return {"success": False, "steps": limit, "arrived": int(m.group(1)) if known else 0,
+                "status": result.status, "arrived_known": known, "message": result.message}
+
+
+# --------------------------------------------------------------------------------------------
+# Worker processes.
+
+_WORKER: EpisodeRunner | None = None
+_WORKER_ERROR: BaseException | None = None
+
+
+def _init_worker(spec: PlannerSpec, max_steps: int, seed: int) -> None:
+    global _WORKER, _WORKER_ERROR
+    torch.set_num_threads(1)
+    try:
+        _WORKER = EpisodeRunner(spec, max_steps, seed)
+    except BaseException as exc:  # noqa: BLE001 - reported by the first task, not by respawning
+        _WORKER_ERROR = exc
+
+
+def _run_task(task: tuple[int, SettingKey, Case]) -> tuple[int, EpisodeRecord]:
+    if _WORKER is None:
+        raise RuntimeError(f"evaluation worker failed to start: {_WORKER_ERROR!r}")
+    tid, setting, case = task
+    return tid, _WORKER.run(setting, case)
+
+
+def evaluate(
+    planner: PlannerSpec | str,
+    instances_by_setting: Mapping[SettingKey, Sequence[Case | Instance]],
+    *,
+    workers: int = 1,
+    max_steps: int = 512,
+    seed: int = 0,
+    progress: Progress | None = None,
+) -> EvalReport:
+    """Run `planner` on every case of every setting: an `EvalReport` with every episode.
+
+    `planner` is a prepared spec or a planner name (a learned name then uses its shipped
+    checkpoint). Plain `Instance`s are accepted as cases (source: their name, index: their
+    position). `workers > 1` runs a pool of spawned processes.
+    """
+    spec = planner if isinstance(planner, PlannerSpec) else prepare_planner(planner)
+    if workers < 1:
+        raise EvalError(f"workers must be >= 1, got {workers}")
+    if max_steps < 1:
+        raise EvalError(f"max_steps must be >= 1, got {max_steps}")
+    settings = list(instances_by_setting)
+    tasks: list[tuple[int, SettingKey, Case]] = []
+    for setting in settings:
+        for i, case in enumerate(instances_by_setting[setting]):
+            if isinstance(case, Instance):
+                case = Case(case, case.name, i)
+            tasks.append((len(tasks), setting, case))
+    if not tasks:
+        raise EvalError("nothing to evaluate: no instances")
+    records: list[EpisodeRecord | None] = [None] * len(tasks)
+    t0 = time.perf_counter()
+    workers = min(workers, len(tasks))
+    if workers == 1:
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            runner = EpisodeRunner(spec, max_steps, seed)
+            for done, (tid, setting, case) in enumerate(tasks, start=1):
+                records[tid] = runner.run(setting, case)
+                if progress:
+                    progress(done, len(tasks), time.perf_counter() - t0)
+        finally:
+            torch.set_num_threads(threads)
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(spec, max_steps, seed)) as pool:
+            for done, (tid, record) in enumerate(pool.imap_unordered(_run_task, tasks), start=1):
+                records[tid] = record
+                if progress:
+                    progress(done, len(tasks), time.perf_counter() - t0)
+    assert all(r is not None for r in records)
+    return EvalReport(spec, settings, records, max_steps, seed, workers,  # type: ignore[arg-type]
+                      time.perf_counter() - t0)
+
+
+class ProgressPrinter:
+    """A `Progress` that writes `label: done/total episodes, N ep/s, ETA` to a stream: a line
+    every `every_s` seconds (rewritten in place on a terminal) and one at the end."""
+
+    def __init__(self, label: str = "eval", stream: TextIO | None = None,
+                 every_s: float = 5.0) -> None:
+        self.label, self.stream, self.every_s = label, stream or sys.stderr, every_s
+        self._last = -float("inf")
+        self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self._width = 0
+
+    def __call__(self, done: int, total: int, elapsed: float) -> None:
+        now = time.monotonic()
+        if done < total and now - self._last < self.every_s:
+            return
+        self._last = now
+        rate = done / elapsed if elapsed > 0 else 0.0
+        eta = (total - done) / rate if rate > 0 else float("nan")
+        line = (f"{self.label}: {done}/{total} episodes, {rate:.2f} ep/s, "
+                f"elapsed {_clock(elapsed)}, ETA {_clock(eta)}")
+        if self._tty:
+            self._width = max(self._width, len(line))
+            line = "\r" + line.ljust(self._width)
+        self.stream.write(line + ("\n" if done == total or not self._tty else ""))
+        self.stream.flush()
+
+
+def _clock(seconds: float) -> str:
+    if not np.isfinite(seconds):
+        return "?"
+    s = int(round(seconds))
+    if s >= 3600:
+        return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+    return f"{s // 60}:{s % 60:02d}"
