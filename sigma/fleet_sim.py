@@ -5,6 +5,10 @@ With no arguments it runs the embedded default: a generated 12 x 12 room, 6 robo
 SIGMA policy (LaCAM while none is shipped, and the run says so), planar robots, and writes
 runs/<timestamp>/run.mcap. Flags override the scenario; `--scenario FILE` reads a YAML of
 `sigma.fleet.Scenario` keys (unknown keys are rejected).
+
+`--backend hardware --config bridge.yaml` drives real robots through the hardware bridge
+(OptiTrack poses over NatNet, twists over the robot command link; see hw_bridge); the same
+fleet code, watchdog and log as in simulation. Press Enter to e-stop every robot at once.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -37,6 +42,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--headless", action="store_true", default=None,
                    help="no viewer window (the default: runs render offscreen only)")
     p.add_argument("--summary-json", type=Path, help="write the summary as one JSON object")
+    p.add_argument("--backend", choices=("mujoco", "hardware"), default="mujoco",
+                   help="simulated robots (default) or real ones through the hardware bridge")
+    p.add_argument("--config", type=Path, help="bridge.yaml for --backend hardware")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     try:
@@ -48,14 +56,37 @@ def main(argv: list[str] | None = None) -> int:
                                        **{k: v for k, v in overrides.items() if v is not None}},
                                       where="command line")
         out = args.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
-        summary = run_fleet(scenario, out, progress=not args.quiet)
-    except (ValueError, RuntimeError, FileNotFoundError) as exc:
+        bridge, estop = None, None
+        if args.backend == "hardware":
+            from hw_bridge.config import BridgeConfig
+
+            if args.config is None:
+                raise ValueError("--backend hardware needs --config bridge.yaml")
+            bridge = BridgeConfig.from_yaml(args.config)
+            estop = _estop_on_enter()
+        elif args.config is not None:
+            raise ValueError("--config is the hardware bridge's; add --backend hardware")
+        summary = run_fleet(scenario, out, progress=not args.quiet, bridge=bridge, estop=estop)
+    except (ValueError, RuntimeError, FileNotFoundError, TimeoutError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(describe(summary))
     if args.summary_json:
         args.summary_json.write_text(json.dumps(summary, indent=2))
     return 0 if summary["success"] else 1
+
+
+def _estop_on_enter() -> threading.Event:
+    """An event set when Enter is pressed on an interactive terminal (the e-stop key)."""
+    event = threading.Event()
+    if sys.stdin is not None and sys.stdin.isatty():
+        def wait() -> None:
+            if sys.stdin.readline() != "":
+                event.set()
+
+        threading.Thread(target=wait, name="estop-key", daemon=True).start()
+        print("press Enter to e-stop every robot", file=sys.stderr)
+    return event
 
 
 if __name__ == "__main__":

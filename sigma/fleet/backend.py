@@ -91,6 +91,14 @@ class MujocoBackend:
     def wheel_speeds(self) -> np.ndarray:
         return self.fleet.wheel_command.copy()
 
+    def measured_twists(self) -> np.ndarray:
+        """(n, 3) body-frame twists the robots actually have."""
+        return self.fleet.twists(self.data)
+
+    def traffic(self) -> list[tuple[float, str, str]]:
+        """Messages a backend exchanged with its robots, for the log: none in simulation."""
+        return []
+
     def advance(self, dt: float) -> None:
         m, d = self.model, self.data
         steps = max(1, round(dt / m.opt.timestep))
@@ -122,6 +130,9 @@ class MujocoBackend:
     def stop(self) -> None:
         self._twists[:] = 0.0
         self.fleet.stop(self.data)
+
+    def estop(self) -> None:
+        self.stop()
 
     def close(self) -> None:
         pass

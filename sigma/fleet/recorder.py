@@ -29,7 +29,9 @@ TOPICS = {
     "/log": "foxglove.Log",
     "/plan": "sigma.Plan",
     "/robots/state": "sigma.RobotStates",
-    "/executor/events": "sigma.ExecutorEvent",
+    "/executor/events": "sigma.ExecutorEvents",
+    "/bridge/mocap": "sigma.MocapFrame",
+    "/bridge/commands": "sigma.RobotCommands",
 }
 
 
@@ -96,6 +98,7 @@ class Recorder:
         self.seconds = 0.0
         """Wall time spent serializing and writing messages."""
         self._timing = False
+        self._tf_template: tuple[int, str] | None = None
         self._closed = False
         self.bytes_written_at_close = 0
 
@@ -120,13 +123,22 @@ class Recorder:
                                "message": message, "name": "fleet_sim"})
 
     @_timed
+    def events(self, t: float, events: list[tuple]) -> None:
+        """A control tick's executor events as one message; each event is (t, kind, robot,
+        visit, row, col, other, detail) with -1 / "" where it does not apply."""
+        if not events:
+            return
+        body = ",".join(
+            f'{{"t":{round(te, 4)},"kind":"{kind}","robot":{int(r)},"visit":{int(k)},'
+            f'"row":{int(row)},"col":{int(col)},"other":{int(o)},'
+            f'"detail":{json.dumps(d) if d else chr(34) * 2}}}'
+            for te, kind, r, k, row, col, o, d in events)
+        self.write_bytes("/executor/events", t, f'{{"t":{round(t, 4)},"events":[{body}]}}'.encode())
+
     def event(self, t: float, kind: str, robot: int, visit: int = -1, cell=(-1, -1),
               other: int = -1, detail: str = "") -> None:
-        text = json.dumps(detail) if detail else '""'
-        self.write_bytes("/executor/events", t, (
-            f'{{"t":{round(t, 4)},"kind":"{kind}","robot":{int(robot)},"visit":{int(visit)},'
-            f'"row":{int(cell[0])},"col":{int(cell[1])},"other":{int(other)},"detail":{text}}}'
-        ).encode())
+        """One event on its own (outside the control loop)."""
+        self.events(t, [(t, kind, robot, visit, int(cell[0]), int(cell[1]), other, detail)])
 
     # -- the static parts of a run ----------------------------------------------------------
 
@@ -198,19 +210,23 @@ class Recorder:
     @_timed
     def write_transforms(self, t: float, poses: np.ndarray) -> None:
         """world -> robot_NN for every robot: what moves the robots in Foxglove's 3D panel."""
-        # The hot path: formatted directly (json.dumps of nested dicts costs several times
-        # more), from rounded Python floats (their repr is short and quick).
+        # The hot path: one %-format of a template built once per fleet size (json.dumps of
+        # nested dicts, or an f-string per robot, costs several times more). Millimetres.
+        n = poses.shape[0]
+        if self._tf_template is None or self._tf_template[0] != n:
+            one = ('{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"world",'
+                   '"child_frame_id":"robot_%s","translation":{"x":%.3f,"y":%.3f,"z":0.0},'
+                   '"rotation":{"x":0.0,"y":0.0,"z":%.4f,"w":%.4f}}')
+            parts = [one.replace("%s", f"{i:02d}") for i in range(n)]
+            self._tf_template = (n, '{"transforms":[' + ",".join(parts) + "]}")
         sec = int(math.floor(t))
         nsec = min(int(round((t - sec) * 1e9)), 999_999_999)
-        head = f'{{"timestamp":{{"sec":{sec},"nsec":{nsec}}},"parent_frame_id":"world",'
-        p = np.round(poses[:, :2], 3)  # millimetres
-        qz = np.round(np.sin(poses[:, 2] / 2), 4).tolist()
-        qw = np.round(np.cos(poses[:, 2] / 2), 4).tolist()
-        tf = ",".join(
-            f'{head}"child_frame_id":"robot_{i:02d}","translation":{{"x":{x},"y":{y},'
-            f'"z":0.0}},"rotation":{{"x":0.0,"y":0.0,"z":{z},"w":{w}}}}}'
-            for i, ((x, y), z, w) in enumerate(zip(p.tolist(), qz, qw, strict=True)))
-        self.write_bytes("/tf", t, f'{{"transforms":[{tf}]}}'.encode())
+        values = np.empty((n, 6))
+        values[:, 0], values[:, 1] = sec, nsec
+        values[:, 2:4] = poses[:, :2]
+        values[:, 4], values[:, 5] = np.sin(poses[:, 2] / 2), np.cos(poses[:, 2] / 2)
+        text = self._tf_template[1] % tuple(values.ravel().tolist())
+        self.write_bytes("/tf", t, text.encode())
 
     @_timed
     def write_state(self, t: float, poses: np.ndarray, twists: np.ndarray, wheels: np.ndarray,

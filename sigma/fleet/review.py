@@ -110,7 +110,8 @@ def _take(log: RunLog, topic: str, record) -> None:
                            "yaw": 2.0 * np.arctan2(q["z"], q["w"])})
         log.states.append((t["sec"] + t["nsec"] * 1e-9, robots))
     elif topic == "/executor/events":
-        log.events.append(msg)
+        # One message per control tick; logs of an older version held one event each.
+        log.events.extend(msg["events"] if "events" in msg else [msg])
     elif topic == "/log":
         log.logs.append(msg)
 
@@ -150,8 +151,10 @@ def summarize_log(log: RunLog) -> dict:
         if e["kind"] == "arrived":
             arrival[e["robot"]] = e["t"]
     contacts = [e for e in log.events if e["kind"] == "contact"]
-    rr = sum(1 for e in contacts if e["detail"] == "robot-robot")
-    rw = sum(1 for e in contacts if e["detail"] == "robot-wall")
+    rr = sum(1 for e in contacts if e["detail"].startswith("robot-robot"))
+    # Real robots' wall contacts are not measured (the poses cannot tell).
+    hardware = log.metadata.get("backend", {}).get("kind") == "hardware"
+    rw = None if hardware else sum(1 for e in contacts if e["detail"] == "robot-wall")
     # Distance driven per robot, from the recorded states.
     dist = np.zeros(n)
     if len(log.states) > 1:
@@ -160,6 +163,7 @@ def summarize_log(log: RunLog) -> dict:
     done = all(a is not None for a in arrival) and n > 0
     return {
         "success": bool(done and log.plan and log.plan["grid_success"]),
+        "backend": "hardware" if hardware else "mujoco",
         "robots": n,
         "planner": log.plan["planner"] if log.plan else None,
         "makespan_steps": log.plan["makespan_steps"] if log.plan else None,

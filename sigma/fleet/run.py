@@ -9,27 +9,34 @@ from __future__ import annotations
 import hashlib
 import json
 import platform
+import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 from tqdm import tqdm
 
 import sigma
+from hw_bridge.safety import Safety, SafetyLimits
 from robots.mecanum.controller import PoseController
 from robots.mecanum.params import RobotParams
 from scenes import build_room_scene, merge_rectangles, robot_color
 from scenes.room import WALL_HEIGHT
 from sigma.grid import GridEnv, Instance
+from sigma.grid.frames import cell_to_world
 from sigma.planners import Plan, make_planner, validate_plan
 
 from .backend import MujocoBackend
 from .executor import ActionDependencyGraph, Executor
 from .recorder import NullRecorder, Recorder
 from .scenario import Scenario
+
+if TYPE_CHECKING:
+    from hw_bridge.config import BridgeConfig
 
 
 @dataclass(frozen=True)
@@ -147,9 +154,12 @@ class Faults:
 
 def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], None] = print,
               progress: bool = True, params: RobotParams | None = None,
-              record: bool = True) -> dict:
+              record: bool = True, bridge: BridgeConfig | None = None,
+              estop: threading.Event | None = None) -> dict:
     """Run a scenario end to end; returns the summary (also written into the MCAP file).
-    `record=False` writes no log (to measure what logging costs)."""
+    `record=False` writes no log (to measure what logging costs). With a `bridge` config the
+    robots are real ones (`hw_bridge.HardwareBackend`) instead of MuJoCo's; setting `estop`
+    (from a key press, say) stops every robot at once and ends the run."""
     t_wall = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -169,10 +179,32 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
          f"steps (lower bound {inst.makespan_lower_bound}), grid success "
          f"{grid_plan.grid_success}")
 
-    spec, info = build_room_scene(inst.map, inst.starts, inst.goals, scenario.fidelity,
-                                  scenario.cell_size, params)
-    model = spec.compile()
-    backend = MujocoBackend(model, info.prefixes, scenario.fidelity, params)
+    if bridge is not None:
+        if scenario.video:
+            raise ValueError("video: real robots cannot be rendered; re-render the run from its "
+                             "log with `python -m sigma.fleet.review RUN.mcap --video OUT.mp4`")
+        from hw_bridge.backend import HardwareBackend
+
+        backend = HardwareBackend(bridge, n, params)
+        try:
+            emit(f"connected to {backend.connect()}")
+            backend.check_starts(cell_to_world(inst.starts, h, scenario.cell_size))
+        except BaseException:
+            backend.close()
+            raise
+        limits = bridge.safety
+        margin = bridge.geofence_margin
+    else:
+        spec, info = build_room_scene(inst.map, inst.starts, inst.goals, scenario.fidelity,
+                                      scenario.cell_size, params)
+        backend = MujocoBackend(spec.compile(), info.prefixes, scenario.fidelity, params)
+        limits, margin = SafetyLimits(), 0.3
+    if limits.geofence is None:  # the map's bounds, widened by the margin
+        limits = replace(limits, geofence=(-0.5 * scenario.cell_size - margin,
+                                           -0.5 * scenario.cell_size - margin,
+                                           (w - 0.5) * scenario.cell_size + margin,
+                                           (h - 0.5) * scenario.cell_size + margin))
+    safety = Safety(limits, n)
     adg = ActionDependencyGraph.from_paths(paths)
     executor = Executor(adg, h, scenario.cell_size)
     controller = PoseController(params.controller, n)
@@ -181,6 +213,8 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
 
     metadata = {
         "scenario": {k: json.dumps(v) for k, v in scenario.to_dict().items()},
+        "backend": {"kind": "hardware" if bridge else "mujoco",
+                    "bridge": json.dumps(bridge.to_dict()) if bridge else ""},
         "versions": {"sigma-fleet": sigma.__version__, "mujoco": mujoco.__version__,
                      "numpy": np.__version__, "python": platform.python_version()},
         "planner": {"name": grid_plan.planner, "note": grid_plan.note,
@@ -191,7 +225,8 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
     if scenario.video:
         from .video import VideoWriter
 
-        video = VideoWriter(out_dir / "video.mp4", model, backend.data, fps=scenario.video_hz)
+        video = VideoWriter(out_dir / "video.mp4", backend.model, backend.data,
+                            fps=scenario.video_hz)
     recorder.write_world(0.0, inst.map, scenario.cell_size, merge_rectangles(inst.map),
                          inst.goals, paths, colors, WALL_HEIGHT, grid_plan.planner,
                          grid_plan.grid_success)
@@ -217,28 +252,50 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
             t = backend.clock.now()
             reading = backend.poses()
             xy = reading.xyyaw[:, :2]
-            events = executor.update(xy, stopped=~reading.valid)
-            for r, k in events.allowed:
-                recorder.event(t, "allowed", r, k, adg.cells[r, k])
-            for r, k in events.released:
-                recorder.event(t, "released", r, k, adg.cells[r, k])
-            for r, k, other in events.waiting:
-                recorder.event(t, "waiting", r, k, adg.cells[r, k], other)
-                recorder.log(t, f"robot {r} waits for robot {other} to clear cell "
-                                f"{tuple(adg.cells[r, k].tolist())}", "debug")
+            watch = safety.check(t, reading.xyyaw, reading.stamp, reading.valid)
+            if estop is not None and estop.is_set():
+                safety.estop("e-stop requested")
+                watch.estop = watch.estop or safety.estop_reason
+            events = executor.update(xy, stopped=~reading.valid | safety.hold)
+            tick_events = [(t, "allowed", r, k, *adg.cells[r, k], -1, "")
+                           for r, k in events.allowed]
+            tick_events += [(t, "released", r, k, *adg.cells[r, k], -1, "")
+                            for r, k in events.released]
+            tick_events += [(t, "waiting", r, k, *adg.cells[r, k], other, "")
+                            for r, k, other in events.waiting]
+            if events.waiting:
+                recorder.log(t, "; ".join(f"robot {r} waits for robot {other} to clear cell "
+                                          f"{tuple(adg.cells[r, k].tolist())}"
+                                          for r, k, other in events.waiting), "debug")
             for r in events.arrived:
                 arrival[r] = t
-                recorder.event(t, "arrived", r, int(adg.lengths[r] - 1), adg.cells[r, -1])
+                tick_events.append((t, "arrived", r, int(adg.lengths[r] - 1),
+                                    *adg.cells[r, -1], -1, ""))
                 recorder.log(t, f"robot {r} arrived at t = {t:.2f} s")
-            if executor.arrived.all() or t >= scenario.time_limit_s:
+            for r in watch.stale:
+                tick_events.append((t, "fault", r, -1, -1, -1, -1, "tracking lost"))
+                recorder.log(t, f"watchdog: robot {r} pose stale or invalid: robot stopped, "
+                                f"fleet held", "warning")
+            for r in watch.recovered:
+                tick_events.append((t, "fault", r, -1, -1, -1, -1, "tracking back"))
+                recorder.log(t, f"watchdog: robot {r} tracked again", "info")
+            if watch.estop:
+                backend.command(np.zeros((n, 3)))
+                backend.estop()
+                tick_events.append((t, "fault", -1, -1, -1, -1, -1, f"e-stop: {watch.estop}"))
+                recorder.log(t, f"E-STOP: {watch.estop}", "error")
+                emit(f"E-STOP: {watch.estop}")
+            if executor.arrived.all() or t >= scenario.time_limit_s or safety.estopped:
+                recorder.events(t, tick_events)
                 break
             targets = executor.targets()
             target_poses = np.column_stack((targets, np.zeros(n)))
             twists = controller(reading.xyyaw, target_poses, dt)
             twists, changes = faults.apply(t, twists)
             for r, what in changes:
-                recorder.event(t, "fault", r, detail=what)
+                tick_events.append((t, "fault", r, -1, -1, -1, -1, what))
                 recorder.log(t, f"fault: robot {r} {what}", "warning")
+            twists = safety.limit(twists, dt)
             backend.command(twists)
             # Cross-track error: distance from the line between the held cells' centres.
             frm = executor.centres[np.arange(n), executor.released]
@@ -252,16 +309,19 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
                 video.frame(t, executor)
             if tick % state_every == 0:
                 t_log = time.perf_counter()
-                state = (backend.fleet.twists(backend.data), backend.wheel_speeds())
+                state = (backend.measured_twists(), backend.wheel_speeds())
                 gather_s += time.perf_counter() - t_log  # the recorder times its own writes
                 recorder.write_state(t, reading.xyyaw, state[0], state[1], targets,
                                      executor.released, executor.allowed, executor.arrived)
             backend.advance(dt)
+            for when, topic, text in backend.traffic():
+                recorder.write_raw(topic, when, text)
             for when, kind, a, b in backend.contact_events[contacts_seen:]:
-                recorder.event(when, "contact", a, other=b, detail=kind)
+                tick_events.append((when, "contact", a, -1, -1, -1, b, kind))
                 recorder.log(when, f"contact {kind}: robot {a}" +
                              (f" and robot {b}" if b >= 0 else ""), "warning")
             contacts_seen = len(backend.contact_events)
+            recorder.events(t, tick_events)
             tick += 1
             bar.update(dt)
     except KeyboardInterrupt:
@@ -270,11 +330,14 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
         emit("interrupted: stopping the robots and closing the log")
     finally:
         bar.close()
+        if bridge is not None:
+            backend.stop()  # whatever ended the run, real robots get zero twist now
     t_end = backend.clock.now()
     wall = time.perf_counter() - t_wall
     arrived = executor.arrived.copy()
     summary = {
-        "success": bool(arrived.all() and grid_plan.grid_success and not interrupted),
+        "success": bool(arrived.all() and grid_plan.grid_success and not interrupted
+                        and not safety.estopped),
         "grid_success": grid_plan.grid_success,
         "interrupted": interrupted,
         "planner": grid_plan.planner,
@@ -293,8 +356,14 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
         "realtime_factor": t_end / wall if wall > 0 else None,
         "logging_s": gather_s + recorder.seconds,
         "log": str(out_dir / "run.mcap") if record else None,
+        "backend": "hardware" if bridge is not None else "mujoco",
+        "estop": safety.estop_reason or None,
     }
+    if bridge is not None:
+        summary["link"] = backend.link_stats()
+        backend.close()
     recorder.log(t_end, "stop: " + ("interrupted" if interrupted else
+                                    f"e-stop ({safety.estop_reason})" if safety.estopped else
                                     "all robots arrived" if arrived.all() else "time limit"))
     if video is not None:
         video.close()
@@ -332,6 +401,13 @@ def describe(summary: dict) -> str:
         f"(real-time factor {summary['realtime_factor']:.1f})",
         f"log                {summary['log']}",
     ]
+    if summary.get("estop"):
+        lines.insert(1, f"E-STOP             {summary['estop']}")
+    if "link" in summary:
+        link = summary["link"]
+        lines.append(f"bridge             {link['frames_received']} mocap frames in, "
+                     f"{link['commands_sent']} commands out, {link['send_errors']} send errors, "
+                     f"NatNet {link['natnet']}")
     if "video" in summary:
         lines.append(f"video              {summary['video']}")
     return "\n".join(lines)

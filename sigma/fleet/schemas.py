@@ -96,13 +96,30 @@ SCHEMAS: dict[str, dict] = {
         "held_from": _arr(_int(0)), "held_to": _arr(_int(0)), "arrived": _arr({"type": "boolean"})},
         ["t", "x", "y", "yaw", "vx", "vy", "wz", "wheels", "target_x", "target_y", "held_from",
          "held_to", "arrived"]),
-    "sigma.ExecutorEvent": _obj("sigma.ExecutorEvent", {
+    "sigma.ExecutorEvents": _obj("sigma.ExecutorEvents", {
+        # Every executor event of one control tick, in the order they happened.
         "t": _num(),
-        "kind": {"type": "string", "enum": ["allowed", "released", "waiting", "arrived",
-                                            "fault", "contact", "start", "stop"]},
-        "robot": _int(-1), "visit": _int(-1), "row": _int(-1), "col": _int(-1),
-        "other": _int(-1), "detail": _str()},
-        ["t", "kind", "robot"]),
+        "events": _arr(_obj("sigma.ExecutorEvent", {
+            "t": _num(),
+            "kind": {"type": "string", "enum": ["allowed", "released", "waiting", "arrived",
+                                                "fault", "contact", "start", "stop"]},
+            "robot": _int(-1), "visit": _int(-1), "row": _int(-1), "col": _int(-1),
+            "other": _int(-1), "detail": _str()},
+            ["t", "kind", "robot"]))},
+        ["t", "events"]),
+    # The hardware bridge's traffic: every mocap frame as received (Motive's frame, Y up by
+    # default) and every command sent on the robot command link.
+    "sigma.MocapFrame": _obj("sigma.MocapFrame", {
+        "t": _num(), "frame": _int(), "timestamp": _num(), "ids": _arr(_int()),
+        "x": _arr(_num()), "y": _arr(_num()), "z": _arr(_num()), "qx": _arr(_num()),
+        "qy": _arr(_num()), "qz": _arr(_num()), "qw": _arr(_num()),
+        "valid": _arr({"type": "boolean"}), "error": _arr(_num())},
+        ["t", "frame", "timestamp", "ids", "x", "y", "z", "qx", "qy", "qz", "qw", "valid",
+         "error"]),
+    "sigma.RobotCommands": _obj("sigma.RobotCommands", {
+        "t": _num(), "robots": _arr(_int(0)), "seq": _arr(_int(0)), "vx": _arr(_num()),
+        "vy": _arr(_num()), "wz": _arr(_num()), "ttl_s": _num(), "flags": _int(0)},
+        ["t", "robots", "seq", "vx", "vy", "wz", "ttl_s", "flags"]),
 }
 
 

@@ -1,0 +1,264 @@
+"""`HardwareBackend`: the fleet's Backend protocol on real robots. Poses come from OptiTrack
+(NatNet, converted to the grid's z-up world at this edge), commands go out on the robot command
+link, and time is the wall clock. The fleet code drives it exactly as it drives MuJoCo.
+
+Robot i of the fleet is `config.robots[i]`: its rigid body id in Motive and the address its
+command receiver listens on; the command link's robot id is i. Everything the bridge receives
+(every mocap frame, raw, in Motive's frame) and sends (every command) is kept for the run log
+(`traffic()`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+
+import numpy as np
+
+from robots.mecanum import kinematics
+from robots.mecanum.params import RobotParams
+from sigma.fleet.backend import PoseReading
+
+from .client import NatNetClient, Received
+from .command_link import CommandSender
+from .config import BridgeConfig
+
+log = logging.getLogger(__name__)
+
+
+class WallClock:
+    """Seconds since the backend started (time.monotonic)."""
+
+    def __init__(self) -> None:
+        self.t0 = time.monotonic()
+
+    def now(self) -> float:
+        return time.monotonic() - self.t0
+
+
+class HardwareBackend:
+    def __init__(self, config: BridgeConfig, n_robots: int, params: RobotParams | None = None,
+                 client: NatNetClient | None = None,
+                 sender: CommandSender | None = None) -> None:
+        if len(config.robots) < n_robots:
+            raise ValueError(f"the bridge config lists {len(config.robots)} robots, the "
+                             f"scenario has {n_robots}")
+        self.config = config
+        self.n_robots = n_robots
+        self.params = params or RobotParams.load()
+        self.clock = WallClock()
+        links = config.robots[:n_robots]
+        nat = config.natnet
+        self.client = client or NatNetClient(
+            nat.server, nat.command_port, nat.multicast, nat.group, nat.data_port, nat.local_ip,
+            nat.version)
+        self.sender = sender or CommandSender({i: tuple(link.address)
+                                               for i, link in enumerate(links)}, config.ttl_s)
+        self.rigid_bodies = np.array([link.rigid_body for link in links], dtype=np.int64)
+        self.yaw_offset = np.radians([link.yaw_offset_deg for link in links])
+        self._order = np.argsort(self.rigid_bodies)
+        self._sorted_ids = self.rigid_bodies[self._order]
+        self._xyyaw = np.zeros((n_robots, 3))
+        self._stamp = np.full(n_robots, -np.inf)
+        self._prev_xyyaw = np.zeros((n_robots, 3))
+        self._prev_stamp = np.full(n_robots, -np.inf)
+        self._twists = np.zeros((n_robots, 3))
+        self._next_tick: float | None = None
+        self._traffic: list[tuple[float, str, str]] = []
+        self._near: set[tuple[int, int]] = set()
+        self.contact_events: list[tuple[float, str, int, int]] = []
+        self.robot_robot_contacts = 0
+        self.robot_wall_contacts = None  # not measurable from poses
+        self.frames_received = 0
+        self.commands_sent = 0
+        self.guard_stops = 0
+        """Robots the guard thread stopped before the fleet loop did."""
+        self._lock = threading.RLock()
+        self._guard_stop = threading.Event()
+        self._guard: threading.Thread | None = None
+
+    # -- start-up ----------------------------------------------------------------------------
+
+    def connect(self) -> str:
+        info = self.client.connect(self.config.connect_timeout_s)
+        self.client.start()
+        deadline = time.monotonic() + self.config.connect_timeout_s
+        while time.monotonic() < deadline:
+            self.poses()
+            if np.isfinite(self._stamp).all():
+                break
+            time.sleep(0.02)
+        else:
+            missing = self.rigid_bodies[~np.isfinite(self._stamp)].tolist()
+            raise RuntimeError(f"rigid bodies {missing} were not tracked within "
+                               f"{self.config.connect_timeout_s:.1f} s of connecting to "
+                               f"{info.application} (are they defined and visible in Motive?)")
+        self._guard = threading.Thread(target=self._guard_loop, name="bridge-guard", daemon=True)
+        self._guard.start()
+        v = self.client.version
+        return f"{info.application} {'.'.join(map(str, info.server_version))}, NatNet {v[0]}.{v[1]}"
+
+    def check_starts(self, starts_xy: np.ndarray) -> None:
+        """Every robot must stand on its start cell before anything moves."""
+        reading = self.poses()
+        err = np.linalg.norm(reading.xyyaw[:, :2] - starts_xy, axis=1)
+        far = np.flatnonzero(err > self.config.start_tolerance_m)
+        if far.size:
+            r = int(far[0])
+            raise RuntimeError(
+                f"robot {r} (rigid body {self.rigid_bodies[r]}) is at "
+                f"({reading.xyyaw[r, 0]:.3f}, {reading.xyyaw[r, 1]:.3f}) m, {err[r]:.3f} m from "
+                f"its start cell's centre ({starts_xy[r, 0]:.3f}, {starts_xy[r, 1]:.3f}); "
+                f"{far.size} robot(s) off their starts by more than "
+                f"{self.config.start_tolerance_m} m (place them, or check the calibration)")
+
+    # -- the Backend protocol ----------------------------------------------------------------
+
+    def poses(self) -> PoseReading:
+        with self._lock:
+            self._pump()
+            now = self.clock.now()
+            valid = np.isfinite(self._stamp)
+            self._proximity(now, valid)
+            return PoseReading(self._xyyaw.copy(), self._stamp.copy(), valid)
+
+    def _pump(self) -> None:
+        for rec in self.client.take():
+            self._ingest(rec)
+
+    def _guard_loop(self, period: float = 0.01) -> None:
+        """Defence in depth beside the fleet's watchdog: every 10 ms, a robot whose pose is
+        stale but which is still commanded to move gets zero twist at once, even if the fleet
+        loop is late (a slow planner step, a stalled log write)."""
+        limit = self.config.safety.stale_after_s
+        while not self._guard_stop.wait(period):
+            with self._lock:
+                self._pump()
+                stale = self.clock.now() - self._stamp > limit
+                moving = np.abs(self._twists).max(axis=1) > 0
+                hit = stale & moving
+                if hit.any():
+                    self.guard_stops += int(hit.sum())
+                    self._twists[hit] = 0.0
+                    self._send(self._twists)
+
+    def _ingest(self, rec: Received) -> None:
+        bodies = rec.frame.rigid_bodies
+        t = rec.received_at - self.clock.t0
+        self.frames_received += 1
+        self._traffic.append((t, "/bridge/mocap", _mocap_json(t, rec)))
+        # Rigid body id -> robot index (-1: a body that is not ours), vectorized.
+        at = np.minimum(np.searchsorted(self._sorted_ids, bodies.ids), self.n_robots - 1)
+        robots = np.where(self._sorted_ids[at] == bodies.ids, self._order[at], -1)
+        ok = (robots >= 0) & bodies.tracking_valid & np.isfinite(bodies.position).all(axis=1)
+        if not ok.any():
+            return
+        idx = robots[ok]
+        world = self.config.calibration.to_world(bodies.position[ok], bodies.quaternion[ok],
+                                                 self.yaw_offset[idx])
+        self._prev_xyyaw[idx], self._prev_stamp[idx] = self._xyyaw[idx], self._stamp[idx]
+        self._xyyaw[idx], self._stamp[idx] = world, t
+
+    def _proximity(self, now: float, valid: np.ndarray) -> None:
+        """Robots closer than a chassis width: a contact as far as poses can tell."""
+        xy = self._xyyaw[:, :2]
+        d = np.linalg.norm(xy[:, None] - xy[None], axis=2)
+        close = (d < self.params.chassis.width) & valid[:, None] & valid[None]
+        pairs = {(int(a), int(b)) for a, b in zip(*np.nonzero(np.triu(close, 1)), strict=True)}
+        for a, b in sorted(pairs - self._near):
+            self.robot_robot_contacts += 1
+            self.contact_events.append((now, "robot-robot (poses)", a, b))
+        self._near = pairs
+
+    def command(self, twists: np.ndarray) -> None:
+        with self._lock:
+            self._twists = np.asarray(twists, dtype=np.float64).reshape(self.n_robots, 3).copy()
+            self._send(self._twists)
+
+    def _send(self, twists: np.ndarray) -> None:
+        ids = np.arange(self.n_robots)
+        seqs = [self.sender.next_seq(i) for i in range(self.n_robots)]
+        self.commands_sent += self.sender.send(ids, twists)
+        t = self.clock.now()
+        tw = np.round(twists, 4)
+        self._traffic.append((t, "/bridge/commands", json.dumps(
+            {"t": round(t, 4), "robots": ids.tolist(), "seq": seqs, "vx": tw[:, 0].tolist(),
+             "vy": tw[:, 1].tolist(), "wz": tw[:, 2].tolist(), "ttl_s": self.config.ttl_s,
+             "flags": 0}, separators=(",", ":"))))
+
+    def advance(self, dt: float) -> None:
+        """Wait for the next control tick (drift-free; a late tick does not pile up)."""
+        now = time.monotonic()
+        self._next_tick = now + dt if self._next_tick is None else \
+            max(self._next_tick + dt, now)
+        delay = self._next_tick - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+
+    def measured_twists(self) -> np.ndarray:
+        """Body-frame twists from the last two poses of each robot."""
+        dt = self._stamp - self._prev_stamp
+        ok = np.isfinite(dt) & (dt > 1e-4)
+        d = self._xyyaw - self._prev_xyyaw
+        d[:, 2] = np.arctan2(np.sin(d[:, 2]), np.cos(d[:, 2]))
+        world = np.where(ok[:, None], d / np.where(ok, dt, 1.0)[:, None], 0.0)
+        return kinematics.world_to_body(world, self._xyyaw[:, 2])
+
+    def wheel_speeds(self) -> np.ndarray:
+        """The wheel speeds the commanded twists ask for (what the robots' firmware runs)."""
+        w = self.params.wheels
+        return kinematics.inverse(self._twists, w.radius, w.base_x, w.base_y,
+                                  self.params.motors.max_speed)
+
+    def traffic(self) -> list[tuple[float, str, str]]:
+        """What was received and sent since the last call: (t, topic, JSON text)."""
+        with self._lock:
+            out, self._traffic = self._traffic, []
+        return out
+
+    def estop(self) -> None:
+        with self._lock:
+            self._twists[:] = 0.0
+            self.sender.estop()
+            self._log_estop()
+
+    def _log_estop(self) -> None:
+        t = self.clock.now()
+        self._traffic.append((t, "/bridge/commands", json.dumps(
+            {"t": round(t, 4), "robots": list(range(self.n_robots)), "seq": [],
+             "vx": [0.0] * self.n_robots, "vy": [0.0] * self.n_robots,
+             "wz": [0.0] * self.n_robots, "ttl_s": self.config.ttl_s, "flags": 1})))
+
+    def stop(self) -> None:
+        """Zero twist to every robot, a few times (UDP may drop one)."""
+        for _ in range(3):
+            self.command(np.zeros((self.n_robots, 3)))
+
+    def link_stats(self) -> dict:
+        return {"frames_received": self.frames_received, "commands_sent": self.commands_sent,
+                "guard_stops": self.guard_stops,
+                "send_errors": self.sender.send_errors,
+                "natnet": dict(self.client.stats)}
+
+    def close(self) -> None:
+        self._guard_stop.set()
+        if self._guard is not None:
+            self._guard.join(timeout=1.0)
+        try:
+            self.stop()
+        finally:
+            self.client.close()
+            self.sender.close()
+
+
+def _mocap_json(t: float, rec: Received) -> str:
+    f, b = rec.frame, rec.frame.rigid_bodies
+    p, q = np.round(b.position, 5), np.round(b.quaternion, 5)
+    return json.dumps({"t": round(t, 4), "frame": f.frame_number, "timestamp": f.timestamp,
+                       "ids": b.ids.tolist(), "x": p[:, 0].tolist(), "y": p[:, 1].tolist(),
+                       "z": p[:, 2].tolist(), "qx": q[:, 0].tolist(), "qy": q[:, 1].tolist(),
+                       "qz": q[:, 2].tolist(), "qw": q[:, 3].tolist(),
+                       "valid": b.tracking_valid.tolist(),
+                       "error": np.round(b.mean_error, 6).tolist()}, separators=(",", ":"))

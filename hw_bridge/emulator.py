@@ -1,0 +1,459 @@
+"""`python -m hw_bridge.emulator`: a stand-in for Motive and the robots, so that the bridge is
+tested end to end without hardware, over real sockets.
+
+A MuJoCo fleet (the scenario's room, robots on their start cells) runs in real time. Each
+robot obeys the command link like firmware would (`RobotReceiver`: TTL, sequence numbers,
+e-stop) on the address the bridge config gives it. Motive's side answers NatNet's command
+channel (connect, keep-alive, bitstream requests) and streams the robots' poses as frames of
+the chosen NatNet version, in Motive's Y-up frame (the inverse of the config's calibration),
+with configurable noise, latency, dropped frames and lost rigid bodies.
+
+    python -m hw_bridge.emulator --scenario S.yaml --config bridge.yaml [--natnet 4.1]
+        [--rate 120] [--noise 0.0005] [--latency 0.005] [--drop 0.0] [--lose 2:3.0:1.5]
+    python -m hw_bridge.emulator --demo --out DIR [--robots 4] [--natnet 3.0] ...
+
+`--demo` starts both sides as separate processes (this emulator, and
+`python -m sigma.fleet_sim --backend hardware --config DIR/bridge.yaml`), runs a small scenario
+end to end, writes DIR/run.mcap, prints the summary and exits 0 on success.
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import json
+import logging
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from robots.mecanum.params import RobotParams
+from scenes import build_room_scene
+from sigma.fleet.backend import MujocoBackend
+from sigma.fleet.scenario import Scenario
+
+from . import natnet
+from .command_link import RobotReceiver
+from .config import BridgeConfig, NatNetConfig, RobotLink
+from .mocap import Calibration
+
+log = logging.getLogger("hw_bridge.emulator")
+
+MARKER_HEIGHT = 0.07
+"""m: where the markers (and so the rigid body's origin) sit above the floor."""
+
+
+@dataclass(frozen=True)
+class EmulatorOptions:
+    version: tuple[int, int] = (4, 1)
+    rate_hz: float = 120.0
+    noise_m: float = 0.0005
+    """Standard deviation of the position noise (m) of every rigid body, every frame."""
+    noise_rad: float = 0.002
+    latency_s: float = 0.005
+    """From capture to the frame leaving Motive."""
+    drop_rate: float = 0.0
+    """Fraction of frames never sent."""
+    lose: tuple[tuple[int, float, float], ...] = ()
+    """(robot, start_s, duration_s): that robot's rigid body is not tracked for a while."""
+    blackout: tuple[tuple[float, float], ...] = ()
+    """(start_s, duration_s): no frame at all is sent for a while (a network outage)."""
+    control_hz: float = 200.0
+    """Rate at which the emulated firmware reads its commands."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        natnet.check_version(self.version)
+        if not 0.0 <= self.drop_rate < 1.0:
+            raise ValueError(f"drop rate {self.drop_rate}: must be in [0, 1)")
+        for key in ("rate_hz", "control_hz"):
+            if getattr(self, key) <= 0:
+                raise ValueError(f"{key} = {getattr(self, key)}: must be positive")
+        for key in ("noise_m", "noise_rad", "latency_s"):
+            if getattr(self, key) < 0:
+                raise ValueError(f"{key} = {getattr(self, key)}: must be >= 0")
+
+
+@dataclass
+class _Client:
+    address: tuple[str, int]
+    last_seen: float
+    version: tuple[int, int]
+
+
+@dataclass
+class EmulatorStats:
+    frames_sent: int = 0
+    frames_dropped: int = 0
+    clients: int = 0
+    commands_accepted: int = 0
+    rejected: dict = field(default_factory=dict)
+
+
+class MotiveEmulator:
+    def __init__(self, scenario: Scenario, config: BridgeConfig,
+                 options: EmulatorOptions = EmulatorOptions(),
+                 params: RobotParams | None = None) -> None:
+        self.scenario, self.config, self.options = scenario, config, options
+        self.params = params or RobotParams.load()
+        inst = scenario.instance()
+        self.n = inst.n_agents
+        if len(config.robots) < self.n:
+            raise ValueError(f"the bridge config lists {len(config.robots)} robots, the "
+                             f"scenario has {self.n}")
+        spec, info = build_room_scene(inst.map, inst.starts, inst.goals, scenario.fidelity,
+                                      scenario.cell_size, self.params)
+        self.sim = MujocoBackend(spec.compile(), info.prefixes, scenario.fidelity, self.params)
+        links = config.robots[: self.n]
+        self.rigid_bodies = np.array([r.rigid_body for r in links], dtype=np.int32)
+        self.yaw_offset = np.radians([r.yaw_offset_deg for r in links])
+        self.receivers = [RobotReceiver(i, bind=tuple(r.address)) for i, r in enumerate(links)]
+        nat = config.natnet
+        self.command_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.command_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.command_socket.bind((nat.server, nat.command_port))
+        self.command_socket.setblocking(False)
+        self.data_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if nat.multicast:
+            self.data_socket.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
+            self.data_socket.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+            self.data_socket.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF,
+                                        socket.inet_aton(nat.local_ip))
+        self.data_socket.setblocking(False)
+        self.rng = np.random.default_rng(options.seed)
+        self.clients: dict[tuple[str, int], _Client] = {}
+        self.version = options.version
+        self.stats = EmulatorStats()
+        self._queue: list[tuple[float, int, bytes]] = []
+        self._frame = 0
+        self._was_lost = np.zeros(self.n, dtype=bool)
+        self.lost_at: list[tuple[int, float]] = []
+        """(robot, time.monotonic()) of the first frame that reported each loss."""
+        self.dark_at: list[float] = []
+        """time.monotonic() of the first frame each blackout withheld."""
+        self._dark = False
+        self.stopped_at: list[tuple[int, float]] = []
+        """(robot, time.monotonic()) whenever a robot's firmware went from moving to zero."""
+        self._stop = False
+        self.t0 = time.monotonic()
+        # Marker layout on each robot's top plate (body frame, m): an asymmetric triangle.
+        self._markers = np.array([[0.08, 0.0], [-0.06, 0.06], [-0.06, -0.045]])
+
+    # -- NatNet's command channel --------------------------------------------------------
+
+    def server_info(self) -> natnet.ServerInfo:
+        nat = self.config.natnet
+        return natnet.ServerInfo("Motive (sigma-fleet emulator)", (3, 1, 0, 0),
+                                 (*self.version, 0, 0), clock_frequency=1_000_000_000,
+                                 data_port=nat.data_port, multicast=nat.multicast,
+                                 multicast_group=nat.group)
+
+    def _handle_command(self, data: bytes, addr: tuple[str, int], now: float) -> None:
+        try:
+            msg = natnet.split_message(data)
+        except natnet.NatNetError as exc:
+            log.debug("command from %s dropped: %s", addr, exc)
+            return
+        if msg.message_id == natnet.NAT_CONNECT:
+            self.clients[addr] = _Client(addr, now, self.version)
+            self.command_socket.sendto(natnet.build_server_info(self.server_info()), addr)
+            log.info("client %s:%d connected", *addr)
+        elif msg.message_id == natnet.NAT_KEEPALIVE:
+            if addr in self.clients:
+                self.clients[addr].last_seen = now
+        elif msg.message_id == natnet.NAT_REQUEST:
+            text = natnet.parse_request(msg.payload)
+            if addr in self.clients:
+                self.clients[addr].last_seen = now
+            if text == "Bitstream":
+                reply = natnet.build_response(f"Bitstream,{self.version[0]}.{self.version[1]}")
+            elif text.startswith("Bitstream,"):
+                try:
+                    major, minor = (int(v) for v in text.split(",")[1].split(".")[:2])
+                    self.version = natnet.check_version((major, minor))
+                    reply = natnet.build_response(code=0)
+                except (ValueError, natnet.NatNetError):
+                    reply = natnet.build_response(code=1)
+            else:
+                reply = natnet.build_message(natnet.NAT_UNRECOGNIZED_REQUEST)
+            self.command_socket.sendto(reply, addr)
+        elif msg.message_id == natnet.NAT_DISCONNECT:
+            self.clients.pop(addr, None)
+
+    # -- frames ------------------------------------------------------------------------------
+
+    def _lost(self, t: float) -> np.ndarray:
+        lost = np.zeros(self.n, dtype=bool)
+        for robot, start, duration in self.options.lose:
+            if start <= t < start + duration and 0 <= robot < self.n:
+                lost[robot] = True
+        return lost
+
+    def capture(self, t: float) -> bytes:
+        """One frame of the current poses, as Motive would stream it."""
+        o = self.options
+        xyyaw = self.sim.poses().xyyaw.copy()
+        xyyaw[:, :2] += self.rng.normal(0.0, o.noise_m, (self.n, 2)) if o.noise_m else 0.0
+        xyyaw[:, 2] += self.rng.normal(0.0, o.noise_rad, self.n) if o.noise_rad else 0.0
+        cal: Calibration = self.config.calibration
+        pos, quat = cal.to_mocap(xyyaw, MARKER_HEIGHT, self.yaw_offset)
+        lost = self._lost(t)
+        for r in np.flatnonzero(lost & ~self._was_lost):
+            self.lost_at.append((int(r), time.monotonic()))
+        self._was_lost = lost
+        pos[lost], quat[lost] = 0.0, np.array([0.0, 0.0, 0.0, 1.0])  # as Motive sends them
+        bodies = natnet.RigidBodies(self.rigid_bodies, pos, quat,
+                                    np.where(lost, 0.0, 0.0002 + 0.0001 * self.rng.random(self.n)),
+                                    ~lost)
+        # Markers around each tracked body, for the marker-set and labeled-marker sections.
+        c, s = np.cos(xyyaw[:, 2]), np.sin(xyyaw[:, 2])
+        mx = xyyaw[:, None, 0] + c[:, None] * self._markers[:, 0] - s[:, None] * self._markers[:, 1]
+        my = xyyaw[:, None, 1] + s[:, None] * self._markers[:, 0] + c[:, None] * self._markers[:, 1]
+        world = np.stack([mx, my, np.full_like(mx, MARKER_HEIGHT)], axis=-1)[~lost]
+        flat = world.reshape(-1, 3)
+        mpos, _ = cal.to_mocap(np.column_stack([flat[:, :2], np.zeros(len(flat))]),
+                               MARKER_HEIGHT)
+        sets = {f"robot_{i:02d}": mpos[3 * k: 3 * k + 3]
+                for k, i in enumerate(np.flatnonzero(~lost))}
+        sets["all"] = mpos
+        self._frame += 1
+        ticks = int(t * 1e9)
+        return natnet.build_frame(self.version, self._frame, bodies, t, marker_sets=sets,
+                                  labeled_markers=mpos, clock_ticks=ticks, transmit_ticks=ticks)
+
+    def _send_due(self, now: float) -> None:
+        while self._queue and self._queue[0][0] <= now:
+            _, _, packet = heapq.heappop(self._queue)
+            nat = self.config.natnet
+            targets = [(nat.group, nat.data_port)] if nat.multicast else \
+                [c.address for c in self.clients.values() if now - c.last_seen < 10.0]
+            for target in targets:
+                try:
+                    self.data_socket.sendto(packet, target)
+                    self.stats.frames_sent += 1
+                except OSError as exc:
+                    log.debug("frame to %s failed: %s", target, exc)
+
+    # -- the loop ----------------------------------------------------------------------------
+
+    def stop(self) -> None:
+        self._stop = True
+
+    def serve(self, duration_s: float | None = None) -> EmulatorStats:
+        """Run in real time until `stop()`, SIGTERM/SIGINT (from the CLI), or `duration_s`."""
+        o = self.options
+        frame_dt, control_dt = 1.0 / o.rate_hz, 1.0 / o.control_hz
+        self.t0 = time.monotonic()
+        sim_t, next_frame = 0.0, 0.0
+        twists = np.zeros((self.n, 3))
+        while not self._stop:
+            now = time.monotonic() - self.t0
+            if duration_s is not None and now >= duration_s:
+                break
+            while sim_t <= now:  # catch the simulation up with the wall clock
+                was_moving = np.abs(twists).max(axis=1) > 0
+                for i, rx in enumerate(self.receivers):
+                    twists[i] = rx.poll().twist
+                halted = was_moving & ~(np.abs(twists).max(axis=1) > 0)
+                self.stopped_at += [(int(r), time.monotonic()) for r in np.flatnonzero(halted)]
+                self.sim.command(twists)
+                self.sim.advance(control_dt)
+                sim_t += control_dt
+                if sim_t >= next_frame:
+                    dark = any(a <= next_frame < a + d for a, d in o.blackout)
+                    if dark and not self._dark:
+                        self.dark_at.append(time.monotonic())
+                    self._dark = dark
+                    if not dark and self.rng.random() >= o.drop_rate:
+                        heapq.heappush(self._queue, (next_frame + o.latency_s, self._frame,
+                                                     self.capture(next_frame)))
+                    else:
+                        self._frame += 1
+                        self.stats.frames_dropped += 1
+                    next_frame += frame_dt
+            self._send_due(time.monotonic() - self.t0)
+            wake = min(sim_t, self._queue[0][0] if self._queue else sim_t)
+            timeout = max(0.0, wake - (time.monotonic() - self.t0))
+            ready, _, _ = select.select([self.command_socket], [], [], timeout)
+            if ready:
+                while True:
+                    try:
+                        data, addr = self.command_socket.recvfrom(65536)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    self._handle_command(data, addr, time.monotonic() - self.t0)
+        self.stats.clients = len(self.clients)
+        self.stats.commands_accepted = sum(rx.accepted for rx in self.receivers)
+        rejected: dict[str, int] = {}
+        for rx in self.receivers:
+            for reason, count in rx.rejected.items():
+                rejected[str(reason)] = rejected.get(str(reason), 0) + count
+        self.stats.rejected = rejected
+        return self.stats
+
+    def close(self) -> None:
+        for rx in self.receivers:
+            rx.close()
+        self.command_socket.close()
+        self.data_socket.close()
+
+
+# --------------------------------------------------------------------------------------------
+# The demo: both sides as separate processes.
+
+
+def free_ports(count: int, host: str = "127.0.0.1") -> list[int]:
+    socks = []
+    for _ in range(count):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind((host, 0))
+        socks.append(s)
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def demo_config(n_robots: int, host: str = "127.0.0.1") -> BridgeConfig:
+    """A loopback bridge config with free ports and a non-trivial calibration."""
+    ports = free_ports(n_robots + 1, host)
+    robots = tuple(RobotLink(rigid_body=101 + i, address=(host, ports[1 + i]),
+                             yaw_offset_deg=(15.0 * i) % 90) for i in range(n_robots))
+    return BridgeConfig(robots=robots,
+                        natnet=NatNetConfig(server=host, command_port=ports[0], local_ip=host),
+                        calibration=Calibration(offset=(-1.2, 0.8, 0.0), yaw_deg=30.0))
+
+
+def run_demo(out: Path, scenario: Scenario, options: EmulatorOptions,
+             emit=print) -> int:
+    out.mkdir(parents=True, exist_ok=True)
+    config = demo_config(scenario.instance().n_agents)
+    (out / "bridge.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+    (out / "scenario.yaml").write_text(yaml.safe_dump(
+        json.loads(json.dumps(scenario.to_dict())), sort_keys=False))
+    v = options.version
+    emulator_cmd = [sys.executable, "-m", "hw_bridge.emulator", "--scenario",
+                    str(out / "scenario.yaml"), "--config", str(out / "bridge.yaml"),
+                    "--natnet", f"{v[0]}.{v[1]}", "--rate", str(options.rate_hz),
+                    "--noise", str(options.noise_m), "--latency", str(options.latency_s),
+                    "--drop", str(options.drop_rate), "--seed", str(options.seed)]
+    for robot, start, duration in options.lose:
+        emulator_cmd += ["--lose", f"{robot}:{start}:{duration}"]
+    for start, duration in options.blackout:
+        emulator_cmd += ["--blackout", f"{start}:{duration}"]
+    fleet_cmd = [sys.executable, "-m", "sigma.fleet_sim", "--backend", "hardware", "--config",
+                 str(out / "bridge.yaml"), "--scenario", str(out / "scenario.yaml"), "--out",
+                 str(out), "--summary-json", str(out / "summary.json"), "--quiet"]
+    emit(f"emulator: {' '.join(emulator_cmd[1:])}")
+    emulator = subprocess.Popen(emulator_cmd, stdout=open(out / "emulator.log", "w"),  # noqa: SIM115
+                                stderr=subprocess.STDOUT)
+    try:
+        time.sleep(1.0)  # let it bind its sockets
+        if emulator.poll() is not None:
+            emit(f"the emulator exited with code {emulator.returncode}; see {out}/emulator.log")
+            return 2
+        emit(f"fleet:    {' '.join(fleet_cmd[1:])}")
+        code = subprocess.call(fleet_cmd)
+    finally:
+        emulator.send_signal(signal.SIGTERM)
+        try:
+            emulator.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            emulator.kill()
+    emit(f"log: {out / 'run.mcap'}; emulator's own output: {out / 'emulator.log'}")
+    return code
+
+
+def _lose(text: str) -> tuple[int, float, float]:
+    try:
+        robot, start, duration = text.split(":")
+        return int(robot), float(start), float(duration)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--lose {text!r}: expected ROBOT:START_S:DURATION_S") \
+            from None
+
+
+def _blackout(text: str) -> tuple[float, float]:
+    try:
+        start, duration = text.split(":")
+        return float(start), float(duration)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--blackout {text!r}: expected START_S:DURATION_S") \
+            from None
+
+
+def _version(text: str) -> tuple[int, int]:
+    try:
+        major, minor = (int(v) for v in text.split("."))
+        return natnet.check_version((major, minor))
+    except (ValueError, natnet.NatNetError):
+        raise argparse.ArgumentTypeError(
+            f"--natnet {text!r}: one of "
+            f"{', '.join(f'{a}.{b}' for a, b in natnet.SUPPORTED_VERSIONS)}") from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m hw_bridge.emulator", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", type=Path, help="YAML scenario (sigma.fleet.Scenario keys)")
+    p.add_argument("--config", type=Path, help="bridge.yaml (not with --demo)")
+    p.add_argument("--demo", action="store_true", help="run emulator and fleet end to end")
+    p.add_argument("--out", type=Path, default=Path("runs/emulator-demo"))
+    p.add_argument("--robots", type=int, default=4, help="--demo without --scenario")
+    p.add_argument("--map-size", type=int, default=10, help="--demo without --scenario")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--natnet", type=_version, default=(4, 1), help="3.0, 3.1, 4.0 or 4.1")
+    p.add_argument("--rate", type=float, default=120.0, help="frames per second")
+    p.add_argument("--noise", type=float, default=0.0005, help="position noise, m")
+    p.add_argument("--latency", type=float, default=0.005, help="s")
+    p.add_argument("--drop", type=float, default=0.0, help="fraction of frames dropped")
+    p.add_argument("--lose", type=_lose, action="append", default=[],
+                   help="ROBOT:START_S:DURATION_S, a rigid body not tracked for a while")
+    p.add_argument("--blackout", type=_blackout, action="append", default=[],
+                   help="START_S:DURATION_S, no frames at all for a while")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    try:
+        options = EmulatorOptions(version=args.natnet, rate_hz=args.rate, noise_m=args.noise,
+                                  latency_s=args.latency, drop_rate=args.drop,
+                                  lose=tuple(args.lose), blackout=tuple(args.blackout),
+                                  seed=args.seed)
+        scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario(
+            map_size=args.map_size, robots=args.robots, seed=args.seed, planner="lacam",
+            time_limit_s=90.0, control_hz=50.0)
+        if args.demo:
+            return run_demo(args.out, scenario, options)
+        if args.config is None:
+            p.error("--config bridge.yaml is needed (or --demo)")
+        config = BridgeConfig.from_yaml(args.config)
+        emulator = MotiveEmulator(scenario, config, options)
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, lambda *_: emulator.stop())
+    nat = config.natnet
+    log.info("streaming %d robots, NatNet %d.%d at %.0f Hz, command port %s:%d (%s)",
+             emulator.n, *options.version, options.rate_hz, nat.server, nat.command_port,
+             "multicast" if nat.multicast else "unicast")
+    try:
+        stats = emulator.serve(args.duration)
+    except KeyboardInterrupt:
+        stats = emulator.stats
+    finally:
+        emulator.close()
+    log.info("done: %s; robot-robot contacts %d, robot-wall %d", stats,
+             emulator.sim.robot_robot_contacts, emulator.sim.robot_wall_contacts)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,309 @@
+"""The bridge against the emulator over real loopback sockets: connect, poses in the world
+frame, the watchdog (lost rigid body, dropped frames), the e-stop, the official SDK sample
+client against the emulator, config errors, and the whole demo as separate processes."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from hw_bridge import natnet
+from hw_bridge.backend import HardwareBackend
+from hw_bridge.config import BridgeConfig
+from hw_bridge.emulator import EmulatorOptions, MotiveEmulator, demo_config
+from hw_bridge.safety import Safety, SafetyLimits
+from sigma.fleet.scenario import Scenario
+from sigma.grid.frames import cell_to_world
+
+SCENARIO = Scenario(map_size=10, robots=3, seed=1, planner="lacam", control_hz=50.0)
+
+
+class Running:
+    """An emulator serving in a background thread."""
+
+    def __init__(self, options: EmulatorOptions, scenario: Scenario = SCENARIO) -> None:
+        self.config = demo_config(scenario.instance().n_agents)
+        self.emulator = MotiveEmulator(scenario, self.config, options)
+        self.thread = threading.Thread(target=self.emulator.serve, kwargs={"duration_s": 30},
+                                       daemon=True)
+
+    def __enter__(self) -> Running:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.emulator.stop()
+        self.thread.join(timeout=5)
+        self.emulator.close()
+
+
+def drive(backend: HardwareBackend, safety: Safety, seconds: float, twist=(0.0, 0.0, 0.6),
+          hz: float = 50.0, on_tick=None) -> list[dict]:
+    """The fleet loop's safety path at `hz`: poses -> watchdog -> limits -> command."""
+    n = backend.n_robots
+    ticks = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        reading = backend.poses()
+        events = safety.check(backend.clock.now(), reading.xyyaw, reading.stamp, reading.valid)
+        if on_tick is not None:
+            on_tick(safety)
+        out = safety.limit(np.tile(twist, (n, 1)), 1.0 / hz)
+        backend.command(out)
+        ticks.append({"t": time.monotonic(), "twists": out.copy(), "stale": safety.stale.copy(),
+                      "hold": safety.hold, "events": events, "xyyaw": reading.xyyaw.copy()})
+        backend.advance(1.0 / hz)
+    return ticks
+
+
+def test_poses_arrive_in_the_grid_world_frame():
+    with Running(EmulatorOptions(version=(3, 0), noise_m=0.0, noise_rad=0.0)) as run:
+        backend = HardwareBackend(run.config, 3)
+        try:
+            assert "NatNet 3.0" in backend.connect()
+            inst = SCENARIO.instance()
+            starts = cell_to_world(inst.starts, inst.shape[0], SCENARIO.cell_size)
+            backend.check_starts(starts)
+            reading = backend.poses()
+            # the demo's calibration is a 30 degree turn and an offset: undone exactly
+            np.testing.assert_allclose(reading.xyyaw[:, :2], starts, atol=2e-3)
+            np.testing.assert_allclose(reading.xyyaw[:, 2], 0.0, atol=2e-3)
+            assert reading.valid.all()
+            assert backend.clock.now() - reading.stamp.max() < 0.1
+            with pytest.raises(RuntimeError, match="from its start cell"):
+                backend.check_starts(starts + np.array([0.5, 0.0]))
+        finally:
+            backend.close()
+
+
+def test_lost_rigid_body_stops_that_robot_within_150_ms_and_the_fleet_resumes():
+    lose_at, lost_for = 1.0, 0.6
+    with Running(EmulatorOptions(lose=((1, lose_at, lost_for),))) as run:
+        backend = HardwareBackend(run.config, 3)
+        try:
+            backend.connect()
+            safety = Safety(SafetyLimits(), 3)
+            ticks = drive(backend, safety, 2.6)
+        finally:
+            backend.close()
+    # From the emulator's first frame that reported the loss (its wall time, not its
+    # simulated time, which may lag on a loaded machine).
+    (robot, t_lost), = run.emulator.lost_at
+    assert robot == 1 and abs(t_lost - (run.emulator.t0 + lose_at)) < 0.1
+    # The robot's side: its firmware (the emulator's receiver) applies zero twist.
+    halts = [t for r, t in run.emulator.stopped_at if r == 1 and t > t_lost]
+    assert halts, "robot 1 was never stopped"
+    assert halts[0] - t_lost <= 0.15, f"robot 1 stopped {1000 * (halts[0] - t_lost):.0f} ms late"
+    during = [k for k in ticks if t_lost + 0.15 < k["t"] < t_lost + lost_for]
+    assert during and all(k["twists"][1, 2] == 0.0 and k["hold"] for k in during)
+    assert all(k["twists"][0, 2] > 0 for k in during)  # the others keep their own motion
+    # It resumes when tracking returns (a loaded machine may trip the watchdog again later:
+    # that is the watchdog doing its job, so only the resumption is asserted).
+    after = [k for k in ticks if k["t"] > t_lost + lost_for]
+    resumed = [k for k in after if k["twists"][1, 2] > 0 and not k["hold"]]
+    assert resumed and resumed[0]["t"] - (t_lost + lost_for) < 0.3
+    assert any(1 in k["events"].stale for k in ticks)
+    assert any(1 in k["events"].recovered for k in ticks)
+    # the emulated robot obeyed: it turned less than the others
+    assert ticks[-1]["xyyaw"][1, 2] != pytest.approx(ticks[-1]["xyyaw"][0, 2], abs=0.1)
+
+
+def test_dropped_frames_stop_every_robot_within_150_ms_and_they_resume():
+    dark_at, dark_for = 1.0, 0.5
+    with Running(EmulatorOptions(drop_rate=0.1, blackout=((dark_at, dark_for),))) as run:
+        backend = HardwareBackend(run.config, 3)
+        try:
+            backend.connect()
+            safety = Safety(SafetyLimits(), 3)
+            ticks = drive(backend, safety, 2.4)
+        finally:
+            backend.close()
+    (t_dark,) = run.emulator.dark_at
+    assert abs(t_dark - (run.emulator.t0 + dark_at)) < 0.1
+    for robot in range(3):
+        halts = [t for r, t in run.emulator.stopped_at if r == robot and t > t_dark]
+        assert halts and halts[0] - t_dark <= 0.15, (robot, halts[:1], t_dark)
+    after = [k for k in ticks if k["t"] > t_dark + dark_for]
+    resumed = [k for k in after if (k["twists"][:, 2] > 0).all() and not k["hold"]]
+    assert resumed and resumed[0]["t"] - (t_dark + dark_for) < 0.3
+
+
+def test_watchdog_trips_on_gaps_over_the_threshold_only():
+    # 120 Hz frames with 30 % dropped at random: gaps of a few frames (< 0.1 s) never trip
+    # the watchdog; a gap over 0.1 s does, for that robot only, and it recovers.
+    rng = np.random.default_rng(0)
+    safety = Safety(SafetyLimits(stale_after_s=0.1), 2)
+    frames = np.arange(0.0, 3.0, 1 / 120)
+    kept = frames[rng.random(frames.size) > 0.3]
+    stamp = np.full(2, -np.inf)
+    k, tripped = 0, []
+    for now in np.arange(0.05, 3.0, 0.02):
+        while k < kept.size and kept[k] <= now:
+            stamp[0] = kept[k]
+            stamp[1] = kept[k] if not 1.0 <= kept[k] < 1.3 else stamp[1]
+            k += 1
+        events = safety.check(now, np.zeros((2, 3)), stamp, np.ones(2, bool))
+        tripped += [(round(now, 2), r) for r in events.stale]
+        out = safety.limit(np.full((2, 3), 0.1), 0.02)
+        assert (out[1] == 0).all() == bool(safety.stale[1])
+    assert len(tripped) == 1 and tripped[0][1] == 1 and 1.05 <= tripped[0][0] <= 1.14
+    assert not safety.stale.any() and not safety.hold
+
+
+def test_limits_clamp_speed_and_acceleration_but_never_delay_a_stop():
+    lim = SafetyLimits(max_speed=0.3, max_yaw_rate=1.0, max_accel=1.0, max_yaw_accel=5.0,
+                       geofence=(0.0, 0.0, 3.0, 3.0))
+    safety = Safety(lim, 2)
+    out = safety.limit(np.array([[1.0, 1.0, 5.0], [np.nan, 0.0, 0.0]]), 0.02)
+    np.testing.assert_allclose(out[0], [0.02, 0.02, 0.1])  # acceleration-limited first step
+    assert (out[1] == 0).all()  # a non-finite command is no command
+    for _ in range(100):
+        out = safety.limit(np.array([[1.0, 1.0, 5.0], [0.0, 0.0, 0.0]]), 0.02)
+    assert np.hypot(*out[0, :2]) == pytest.approx(0.3) and out[0, 2] == pytest.approx(1.0)
+    events = safety.check(0.0, np.array([[1.0, 1.0, 0.0], [3.5, 1.0, 0.0]]), np.zeros(2),
+                          np.ones(2, bool))
+    assert "geofence: robot 1" in events.estop and safety.estopped
+    assert (safety.limit(np.ones((2, 3)), 0.02) == 0).all()  # at once, not ramped down
+
+
+def test_estop_stops_every_robot_at_once():
+    with Running(EmulatorOptions()) as run:
+        backend = HardwareBackend(run.config, 3)
+        try:
+            backend.connect()
+            safety = Safety(SafetyLimits(), 3)
+            pressed: list[float] = []
+
+            def press(s: Safety) -> None:
+                if not pressed and time.monotonic() > run.emulator.t0 + 1.2:
+                    s.estop("test")
+                    backend.estop()
+                    pressed.append(time.monotonic())
+
+            ticks = drive(backend, safety, 1.8, on_tick=press)
+            time.sleep(0.1)
+            receivers = [rx.poll() for rx in run.emulator.receivers]
+        finally:
+            backend.close()
+    assert pressed
+    assert all((k["twists"] == 0).all() for k in ticks if k["t"] >= pressed[0])
+    assert all(c.state == "estop" for c in receivers)  # latched on the robots' side too
+
+
+def test_estop_command_latches_every_robot_and_resume_clears_it(tmp_path):
+    import yaml
+
+    from hw_bridge.command_link import RobotReceiver
+    from hw_bridge.estop import main as estop_main
+
+    receivers = [RobotReceiver(i, bind=("127.0.0.1", 0)) for i in range(3)]
+    try:
+        config = demo_config(3).to_dict()
+        for i, rx in enumerate(receivers):
+            config["robots"][i]["address"] = list(rx.address)
+        (tmp_path / "bridge.yaml").write_text(yaml.safe_dump(config))
+        assert estop_main(["--config", str(tmp_path / "bridge.yaml")]) == 0
+        time.sleep(0.05)
+        assert [rx.poll().state for rx in receivers] == ["estop"] * 3
+        assert estop_main(["--config", str(tmp_path / "bridge.yaml"), "--resume"]) == 0
+        time.sleep(0.05)
+        assert all(rx.poll().state != "estop" for rx in receivers)
+    finally:
+        for rx in receivers:
+            rx.close()
+
+
+def test_the_sdk_sample_client_talks_to_the_emulator():
+    sdk = pytest.importorskip("natnetsdk.NatNetClient")
+    with Running(EmulatorOptions(version=(4, 0))) as run:
+        client = sdk.NatNetClient()
+        client.set_server_address("127.0.0.1")
+        client.set_client_address("127.0.0.1")
+        client.set_use_multicast(False)
+        client.command_port = run.config.natnet.command_port
+        seen: dict[int, tuple] = {}
+        client.rigid_body_listener = lambda i, pos, rot: seen.__setitem__(i, pos)
+        client.set_print_level(0)
+        with contextlib.redirect_stdout(io.StringIO()):
+            assert client.run()
+            deadline = time.monotonic() + 5
+            while len(seen) < 3 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            # The sample's threads block in recvfrom, which closing a socket does not wake
+            # on Linux: stop them, then wake each socket with a keep-alive datagram.
+            client.stop_threads = True
+            poke = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            for s in (client.command_socket, client.data_socket):
+                poke.sendto(natnet.build_keepalive(), ("127.0.0.1", s.getsockname()[1]))
+            poke.close()
+            client.shutdown()
+    assert sorted(seen) == [101, 102, 103]
+    assert client.get_nat_net_version_server()[:2] == [4, 0]
+
+
+def test_bridge_config_errors_name_the_key(tmp_path):
+    good = demo_config(2).to_dict()
+    assert BridgeConfig.from_dict(good).robots[1].rigid_body == 102
+    cases = [
+        ({**good, "natnett": {}}, "unknown keys \\['natnett'\\]"),
+        ({**good, "natnet": {**good["natnet"], "command_port": 70000}}, "natnet.command_port"),
+        ({**good, "robots": [good["robots"][0], good["robots"][0]]}, "not distinct"),
+        ({**good, "robots": [{"rigid_body": 1}]}, "robots\\[0\\]"),
+        ({**good, "safety": {"stale_after_s": -1}}, "safety.stale_after_s"),
+        ({**good, "calibration": {"up_axis": "x"}}, "up_axis"),
+        ({**good, "command": {"ttl": 1}}, "command: unknown keys"),
+    ]
+    for data, pattern in cases:
+        with pytest.raises(ValueError, match=pattern):
+            BridgeConfig.from_dict(data)
+    bad = tmp_path / "bridge.yaml"
+    bad.write_text("robots: [\n")
+    with pytest.raises(ValueError, match="not valid YAML"):
+        BridgeConfig.from_yaml(bad)
+
+
+def test_connect_to_nothing_times_out_with_a_clear_message():
+    config = demo_config(1)
+    backend = HardwareBackend(BridgeConfig.from_dict(
+        {**config.to_dict(), "connect_timeout_s": 0.5}), 1)
+    try:
+        with pytest.raises(TimeoutError, match="no NatNet server answered"):
+            backend.connect()
+    finally:
+        backend.close()
+
+
+def test_demo_runs_both_sides_as_processes_and_logs_like_a_simulated_run(tmp_path):
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        [sys.executable, "-m", "hw_bridge.emulator", "--demo", "--out", str(out), "--robots",
+         "3", "--map-size", "10", "--natnet", "3.1", "--drop", "0.05"],
+        capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "success            True" in proc.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["success"] and summary["backend"] == "hardware"
+    assert summary["robot_robot_contacts"] == 0 and summary["estop"] is None
+    assert summary["link"]["frames_received"] > 100
+    with open(out / "run.mcap", "rb") as f:
+        reader = make_reader(f)
+        topics = {c.topic for c in reader.get_summary().channels.values()}
+        counts = reader.get_summary().statistics.channel_message_counts
+        by_topic = {reader.get_summary().channels[k].topic: v for k, v in counts.items()}
+    assert {"/tf", "/scene", "/map", "/log", "/plan", "/robots/state", "/executor/events",
+            "/bridge/mocap", "/bridge/commands"} <= topics
+    assert by_topic["/bridge/mocap"] > 100 and by_topic["/bridge/commands"] > 100
+    review = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(out / "run.mcap")],
+                            capture_output=True, text=True, timeout=120)
+    assert review.returncode == 0, review.stderr
+    assert "cell exclusivity: held" in review.stdout
