@@ -79,6 +79,9 @@ class TrainConfig:
     demo_margin: float = 0.8
     demo_weight: float = 1.0
     """Weight of the large-margin term on demonstrated actions (Hester et al. 2018)."""
+    demo_settings: tuple[tuple[int, int], ...] = ()
+    """(agents, map size) settings the expert actors play, drawn uniformly; empty: the
+    curriculum's unlocked settings, like the exploring actors."""
     pretrain_updates: int = 0
     """DQfD's pre-training phase: this many updates on expert episodes alone before any
     actor plays (0: none)."""
@@ -133,9 +136,9 @@ class TrainConfig:
                 raise ValueError(f"{key} = {getattr(self, key)}: must be >= 1")
         if self.num_actors + self.demo_actors < 1:
             raise ValueError("num_actors + demo_actors must be >= 1")
-        for setting in self.pretrain_settings:
+        for setting in self.pretrain_settings + self.demo_settings:
             if len(setting) != 2 or not 1 <= setting[0] <= self.max_agents or setting[1] < 4:
-                raise ValueError(f"pretrain_settings: {list(setting)} is not [agents, size] "
+                raise ValueError(f"pretrain/demo_settings: {list(setting)} is not [agents, size] "
                                  f"with 1 <= agents <= max_agents ({self.max_agents}), size >= 4")
         if self.pretrain_updates < 0 or self.pretrain_episodes < 1:
             raise ValueError("pretrain_updates must be >= 0 and pretrain_episodes >= 1")
@@ -149,7 +152,7 @@ class TrainConfig:
     def from_dict(cls, data: dict, where: str = "config") -> TrainConfig:
         def convert(key: str, value):
             default = getattr(cls, key, None)
-            if key == "pretrain_settings" and isinstance(value, list):
+            if key in ("pretrain_settings", "demo_settings") and isinstance(value, list):
                 return tuple(tuple(v) if isinstance(v, list) else v for v in value)
             return tuple(value) if isinstance(default, tuple) and isinstance(value, list) else value
 

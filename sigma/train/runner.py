@@ -135,6 +135,12 @@ def _setup(cfg: TrainConfig, out_dir: Path, resume: bool):
     return learner, curriculum, counters
 
 
+def _settings_for(actor: Actor, cfg: TrainConfig, unlocked: list) -> list:
+    """What an actor draws its next episode's setting from: the curriculum's unlocked
+    settings, or `demo_settings` for an expert actor when the recipe gives them."""
+    return list(cfg.demo_settings) if actor.demo and cfg.demo_settings else list(unlocked)
+
+
 def _sync(actor: Actor, learner: Learner) -> None:
     actor.network.load_state_dict(learner.net.state_dict())
 
@@ -223,7 +229,7 @@ def train_inline(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                         counters["env_steps"] - last_sync[id(actor)] >= cfg.actor_sync_every:
                     _sync(actor, learner)
                     last_sync[id(actor)] = counters["env_steps"]
-                settings = curriculum.settings
+                settings = _settings_for(actor, cfg, curriculum.settings)
                 setting = settings[rng.integers(len(settings))]
                 ep = actor.play(setting)
                 replay.add(ep)
@@ -260,7 +266,7 @@ def _actor_process(cfg_dict: dict, index: int, demo: bool, shared_net, settings,
         if actor.network is not None and actor.env_steps - last_sync >= cfg.actor_sync_every:
             actor.network.load_state_dict(shared_net.state_dict())
             last_sync = actor.env_steps
-        unlocked = _read_settings(settings)
+        unlocked = _settings_for(actor, cfg, _read_settings(settings))
         ep = actor.play(unlocked[rng.integers(len(unlocked))])
         while not stop.is_set():
             try:
@@ -465,7 +471,7 @@ class _ActorService:
                 _, state = ray.get(self.weights.get.remote())
                 actor.network.load_state_dict(state)
                 last_sync = actor.env_steps
-            settings = ray.get(self.replay.settings.remote())
+            settings = _settings_for(actor, cfg, ray.get(self.replay.settings.remote()))
             ep = actor.play(tuple(settings[self.rng.integers(len(settings))]))
             ray.get(self.replay.add.remote(ep))  # wait: back-pressure on a busy replay
         return actor.env_steps

@@ -154,8 +154,21 @@ def test_dqfd_pretraining_comes_before_any_actor(tmp_path):
     assert result["updates"] == 6
     assert result["env_steps"] == 0  # no actor played: all six updates were on demonstrations
     assert any("pre-training: expert episodes 4/4" in line for line in lines)
-    with pytest.raises(ValueError, match="pretrain_settings"):
+    with pytest.raises(ValueError, match="pretrain/demo_settings"):
         TrainConfig(**SMOKE, pretrain_settings=((9, 10),))
+
+
+def test_expert_actors_play_the_demo_settings():
+    from sigma.train.runner import _settings_for
+
+    cfg = TrainConfig(**SMOKE, demo_settings=((3, 12), (2, 14)))
+    expert, explorer = Actor(cfg, 1, None, demo=True), Actor(cfg, 0, None)
+    assert _settings_for(expert, cfg, [(2, 10)]) == [(3, 12), (2, 14)]
+    assert _settings_for(explorer, cfg, [(2, 10)]) == [(2, 10)]
+    plain = TrainConfig(**SMOKE)
+    assert _settings_for(expert, plain, [(2, 10)]) == [(2, 10)]
+    assert TrainConfig.from_dict({**SMOKE, "demo_settings": [[3, 12]]}).demo_settings == \
+        ((3, 12),)
 
 
 def test_a_short_training_run_clearly_beats_the_random_policy(tmp_path):
