@@ -93,7 +93,9 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
 
         used = Path(scenario.checkpoint) if scenario.checkpoint else SHIPPED_CHECKPOINT
         sha = hashlib.sha256(used.read_bytes()).hexdigest()
-        env = GridEnv(inst, obs_radius=policy.config.obs_radius, max_steps=scenario.max_plan_steps)
+        # Robots that can be late cannot execute rotations: the rollout's rules cancel them.
+        env = GridEnv(inst, obs_radius=policy.config.obs_radius,
+                      max_steps=scenario.max_plan_steps, rotations=False)
         policy.reset()
         obs, pos = env.observe()
         steps, done, info = [pos], False, None

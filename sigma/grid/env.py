@@ -49,7 +49,10 @@ class GridEnv:
         obs_radius: int = 4,
         max_steps: int = 512,
         rewards: RewardConfig | None = None,
+        rotations: bool = True,
     ) -> None:
+        """`rotations=False` cancels rotations of agents (see `resolve_moves`): what a fleet
+        of robots, which can be late, needs from a plan."""
         if not isinstance(instance, Instance):
             raise TypeError(f"GridEnv needs a sigma.grid.Instance, got {type(instance).__name__}")
         if obs_radius < 0:
@@ -60,6 +63,7 @@ class GridEnv:
         self.obs_radius = int(obs_radius)
         self.max_steps = int(max_steps)
         self.rewards = rewards if rewards is not None else RewardConfig()
+        self.rotations = bool(rotations)
         r = self.obs_radius
         k = 2 * r + 1
         n = instance.n_agents
@@ -129,7 +133,8 @@ class GridEnv:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         actions = check_actions(actions, self.n_agents)
         was_on_goal = self.on_goal
-        self._positions, collided = resolve_moves(self.instance.map, self._positions, actions)
+        self._positions, collided = resolve_moves(self.instance.map, self._positions, actions,
+                                                 self.rotations)
         self.steps += 1
         on_goal = self.on_goal
         success = bool(on_goal.all())

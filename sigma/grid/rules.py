@@ -4,7 +4,8 @@ Actions: 0 stay, 1 up (row - 1), 2 down (row + 1), 3 left (col - 1), 4 right (co
 A move off the map or into an obstacle is cancelled; two agents swapping cells are both
 cancelled; among movers into one cell the lowest-numbered proceeds; a mover into a cell whose
 occupant ends the step there is cancelled; cancellation repeats until no conflict remains, so a
-train of agents may follow each other and a rotation of three or more agents goes through.
+train of agents may follow each other and a rotation of three or more agents goes through
+(`rotations=False` cancels rotations too: robots that can be late cannot execute them).
 """
 
 from __future__ import annotations
@@ -48,14 +49,50 @@ def check_actions(actions: object, n_agents: int) -> np.ndarray:
 
 
 def resolve_moves(
-    grid: np.ndarray, positions: np.ndarray, actions: np.ndarray
+    grid: np.ndarray, positions: np.ndarray, actions: np.ndarray, rotations: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
     """Apply one joint action under DHC's rules.
 
     `positions` (n, 2) must be distinct free cells; `actions` (n,) valid action ids.
     Returns (next_positions, collided): collided[i] is True when agent i tried to move and was
-    sent back (obstacle, map edge, swap or vertex conflict).
+    sent back (obstacle, map edge, swap or vertex conflict, or, with `rotations=False`, a
+    rotation: a cycle of agents each moving into the cell the next one leaves).
     """
+    nxt, collided = _resolve(grid, positions, actions)
+    if rotations:
+        return nxt, collided
+    in_cycle = rotation_members(grid.shape, positions, nxt)
+    if not in_cycle.any():
+        return nxt, collided
+    # Cancelling moves only sends agents back, so no new rotation can appear.
+    nxt, collided = _resolve(grid, positions, np.where(in_cycle, 0, actions))
+    return nxt, collided | in_cycle
+
+
+def rotation_members(shape: tuple[int, int], positions: np.ndarray,
+                     next_positions: np.ndarray) -> np.ndarray:
+    """(n,) bool: agents that are part of a rotation between the two configurations."""
+    n = positions.shape[0]
+    h, w = shape
+    here = positions[:, 0] * w + positions[:, 1]
+    there = next_positions[:, 0] * w + next_positions[:, 1]
+    occupant = np.full(h * w, -1, dtype=np.int64)
+    occupant[here] = np.arange(n)
+    # Successor: the agent whose current cell I move into (-1: none, or I stay).
+    succ = np.where(there != here, occupant[there], -1)
+    # After n steps along successors, a path has either ended or entered a cycle; the agents
+    # reached are exactly the cycles' members (pointer doubling: log2(n) rounds).
+    jump = succ.copy()
+    for _ in range(max(1, int(np.ceil(np.log2(max(n, 2))))) + 1):
+        jump = np.where(jump >= 0, jump[np.maximum(jump, 0)], -1)
+    members = np.zeros(n, dtype=bool)
+    members[jump[jump >= 0]] = True
+    return members
+
+
+def _resolve(
+    grid: np.ndarray, positions: np.ndarray, actions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     n = positions.shape[0]
     h, w = grid.shape
     agent_ids = np.arange(n)

@@ -73,6 +73,21 @@ def test_a_rotation_of_four_goes_through():
     assert hit == [False] * 4
 
 
+def test_without_rotations_a_rotation_is_cancelled_and_its_feeders_too():
+    grid = np.zeros((3, 3), dtype=np.uint8)
+    # A 2 x 2 rotation, and agent 4 at (0, 2) moving left into (0, 1), which agent 1 would
+    # leave as part of the rotation.
+    pos = np.array([(0, 0), (0, 1), (1, 1), (1, 0), (0, 2)])
+    acts = np.array([RIGHT, DOWN, LEFT, UP, LEFT])
+    nxt, hit = resolve_moves(grid, pos, acts, rotations=False)
+    assert nxt.tolist() == pos.tolist()  # the rotation stays, so the follower is blocked
+    assert hit.tolist() == [True] * 5
+    # A train (no cycle) still goes through.
+    nxt, hit = resolve_moves(grid, np.array([(0, 0), (0, 1)]), np.array([RIGHT, RIGHT]),
+                             rotations=False)
+    assert nxt.tolist() == [[0, 1], [0, 2]] and not hit.any()
+
+
 @st.composite
 def random_states(draw):
     h = draw(st.integers(1, 7))
@@ -99,6 +114,20 @@ def test_vectorized_rules_match_the_reference(state):
     # The rules never put two agents in one cell, nor into an obstacle.
     assert len(set(ref_next)) == len(ref_next)
     assert all(grid[r, c] == 0 for r, c in ref_next)
+
+
+@settings(max_examples=800, deadline=None)
+@given(random_states())
+def test_without_rotations_no_step_contains_one_and_only_rotations_are_cancelled(state):
+    from sigma.fleet.run import rotations
+
+    grid, positions, actions = state
+    with_rot, _ = resolve_moves(grid, positions, actions)
+    nxt, hit = resolve_moves(grid, positions, actions, rotations=False)
+    assert rotations(np.stack([positions, nxt])) == []
+    assert len({tuple(p) for p in nxt.tolist()}) == len(nxt)
+    if not rotations(np.stack([positions, with_rot])):
+        assert nxt.tolist() == with_rot.tolist()  # nothing else changes
 
 
 @settings(max_examples=300, deadline=None)
