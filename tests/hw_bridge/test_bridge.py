@@ -66,6 +66,22 @@ def drive(backend: HardwareBackend, safety: Safety, seconds: float, twist=(0.0, 
     return ticks
 
 
+def drive_emulated(options: EmulatorOptions, seconds: float, on_tick=None):
+    """Connect a bridge to a fresh emulator and drive it; returns (running emulator, ticks)."""
+    with Running(options) as run:
+        backend = HardwareBackend(run.config, 3)
+        try:
+            backend.connect()
+            safety = Safety(SafetyLimits(), 3)
+            hook = None if on_tick is None else (lambda s: on_tick(s, run, backend))
+            ticks = drive(backend, safety, seconds, on_tick=hook)
+            time.sleep(0.1)
+            run.final_commands = [rx.poll() for rx in run.emulator.receivers]
+        finally:
+            backend.close()
+    return run, ticks
+
+
 def test_poses_arrive_in_the_grid_world_frame():
     with Running(EmulatorOptions(version=(3, 0), noise_m=0.0, noise_rad=0.0)) as run:
         backend = HardwareBackend(run.config, 3)
@@ -88,14 +104,7 @@ def test_poses_arrive_in_the_grid_world_frame():
 
 def test_lost_rigid_body_stops_that_robot_within_150_ms_and_the_fleet_resumes():
     lose_at, lost_for = 1.0, 0.6
-    with Running(EmulatorOptions(lose=((1, lose_at, lost_for),))) as run:
-        backend = HardwareBackend(run.config, 3)
-        try:
-            backend.connect()
-            safety = Safety(SafetyLimits(), 3)
-            ticks = drive(backend, safety, 2.6)
-        finally:
-            backend.close()
+    run, ticks = drive_emulated(EmulatorOptions(lose=((1, lose_at, lost_for),)), 2.6)
     # From the emulator's first frame that reported the loss (its wall time, not its
     # simulated time, which may lag on a loaded machine).
     (robot, t_lost), = run.emulator.lost_at
@@ -120,14 +129,8 @@ def test_lost_rigid_body_stops_that_robot_within_150_ms_and_the_fleet_resumes():
 
 def test_dropped_frames_stop_every_robot_within_150_ms_and_they_resume():
     dark_at, dark_for = 1.0, 0.5
-    with Running(EmulatorOptions(drop_rate=0.1, blackout=((dark_at, dark_for),))) as run:
-        backend = HardwareBackend(run.config, 3)
-        try:
-            backend.connect()
-            safety = Safety(SafetyLimits(), 3)
-            ticks = drive(backend, safety, 2.4)
-        finally:
-            backend.close()
+    run, ticks = drive_emulated(
+        EmulatorOptions(drop_rate=0.1, blackout=((dark_at, dark_for),)), 2.4)
     (t_dark,) = run.emulator.dark_at
     assert abs(t_dark - (run.emulator.t0 + dark_at)) < 0.1
     for robot in range(3):
@@ -177,27 +180,18 @@ def test_limits_clamp_speed_and_acceleration_but_never_delay_a_stop():
 
 
 def test_estop_stops_every_robot_at_once():
-    with Running(EmulatorOptions()) as run:
-        backend = HardwareBackend(run.config, 3)
-        try:
-            backend.connect()
-            safety = Safety(SafetyLimits(), 3)
-            pressed: list[float] = []
+    pressed: list[float] = []
 
-            def press(s: Safety) -> None:
-                if not pressed and time.monotonic() > run.emulator.t0 + 1.2:
-                    s.estop("test")
-                    backend.estop()
-                    pressed.append(time.monotonic())
+    def press(safety: Safety, run: Running, backend: HardwareBackend) -> None:
+        if not pressed and time.monotonic() > run.emulator.t0 + 1.2:
+            safety.estop("test")
+            backend.estop()
+            pressed.append(time.monotonic())
 
-            ticks = drive(backend, safety, 1.8, on_tick=press)
-            time.sleep(0.1)
-            receivers = [rx.poll() for rx in run.emulator.receivers]
-        finally:
-            backend.close()
+    run, ticks = drive_emulated(EmulatorOptions(), 1.8, on_tick=press)
     assert pressed
     assert all((k["twists"] == 0).all() for k in ticks if k["t"] >= pressed[0])
-    assert all(c.state == "estop" for c in receivers)  # latched on the robots' side too
+    assert all(c.state == "estop" for c in run.final_commands)  # latched on the robots too
 
 
 def test_estop_command_latches_every_robot_and_resume_clears_it(tmp_path):
@@ -270,6 +264,19 @@ def test_bridge_config_errors_name_the_key(tmp_path):
     bad.write_text("robots: [\n")
     with pytest.raises(ValueError, match="not valid YAML"):
         BridgeConfig.from_yaml(bad)
+
+
+def test_fleet_sim_hardware_flags_are_checked(capsys, tmp_path):
+    from sigma.fleet_sim import main
+
+    assert main(["--backend", "hardware", "--out", str(tmp_path)]) == 2
+    assert "--backend hardware needs --config bridge.yaml" in capsys.readouterr().err
+    (tmp_path / "bridge.yaml").write_text("robots: []\n")
+    assert main(["--config", str(tmp_path / "bridge.yaml"), "--out", str(tmp_path)]) == 2
+    assert "add --backend hardware" in capsys.readouterr().err
+    assert main(["--backend", "hardware", "--config", str(tmp_path / "bridge.yaml"),
+                 "--out", str(tmp_path)]) == 2
+    assert "at least one robot" in capsys.readouterr().err
 
 
 def test_connect_to_nothing_times_out_with_a_clear_message():
