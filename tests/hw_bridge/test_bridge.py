@@ -20,7 +20,7 @@ from mcap.reader import make_reader
 from hw_bridge import natnet
 from hw_bridge.backend import HardwareBackend
 from hw_bridge.config import BridgeConfig
-from hw_bridge.emulator import EmulatorOptions, MotiveEmulator, demo_config
+from hw_bridge.emulator import EmulatorOptions, MotiveEmulator, demo_config, free_ports
 from hw_bridge.safety import Safety, SafetyLimits
 from sigma.fleet.scenario import Scenario
 from sigma.grid.frames import cell_to_world
@@ -31,8 +31,13 @@ SCENARIO = Scenario(map_size=10, robots=3, seed=1, planner="lacam", control_hz=5
 class Running:
     """An emulator serving in a background thread."""
 
-    def __init__(self, options: EmulatorOptions, scenario: Scenario = SCENARIO) -> None:
+    def __init__(self, options: EmulatorOptions, scenario: Scenario = SCENARIO,
+                 multicast: bool = False) -> None:
         self.config = demo_config(scenario.instance().n_agents)
+        if multicast:
+            data = self.config.to_dict()
+            data["natnet"].update(multicast=True, data_port=free_ports(1)[0])
+            self.config = BridgeConfig.from_dict(data)
         self.emulator = MotiveEmulator(scenario, self.config, options)
         self.thread = threading.Thread(target=self.emulator.serve, kwargs={"duration_s": 30},
                                        daemon=True)
@@ -98,6 +103,42 @@ def test_poses_arrive_in_the_grid_world_frame():
             assert backend.clock.now() - reading.stamp.max() < 0.1
             with pytest.raises(RuntimeError, match="from its start cell"):
                 backend.check_starts(starts + np.array([0.5, 0.0]))
+        finally:
+            backend.close()
+
+
+def test_multicast_streaming():
+    try:
+        run = Running(EmulatorOptions(version=(4, 1)), multicast=True)
+    except OSError as exc:
+        pytest.skip(f"no multicast on this host's loopback: {exc}")
+    with run:
+        backend = HardwareBackend(run.config, 3)
+        try:
+            backend.connect()  # raises unless every robot's rigid body arrived by multicast
+            assert backend.poses().valid.all() and backend.client.multicast
+        finally:
+            backend.close()
+
+
+def test_garbage_datagrams_do_not_stop_the_client_receiving():
+    with Running(EmulatorOptions()) as run:
+        backend = HardwareBackend(run.config, 3)
+        try:
+            backend.connect()
+            port = backend.client.command_socket.getsockname()[1]
+            junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            rng = np.random.default_rng(0)
+            for _ in range(200):
+                junk.sendto(rng.bytes(int(rng.integers(0, 300))), ("127.0.0.1", port))
+            junk.sendto(b"\x07\x00\xff\xff" + bytes(20), ("127.0.0.1", port))  # lying size
+            junk.close()
+            before = backend.frames_received
+            time.sleep(0.5)
+            backend.poses()
+            assert backend.frames_received - before > 30  # 120 Hz kept flowing
+            dropped = sum(v for k, v in backend.client.stats.items() if k.startswith("dropped"))
+            assert dropped >= 150  # (random bytes can look like another message type)
         finally:
             backend.close()
 
