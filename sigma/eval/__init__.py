@@ -4,13 +4,14 @@ paper's results table, and every episode's record as JSON. `python -m sigma.eval
 
     from sigma.eval import evaluate, format_table, load_suite, prepare_planner
     cases = load_suite(["room-40-8"], limit=20)          # {SettingKey: [Case, ...]}
-    report = evaluate(prepare_planner("sigma", "policy.pt"), cases, workers=2)
+    report = evaluate(prepare_planner("sigma", "policy.pt"), cases, workers=2, batch=16)
     print(format_table([report]))
 """
 
 from .report import format_table, notes, report_dict, to_dict, to_json, to_markdown, versions
 from .runner import (
     CLASSICAL,
+    DEFAULT_BATCH,
     LEARNED,
     PLANNER_NAMES,
     CheckpointInfo,
@@ -37,6 +38,7 @@ from .suite import (
 
 __all__ = [
     "CLASSICAL",
+    "DEFAULT_BATCH",
     "LEARNED",
     "PLANNER_NAMES",
     "Case",

@@ -2,7 +2,7 @@
 paper's results table (EL / AR / SR per map size and agent count, plus the makespan lower bound).
 
     python -m sigma.eval --planner sigma [--checkpoint FILE] --testset PATH... [--limit N]
-                         [--workers K] [--json OUT] [--markdown OUT]
+                         [--workers K] [--batch B] [--json OUT] [--markdown OUT]
     python -m sigma.eval --planner sigma pibt lacam --suite 40 --limit 20 --workers 2
     python -m sigma.eval --planner lacam --testset maps/random-32-32-10-random-*.scen --agents 16 32
 
@@ -12,7 +12,10 @@ planners share one table; --checkpoint FILE... is given to the learned ones in o
 Test sets: project .npz files or a shipped set's short name (room-40-8), SIGMA/DHC pickles
 (.pth/.pkl), MovingAI .scen files (with --agents N...: one setting per count); --suite SIZE...
 adds every shipped set of those map sizes (only the --agents counts, if given).
---limit N keeps the first N instances of each setting. Progress goes to stderr.
+--limit N keeps the first N instances of each setting. Learned planners roll out --batch B
+episodes of a setting together (one network forward per step for all of them; 1: one episode at
+a time); in float32 the episodes come out as one-episode rollouts, for any --batch and
+--workers (how far that is guaranteed: sigma.eval.runner). Progress goes to stderr.
 Exit status: 0 done, 2 bad input (a one-line message on stderr).
 """
 
@@ -24,6 +27,7 @@ from collections import Counter
 from pathlib import Path
 
 from . import (
+    DEFAULT_BATCH,
     LEARNED,
     PLANNER_NAMES,
     EvalError,
@@ -63,6 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="first N instances per setting")
     p.add_argument("--workers", type=int, default=1, metavar="K",
                    help="worker processes (default 1)")
+    p.add_argument("--batch", type=int, default=DEFAULT_BATCH, metavar="B",
+                   help=f"episodes a learned planner rolls out together (default "
+                        f"{DEFAULT_BATCH}; 1: one at a time)")
     p.add_argument("--max-steps", type=int, default=512, help="episode step limit (default 512)")
     p.add_argument("--time-limit", type=float, default=10.0,
                    help="seconds per instance for classical planners (default 10)")
@@ -110,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
         if args.workers < 1:
             raise EvalError(f"--workers must be >= 1, got {args.workers}")
+        if args.batch < 1:
+            raise EvalError(f"--batch must be >= 1, got {args.batch}")
         if args.max_steps < 1:
             raise EvalError(f"--max-steps must be >= 1, got {args.max_steps}")
         if not args.time_limit > 0:
@@ -125,8 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     reports = []
     for spec in specs:
         progress = None if args.quiet else ProgressPrinter(spec.label)
-        report = evaluate(spec, cases, workers=args.workers, max_steps=args.max_steps,
-                          seed=args.seed, progress=progress)
+        report = evaluate(spec, cases, workers=args.workers, batch=args.batch,
+                          max_steps=args.max_steps, seed=args.seed, progress=progress)
         reports.append(report)
         info = spec.checkpoint_info
         if info is not None:
@@ -136,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
             what = f"time limit {spec.time_limit:g} s per instance"
         print(f"# {spec.label}: {what}; {total} episodes in {len(cases)} settings, "
               f"{report.wall_s:.1f} s, {report.episodes_per_s:.2f} episodes/s, "
-              f"{report.workers} worker(s)")
+              f"{report.workers} worker(s)"
+              + (f", batch {report.batch}" if spec.learned else ""))
     print()
     print(format_table(reports), end="")
     config = {
@@ -148,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         "agents": args.agents,
         "limit": args.limit,
         "workers": args.workers,
+        "batch": args.batch,
         "max_steps": args.max_steps,
         "time_limit_s": args.time_limit,
         "seed": args.seed,

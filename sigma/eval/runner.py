@@ -9,19 +9,45 @@ unsolved plan there are no paths: AR then takes the arrival count the planner re
 "k/n agents on goal" at its step limit) or, where it reports none (timeout, unsolvable), counts
 0 agents arrived; such episodes carry `arrived_known = False`.
 
-Workers are spawned processes with one torch thread each, each loading the policy once; results
-are the same for any number of workers (the in-process run also uses one torch thread), except
-where a classical planner's time limit binds.
+Learned policies roll out in batches (`batch` episodes of one setting at a time, default
+`DEFAULT_BATCH`): one `GridEnv` per episode, their observations stacked into (B, n, ...) and one
+network forward per step for all of them, as `SigmaPolicy.act` computes it for one. A finished
+episode leaves the batch at once (its rows of the recurrent state are dropped) and the next case
+of the setting takes its place. Each episode's `wall_s` is then its share of the batch's time:
+every batched step's wall time split evenly among the episodes in that step, plus the time to
+build its env; the shares of a stream of episodes add up to its wall time. `batch=1` is the
+one-episode rollout through `SigmaPolicy.act` (`wall_s`: the episode's own wall time).
+
+In float32 each episode's rows of a batched forward are meant to come out as a forward of that
+episode alone would give them, so that episodes are the same as one-episode rollouts for any
+batch and any number of workers. That rests on the CPU kernels working row by row: the encoder
+runs in calls of whole episodes (`ENCODER_ROWS`) and oneDNN's convolutions gave bitwise equal
+stalks for any number of images; MKL's GEMMs (the GRUs, attention and heads, over B x n rows)
+gave bitwise equal Q-values for 32 agents and more, but with fewer agents (n x 784 inputs, n
+< 16 rows, take another kernel) they can differ in the last bits, so a greedy action could then
+differ where two Q-values nearly tie. None did in the episodes checked (the tests, and the
+action sequences of 390 episodes of 40 x 40 maps with 4, 8 and 16 agents, 1.3 million decisions
+of a partly trained and a random small network); it is a property of the BLAS, not a guarantee
+of this code. In bfloat16 the batch runs the bfloat16 encoder copy
+`act` uses (`SigmaPolicy._encode_bf16`) and the same float32 rest; its episodes are not promised
+(nor tested) to equal one-episode bfloat16 rollouts.
+
+Workers are spawned processes with one torch thread each, each loading the policy once; each
+runs batches over its share of the cases (slices of a setting, at least `batch` cases each).
+Results are the same for any number of workers and any batch (the in-process run also uses one
+torch thread), except where a classical planner's time limit binds.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import math
 import multiprocessing as mp
 import re
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TextIO
@@ -42,6 +68,12 @@ LEARNED = tuple(VARIANTS)
 CLASSICAL = tuple(PLANNERS)
 PLANNER_NAMES = LEARNED + CLASSICAL
 _PIBT_ARRIVED = re.compile(r"^(\d+)/(\d+) agents on goal")
+DEFAULT_BATCH = 16
+"""Episodes a learned planner rolls out together (`evaluate(batch=...)`, `--batch`)."""
+ENCODER_ROWS = 256
+"""Observations per encoder call in a batched step, in whole episodes (at least one): the
+encoder is arithmetic-bound from about a hundred images a call, and per image it got slower
+past about a thousand (its activations outgrow the cache)."""
 
 Progress = Callable[[int, int, float], None]
 """progress(done, total, elapsed_s), called after every finished episode."""
@@ -183,6 +215,8 @@ class EvalReport:
     seed: int
     workers: int
     wall_s: float
+    batch: int = 1
+    """Episodes rolled out together (learned planners; 1 for classical ones)."""
 
     def episodes_of(self, setting: SettingKey) -> list[EpisodeRecord]:
         return [e for e in self.episodes if e.setting == setting]
@@ -211,17 +245,106 @@ class EpisodeRunner:
             self.planner = make_planner(spec.name, seed=seed, **options)
 
     def run(self, setting: SettingKey, case: Case) -> EpisodeRecord:
+        """One episode on its own (a learned policy through `SigmaPolicy.act`)."""
         t0 = time.perf_counter()
         if self.spec.learned:
             fields = self._rollout(case.instance)
         else:
             fields = self._plan(case.instance)
+        return self._record(setting, case, fields, time.perf_counter() - t0)
+
+    def run_many(self, setting: SettingKey, cases: Sequence[Case],
+                 batch: int = 1) -> Iterator[tuple[int, EpisodeRecord]]:
+        """Every case of `cases` (one setting), yielding (position in `cases`, record) as each
+        episode finishes. A learned planner with `batch > 1` rolls out up to `batch` episodes
+        together (`batched_rollouts`); otherwise the episodes run one by one, in order."""
+        if batch < 1:
+            raise EvalError(f"batch must be >= 1, got {batch}")
+        if not self.spec.learned or batch == 1:
+            for i, case in enumerate(cases):
+                yield i, self.run(setting, case)
+            return
+        for i, fields, wall in self.batched_rollouts([c.instance for c in cases], batch):
+            yield i, self._record(setting, cases[i], fields, wall)
+
+    def _record(self, setting: SettingKey, case: Case, fields: dict,
+                wall_s: float) -> EpisodeRecord:
         inst = case.instance
         return EpisodeRecord(setting=setting, testset=case.source, index=case.index,
                              instance=case.name, n_agents=inst.n_agents,
                              max_steps=self.max_steps,
                              makespan_lower_bound=inst.makespan_lower_bound,
-                             wall_s=time.perf_counter() - t0, **fields)
+                             wall_s=wall_s, **fields)
+
+    def batched_rollouts(self, instances: Sequence[Instance],
+                         batch: int) -> Iterator[tuple[int, dict, float]]:
+        """Greedy rollouts of the learned policy on `instances` (all with the same agent
+        count; maps may differ), up to `batch` at a time: (index, result fields, wall share)
+        for each episode as it finishes, in order of finishing.
+
+        Each step stacks the running episodes' observations into (B, n, 6, k, k) and positions
+        into (B, n, 2) and runs one `SigmaNetwork.step` for all of them (through the bfloat16
+        encoder copy of `SigmaPolicy.act` in bfloat16); every env then takes its row's argmax
+        actions. A finished episode's rows leave the recurrent state and the next instance
+        joins with a zero state, as `act` starts one after `reset()`. The wall share is the
+        episode's env set-up time plus, for every step it was in, the step's wall time over
+        the number of episodes in that step.
+        """
+        if not self.spec.learned:
+            raise EvalError(f"planner {self.spec.name!r} is not a learned policy")
+        if batch < 1:
+            raise EvalError(f"batch must be >= 1, got {batch}")
+        counts = {inst.n_agents for inst in instances}
+        if len(counts) > 1:
+            raise EvalError(f"a batch needs one agent count, got {sorted(counts)}")
+        policy, network = self.policy, self.policy.network
+        bf16 = policy.precision == "bfloat16"
+        radius = policy.config.obs_radius
+        per_call = max(1, ENCODER_ROWS // next(iter(counts), 1))  # episodes per encoder call
+        torch.manual_seed(self.seed)  # as `_rollout` (the network draws no random numbers)
+        pending = iter(enumerate(instances))
+        running: list[_Episode] = []
+        hidden: torch.Tensor | None = None  # (B, n, H) rows in `running`'s order; None: zeros
+        while True:
+            joined = 0
+            while len(running) < batch and (item := next(pending, None)) is not None:
+                t0 = time.perf_counter()
+                i, inst = item
+                env = GridEnv(inst, obs_radius=radius, max_steps=self.max_steps)
+                obs, pos = env.observe()
+                episode = _Episode(i, env, obs, pos, time.perf_counter() - t0)
+                if env.on_goal.all():  # solved at step 0: no forward, as in `_rollout`
+                    yield i, _result_fields(env), episode.wall_s
+                else:
+                    running.append(episode)
+                    joined += 1
+            if not running:
+                return
+            t0 = time.perf_counter()
+            with torch.inference_mode():
+                if joined and hidden is not None:
+                    fresh = hidden.new_zeros((joined, *hidden.shape[1:]))
+                    hidden = torch.cat((hidden, fresh))
+                obs_t = torch.from_numpy(np.stack([e.obs for e in running])).to(torch.float32)
+                pos_t = torch.from_numpy(np.stack([e.pos for e in running])).to(torch.int64)
+                stalk = torch.cat([policy._encode_bf16(part) if bf16 else network.encode(part)
+                                   for part in obs_t.split(per_call)])
+                q, hidden, _, _ = network.step(obs_t, pos_t, hidden, stalk=stalk)
+                actions = q.argmax(-1).numpy()
+            keep, finished = [], []
+            for row, episode in enumerate(running):
+                (episode.obs, episode.pos), _, done, _ = episode.env.step(actions[row])
+                (finished if done else keep).append(row)
+            share = (time.perf_counter() - t0) / len(running)
+            for episode in running:
+                episode.wall_s += share
+            for row in finished:
+                episode = running[row]
+                yield episode.index, _result_fields(episode.env), episode.wall_s
+            if finished:
+                with torch.inference_mode():
+                    hidden = hidden[keep] if keep else None
+                running = [running[row] for row in keep]
 
     def _rollout(self, inst: Instance) -> dict:
         torch.manual_seed(self.seed)
@@ -231,9 +354,7 @@ class EpisodeRunner:
         done = bool(env.on_goal.all())
         while not done:
             (obs, pos), _, done, _ = env.step(self.policy.act(obs, pos))
-        r = EpisodeResult.from_env(env)
-        return {"success": r.success, "steps": r.steps, "arrived": r.arrived,
-                "status": "solved" if r.success else "step_limit"}
+        return _result_fields(env)
 
     def _plan(self, inst: Instance) -> dict:
         limit = self.max_steps
@@ -257,6 +378,24 @@ class EpisodeRunner:
                 "status": result.status, "arrived_known": known, "message": result.message}
 
 
+@dataclass
+class _Episode:
+    """A running episode of a batched rollout."""
+
+    index: int
+    env: GridEnv
+    obs: np.ndarray
+    pos: np.ndarray
+    wall_s: float
+
+
+def _result_fields(env: GridEnv) -> dict:
+    """A learned rollout's `EpisodeRecord` fields, read off its finished env."""
+    r = EpisodeResult.from_env(env)
+    return {"success": r.success, "steps": r.steps, "arrived": r.arrived,
+            "status": "solved" if r.success else "step_limit"}
+
+
 # --------------------------------------------------------------------------------------------
 # Worker processes.
 
@@ -273,11 +412,39 @@ def _init_worker(spec: PlannerSpec, max_steps: int, seed: int) -> None:
         _WORKER_ERROR = exc
 
 
-def _run_task(task: tuple[int, SettingKey, Case]) -> tuple[int, EpisodeRecord]:
+_Task = tuple[list[int], SettingKey, list[Case]]
+"""(episode ids, setting, cases): a slice of one setting's cases with one agent count."""
+
+
+def _run_task(task: _Task, batch: int) -> list[tuple[int, EpisodeRecord]]:
     if _WORKER is None:
         raise RuntimeError(f"evaluation worker failed to start: {_WORKER_ERROR!r}")
-    tid, setting, case = task
-    return tid, _WORKER.run(setting, case)
+    tids, setting, cases = task
+    return [(tids[i], record) for i, record in _WORKER.run_many(setting, cases, batch)]
+
+
+def _tasks(by_setting: list[tuple[SettingKey, list[tuple[int, Case]]]], learned: bool,
+           batch: int, workers: int) -> list[_Task]:
+    """The run cut into tasks: for a learned planner with `batch > 1`, each setting's cases of
+    one agent count in about 2 x `workers` slices of at least `batch` cases (one slice when
+    in-process), with workers largest (agents x cases) first, so that no long slice starts
+    last; otherwise one case a task, in order."""
+    tasks: list[_Task] = []
+    for setting, items in by_setting:
+        if not learned or batch == 1:
+            tasks += [([tid], setting, [case]) for tid, case in items]
+            continue
+        groups: dict[int, list[tuple[int, Case]]] = {}
+        for tid, case in items:
+            groups.setdefault(case.instance.n_agents, []).append((tid, case))
+        for group in groups.values():
+            size = len(group) if workers == 1 else max(batch, math.ceil(len(group) / (2 * workers)))
+            for lo in range(0, len(group), size):
+                part = group[lo:lo + size]
+                tasks.append(([t for t, _ in part], setting, [c for _, c in part]))
+    if learned and batch > 1 and workers > 1:
+        tasks.sort(key=lambda t: -len(t[0]) * t[2][0].instance.n_agents)  # stable: ties in order
+    return tasks
 
 
 def evaluate(
@@ -285,6 +452,7 @@ def evaluate(
     instances_by_setting: Mapping[SettingKey, Sequence[Case | Instance]],
     *,
     workers: int = 1,
+    batch: int = DEFAULT_BATCH,
     max_steps: int = 512,
     seed: int = 0,
     progress: Progress | None = None,
@@ -293,46 +461,62 @@ def evaluate(
 
     `planner` is a prepared spec or a planner name (a learned name then uses its shipped
     checkpoint). Plain `Instance`s are accepted as cases (source: their name, index: their
-    position). `workers > 1` runs a pool of spawned processes.
+    position). `workers > 1` runs a pool of spawned processes. A learned planner rolls out
+    `batch` episodes of a setting together (1: one at a time through `SigmaPolicy.act`);
+    classical planners ignore `batch`.
     """
     spec = planner if isinstance(planner, PlannerSpec) else prepare_planner(planner)
     if workers < 1:
         raise EvalError(f"workers must be >= 1, got {workers}")
+    if batch < 1:
+        raise EvalError(f"batch must be >= 1, got {batch}")
     if max_steps < 1:
         raise EvalError(f"max_steps must be >= 1, got {max_steps}")
     settings = list(instances_by_setting)
-    tasks: list[tuple[int, SettingKey, Case]] = []
+    by_setting: list[tuple[SettingKey, list[tuple[int, Case]]]] = []
+    total = 0
     for setting in settings:
+        items = []
         for i, case in enumerate(instances_by_setting[setting]):
             if isinstance(case, Instance):
                 case = Case(case, case.name, i)
-            tasks.append((len(tasks), setting, case))
-    if not tasks:
+            items.append((total, case))
+            total += 1
+        by_setting.append((setting, items))
+    if not total:
         raise EvalError("nothing to evaluate: no instances")
-    records: list[EpisodeRecord | None] = [None] * len(tasks)
+    records: list[EpisodeRecord | None] = [None] * total
     t0 = time.perf_counter()
-    workers = min(workers, len(tasks))
+    workers = min(workers, total)
+    tasks = _tasks(by_setting, spec.learned, batch, workers)
+    done = 0
     if workers == 1:
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
             runner = EpisodeRunner(spec, max_steps, seed)
-            for done, (tid, setting, case) in enumerate(tasks, start=1):
-                records[tid] = runner.run(setting, case)
-                if progress:
-                    progress(done, len(tasks), time.perf_counter() - t0)
+            for tids, setting, cases in tasks:
+                for i, record in runner.run_many(setting, cases, batch):
+                    records[tids[i]] = record
+                    done += 1
+                    if progress:
+                        progress(done, total, time.perf_counter() - t0)
         finally:
             torch.set_num_threads(threads)
     else:
         ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_init_worker, initargs=(spec, max_steps, seed)) as pool:
-            for done, (tid, record) in enumerate(pool.imap_unordered(_run_task, tasks), start=1):
-                records[tid] = record
-                if progress:
-                    progress(done, len(tasks), time.perf_counter() - t0)
+        with ctx.Pool(min(workers, len(tasks)), initializer=_init_worker,
+                      initargs=(spec, max_steps, seed)) as pool:
+            run = functools.partial(_run_task, batch=batch)
+            for results in pool.imap_unordered(run, tasks):
+                for tid, record in results:
+                    records[tid] = record
+                    done += 1
+                    if progress:
+                        progress(done, total, time.perf_counter() - t0)
     assert all(r is not None for r in records)
     return EvalReport(spec, settings, records, max_steps, seed, workers,  # type: ignore[arg-type]
-                      time.perf_counter() - t0)
+                      time.perf_counter() - t0, batch if spec.learned else 1)
 
 
 class ProgressPrinter:

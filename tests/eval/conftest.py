@@ -9,7 +9,10 @@ import torch
 from sigma.policy import SigmaPolicy
 
 
-def heuristic_policy(variant: str = "sigma") -> SigmaPolicy:
+def heuristic_policy(variant: str = "sigma", memory: bool = False) -> SigmaPolicy:
+    """The hand-set heuristic agent. `memory=True` half opens its GRU's update gate, so that
+    h = (tanh(W s) + h_prev) / 2: an agent moves only once the same heuristic channel has said
+    so two steps running (and its memory of earlier steps counts)."""
     policy = SigmaPolicy.from_preset("tiny", variant=variant)
     net, c = policy.network, policy.config
     k = c.fov - 2  # the encoder's first convolution has no padding: 9 x 9 -> 7 x 7
@@ -23,7 +26,8 @@ def heuristic_policy(variant: str = "sigma") -> SigmaPolicy:
             net.encoder[-3].weight[ch, ch, 0, 0] = 1.0
             net.recurrent.weight_ih[2 * hidden + ch, ch * k * k + centre] = 3.0
             net.advantage.weight[1 + ch, ch] = 1.0
-        net.recurrent.bias_ih[hidden:2 * hidden] = -20.0  # update gate shut: h = tanh(W s)
+        # update gate shut: h = tanh(W s); or half open: the memory matters
+        net.recurrent.bias_ih[hidden:2 * hidden] = 0.0 if memory else -20.0
         net.communication.update.bias_ih[hidden:2 * hidden] = 20.0  # messages change nothing
         net.advantage.bias[0] = 0.5  # stay unless a heuristic channel says move
     policy.weights_changed()
@@ -32,10 +36,13 @@ def heuristic_policy(variant: str = "sigma") -> SigmaPolicy:
 
 @pytest.fixture(scope="session")
 def checkpoints(tmp_path_factory):
-    """{variant: path} of the hand-set heuristic checkpoints."""
+    """{variant: path} of the hand-set heuristic checkpoints, and `memory`: the sigma one
+    with memory."""
     folder = tmp_path_factory.mktemp("checkpoints")
     out = {}
     for variant in ("sigma", "dhc"):
         out[variant] = folder / f"{variant}.pt"
         heuristic_policy(variant).save(out[variant])
+    out["memory"] = folder / "memory.pt"
+    heuristic_policy("sigma", memory=True).save(out["memory"])
     return out

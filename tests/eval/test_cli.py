@@ -80,21 +80,26 @@ def test_json_and_markdown_reports(checkpoints, tmp_path, capsys):
     assert md[3].startswith(f"| sigma | {el4:.2f} |")
 
 
-def test_two_workers_give_the_same_episodes_as_one(checkpoints, tmp_path, capsys):
+def test_workers_and_batches_give_the_same_episodes(checkpoints, tmp_path, capsys):
     records = {}
-    for workers in (1, 2):
-        path = tmp_path / f"w{workers}.json"
-        rc, _, err = run(capsys, "--planner", "sigma", "lacam", "--checkpoint",
-                         checkpoints["sigma"], "--testset", "room-20-4", "room-20-8",
-                         "--limit", 2, "--max-steps", 64, "--workers", workers, "--json", path)
+    for workers, batch in ((1, None), (1, 1), (2, 2)):
+        path = tmp_path / f"w{workers}-b{batch}.json"
+        rc, out, err = run(capsys, "--planner", "sigma", "lacam", "--checkpoint",
+                           checkpoints["memory"], "--testset", "room-20-4", "room-20-8",
+                           "--limit", 3, "--max-steps", 64, "--workers", workers,
+                           *(["--batch", batch] if batch else []), "--json", path)
         assert rc == 0, err
-        assert "4/4 episodes" in err and "ep/s" in err and "ETA" in err
-        reports = json.loads(path.read_text())["reports"]
+        assert "6/6 episodes" in err and "ep/s" in err and "ETA" in err
+        data = json.loads(path.read_text())
+        assert data["config"]["batch"] == (batch or 16)
+        assert f"{workers} worker(s), batch {batch or 16}\n" in out
+        reports = data["reports"]
         assert [r["workers"] for r in reports] == [workers, workers]
-        records[workers] = [[{k: v for k, v in e.items() if k != "wall_s"} for e in r["episodes"]]
-                            for r in reports]
-    assert records[1] == records[2]
-    assert len(records[1][0]) == 4
+        records[workers, batch] = [[{k: v for k, v in e.items() if k != "wall_s"}
+                                    for e in r["episodes"]] for r in reports]
+    assert records[1, None] == records[1, 1] == records[2, 2]
+    assert len(records[1, 1][0]) == 6
+    assert {e["success"] for e in records[1, 1][0]} == {True, False}
 
 
 def test_movingai_scenarios_with_several_agent_counts(tmp_path, capsys):
@@ -166,6 +171,7 @@ def _bad_inputs(tmp_path, checkpoints):
         "folder": (["--planner", "pibt", "--testset", t], "is a folder"),
         "bad option value": (["--planner", "pibt", "--testset", f"{t}/ok.pth", "--limit", "x"], "--limit: invalid int value"),
         "bad limit": (["--planner", "pibt", "--testset", f"{t}/ok.pth", "--limit", "0"], "--limit must be >= 1"),
+        "bad batch": (["--planner", "pibt", "--testset", f"{t}/ok.pth", "--batch", "0"], "--batch must be >= 1"),
         "json folder missing": (["--planner", "pibt", "--testset", f"{t}/ok.pth", "--json", f"{t}/no/x.json"], "does not exist"),
     }
 
@@ -173,7 +179,7 @@ def _bad_inputs(tmp_path, checkpoints):
 BAD = ["missing file", "malformed npz", "malformed pickle", "scen without agents",
        "scen too few agents", "agents without scen", "unknown planner", "variant mismatch",
        "corrupt checkpoint", "checkpoint count", "no test set", "unknown size", "folder",
-       "bad option value", "bad limit", "json folder missing"]
+       "bad option value", "bad limit", "bad batch", "json folder missing"]
 
 
 @pytest.mark.parametrize("case", BAD)
