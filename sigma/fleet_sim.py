@@ -35,6 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robots", type=int)
     p.add_argument("--planner", choices=PLANNERS)
     p.add_argument("--checkpoint", help="policy checkpoint for --planner sigma/dhc")
+    p.add_argument("--fallback", choices=("lacam", "none"),
+                   help="when SIGMA/DHC do not solve the instance on the grid: execute LaCAM's "
+                        "plan (default) or the learned rollout as it is")
     p.add_argument("--fidelity", choices=FIDELITIES)
     p.add_argument("--time-limit", type=float, dest="time_limit_s", help="simulated seconds")
     p.add_argument("--out", type=Path, help="output folder (default runs/<timestamp>)")
@@ -51,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario()
         overrides = {k: getattr(args, k) for k in (
             "map", "map_size", "instance_index", "seed", "robots", "planner", "checkpoint",
-            "fidelity", "time_limit_s", "video", "headless")}
+            "fallback", "fidelity", "time_limit_s", "video", "headless")}
         scenario = Scenario.from_dict({**scenario.to_dict(),
                                        **{k: v for k, v in overrides.items() if v is not None}},
                                       where="command line")

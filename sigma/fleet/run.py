@@ -46,6 +46,8 @@ class GridPlan:
     grid_success: bool
     note: str = ""
     checkpoint_sha256: str = ""
+    tried: str = ""
+    """A learned planner whose failed rollout the fleet did not execute (see `fallback`)."""
 
 
 def rotations(paths: np.ndarray) -> list[tuple[int, list[int]]]:
@@ -74,10 +76,21 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
     shipped policy is used; if none is shipped yet, LaCAM plans instead, and the run says so."""
     name = scenario.planner
     if name in ("sigma", "dhc"):
-        from sigma.policy import CheckpointError, SigmaPolicy
+        import torch
 
+        from sigma.policy import CheckpointError, SigmaPolicy
+        from sigma.policy.policy import SHIPPED_CHECKPOINT
+
+        # The shipped checkpoint of the variant asked for (weights/sigma.pt, weights/dhc.pt).
+        used = Path(scenario.checkpoint) if scenario.checkpoint else \
+            SHIPPED_CHECKPOINT.parent / f"{name}.pt"
         try:
-            policy = SigmaPolicy.load(scenario.checkpoint)
+            if not used.is_file():
+                raise CheckpointError(f"no shipped {name} checkpoint at {used}")
+            policy = SigmaPolicy.load(used)
+            if policy.config.variant != name:
+                raise RuntimeError(f"{used} holds a {policy.config.variant} policy, the "
+                                   f"scenario's planner is {name}")
         except CheckpointError as exc:
             if scenario.checkpoint is not None:
                 raise RuntimeError(str(exc)) from None
@@ -89,9 +102,6 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
                 raise RuntimeError(
                     f"LaCAM found no plan ({result.status}: {result.message})") from None
             return GridPlan(result.plan, "lacam", True, note)
-        from sigma.policy.policy import SHIPPED_CHECKPOINT
-
-        used = Path(scenario.checkpoint) if scenario.checkpoint else SHIPPED_CHECKPOINT
         sha = hashlib.sha256(used.read_bytes()).hexdigest()
         # Robots that can be late cannot execute rotations: the rollout's rules cancel them.
         env = GridEnv(inst, obs_radius=policy.config.obs_radius,
@@ -99,9 +109,28 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
         policy.reset()
         obs, pos = env.observe()
         steps, done, info = [pos], False, None
-        while not done:
-            (obs, pos), _, done, info = env.step(policy.act(obs, pos))
-            steps.append(pos)
+        # One thread: a fleet's decision step is small, and torch's worker threads stall
+        # behind any other busy process (every op then waits a scheduler slice).
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            while not done:
+                (obs, pos), _, done, info = env.step(policy.act(obs, pos))
+                steps.append(pos)
+        finally:
+            torch.set_num_threads(threads)
+        if not info.success and scenario.fallback == "lacam":
+            arrived = int(env.on_goal.sum())
+            note = (f"{name} did not solve this instance on the grid ({arrived}/{inst.n_agents} "
+                    f"agents on their goals after {env.steps} steps); the robots execute "
+                    f"LaCAM's plan instead (scenario key fallback: none executes {name}'s)")
+            emit(f"note: {note}")
+            result = make_planner("lacam", rotations=False).plan(
+                inst, time_limit=scenario.plan_time_limit_s)
+            if result.success:
+                return GridPlan(result.plan, "lacam", True, note, checkpoint_sha256=sha,
+                                tried=name)
+            emit(f"note: LaCAM found no plan either ({result.status}); executing {name}'s")
         return GridPlan(Plan(np.stack(steps)), name, bool(info.success),
                         checkpoint_sha256=sha)
     # Robots that can be late cannot execute rotations: plan without them.
@@ -219,7 +248,7 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
                     "bridge": json.dumps(bridge.to_dict()) if bridge else ""},
         "versions": {"sigma-fleet": sigma.__version__, "mujoco": mujoco.__version__,
                      "numpy": np.__version__, "python": platform.python_version()},
-        "planner": {"name": grid_plan.planner, "note": grid_plan.note,
+        "planner": {"name": grid_plan.planner, "note": grid_plan.note, "tried": grid_plan.tried,
                     "checkpoint_sha256": grid_plan.checkpoint_sha256},
     }
     recorder = Recorder(out_dir / "run.mcap", metadata) if record else NullRecorder()
@@ -343,6 +372,8 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
         "grid_success": grid_plan.grid_success,
         "interrupted": interrupted,
         "planner": grid_plan.planner,
+        "note": grid_plan.note or None,
+        "learned_planner_failed": grid_plan.tried or None,
         "fidelity": scenario.fidelity,
         "robots": n,
         "makespan_steps": int(grid_plan.plan.makespan),
@@ -385,7 +416,8 @@ def validate_plan_or_partial(inst: Instance, grid_plan: GridPlan) -> None:
 
 
 def describe(summary: dict) -> str:
-    lines = [
+    lines = [f"note               {summary['note']}"] if summary.get("note") else []
+    lines += [
         f"success            {summary['success']} (grid plan "
         f"{'solved' if summary['grid_success'] else 'not solved'}, planner "
         f"{summary['planner']}, {summary['fidelity']} robots)",

@@ -31,6 +31,9 @@ class Scenario:
     planner: str = "sigma"
     """sigma | dhc | lacam | pibt; sigma/dhc need a checkpoint (the shipped one by default)."""
     checkpoint: str | None = None
+    fallback: str = "lacam"
+    """What the robots execute when a learned planner's grid rollout does not solve the
+    instance: 'lacam' (LaCAM's plan, and the run says so) or 'none' (the rollout as it is)."""
     fidelity: str = "planar"
     cell_size: float = 0.3
     control_hz: float = 50.0
@@ -51,6 +54,8 @@ class Scenario:
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
             raise ValueError(f"planner = {self.planner!r}: allowed {list(PLANNERS)}")
+        if self.fallback not in ("lacam", "none"):
+            raise ValueError(f"fallback = {self.fallback!r}: allowed ['lacam', 'none']")
         if self.fidelity not in FIDELITIES:
             raise ValueError(f"fidelity = {self.fidelity!r}: allowed {list(FIDELITIES)}")
         for key in ("map_size", "robots", "control_hz", "log_hz", "state_hz", "video_hz",

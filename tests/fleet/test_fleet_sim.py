@@ -207,3 +207,23 @@ def test_a_robot_pushed_off_the_map_trips_the_geofence(tmp_path, monkeypatch):
                         emit=lambda line: None, progress=False)
     assert not summary["success"] and summary["estop"].startswith("geofence: robot 0")
     assert summary["sim_s"] < 1.2
+
+
+def test_a_failed_learned_rollout_falls_back_to_lacam_and_says_so(tmp_path):
+    from sigma.policy import SigmaPolicy
+
+    ckpt = tmp_path / "untrained.pt"
+    SigmaPolicy.from_preset("tiny", seed=0).save(ckpt)  # random weights: fails on the grid
+    scenario = Scenario(robots=4, seed=2, planner="sigma", checkpoint=str(ckpt),
+                        max_plan_steps=64)
+    lines: list[str] = []
+    summary = run_fleet(scenario, tmp_path / "a", emit=lines.append, progress=False)
+    assert summary["planner"] == "lacam" and summary["learned_planner_failed"] == "sigma"
+    assert summary["success"] and "sigma did not solve this instance" in summary["note"]
+    assert any(line.startswith("note: sigma did not solve") for line in lines)
+    log = read_log(tmp_path / "a" / "run.mcap")
+    assert log.metadata["planner"]["tried"] == "sigma"
+
+    kept = run_fleet(Scenario(**{**scenario.to_dict(), "fallback": "none"}), tmp_path / "b",
+                     emit=lambda line: None, progress=False)
+    assert kept["planner"] == "sigma" and not kept["grid_success"] and not kept["success"]
