@@ -30,7 +30,7 @@ start_agents: 3
 max_agents: 16
 start_size: 10
 max_size: 40
-total_updates: 13000
+total_updates: 9000
 checkpoint_every: 500
 eval_every: 1000
 eval_episodes: 20
