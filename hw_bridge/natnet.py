@@ -22,6 +22,7 @@ reads it (from major version 4 on).
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -285,13 +286,36 @@ def _section_start(r: _Reader, what: str, version: tuple[int, int]) -> tuple[int
     return n, size
 
 
-def _end_section(r: _Reader, start: int, size: int, what: str) -> None:
-    if size >= 0 and r.offset - start != size:
-        raise NatNetError(f"{what}: byte count says {size}, items took {r.offset - start}")
+def _skip_section(r: _Reader, what: str, version: tuple[int, int],
+                  skip_item: Callable[[_Reader], None]) -> int:
+    """Skip a section whose items the client does not use: by its byte count from 4.1 on,
+    item by item before. Returns the item count."""
+    n, size = _section_start(r, what, version)
+    if size >= 0:
+        r.skip(size, what)
+    else:
+        for _ in range(n):
+            skip_item(r)
+    return n
 
 
-def _skip_rigid_bodies(r: _Reader, n: int, what: str) -> None:
-    r.skip(n * _RIGID_BODY.size, what)
+def _skip_marker_set(r: _Reader) -> None:
+    r.cstring("marker set name")
+    r.skip(12 * r.count("marker set markers"), "marker set markers")
+
+
+def _skip_skeleton(r: _Reader) -> None:
+    r.i32("skeleton id")
+    r.skip(_RIGID_BODY.size * r.count("skeleton rigid bodies"), "skeleton rigid bodies")
+
+
+def _skip_device(what: str) -> Callable[[_Reader], None]:
+    """A force plate or a device: id, channels, each with its frames of f32."""
+    def skip(r: _Reader) -> None:
+        r.i32(f"{what} id")
+        for _ in range(r.count(f"{what} channels")):
+            r.skip(4 * r.count(f"{what} channel frames"), f"{what} channel frames")
+    return skip
 
 
 def parse_frame(payload: bytes, version: tuple[int, int]) -> MocapFrame:
@@ -300,16 +324,7 @@ def parse_frame(payload: bytes, version: tuple[int, int]) -> MocapFrame:
     r = _Reader(payload)
     frame_number = r.i32("frame number")
 
-    n, size = _section_start(r, "marker sets", version)
-    start = r.offset
-    if size >= 0:
-        r.skip(size, "marker sets")
-    else:
-        for _ in range(n):
-            r.cstring("marker set name")
-            r.skip(12 * r.count("marker set markers"), "marker set markers")
-    _end_section(r, start, size, "marker sets")
-    marker_sets = n
+    marker_sets = _skip_section(r, "marker sets", version, _skip_marker_set)
 
     n, size = _section_start(r, "legacy markers", version)
     r.skip(12 * n if size < 0 else size, "legacy markers")
@@ -322,15 +337,7 @@ def parse_frame(payload: bytes, version: tuple[int, int]) -> MocapFrame:
     rb = np.frombuffer(r.data, _RB_DTYPE, count=n, offset=r.offset)
     r.offset += n * _RIGID_BODY.size
 
-    n, size = _section_start(r, "skeletons", version)
-    start = r.offset
-    if size >= 0:
-        r.skip(size, "skeletons")
-    else:
-        for _ in range(n):
-            r.i32("skeleton id")
-            _skip_rigid_bodies(r, r.count("skeleton rigid bodies"), "skeleton rigid bodies")
-    _end_section(r, start, size, "skeletons")
+    _skip_section(r, "skeletons", version, _skip_skeleton)
 
     if version >= (4, 1):
         n, size = _section_start(r, "assets", version)
@@ -343,16 +350,7 @@ def parse_frame(payload: bytes, version: tuple[int, int]) -> MocapFrame:
     labeled = n
 
     for what in ("force plates", "devices"):
-        n, size = _section_start(r, what, version)
-        start = r.offset
-        if size >= 0:
-            r.skip(size, what)
-        else:
-            for _ in range(n):
-                r.i32(f"{what} id")
-                for _ in range(r.count(f"{what} channels")):
-                    r.skip(4 * r.count(f"{what} channel frames"), f"{what} channel frames")
-        _end_section(r, start, size, what)
+        _skip_section(r, what, version, _skip_device(what))
 
     timecode, timecode_sub, timestamp, mid, received, transmit = r.unpack(_SUFFIX_3, "suffix")
     secs = frac = 0
