@@ -28,8 +28,9 @@ gave bitwise equal Q-values for 32 agents and more, but with fewer agents (n x 7
 differ where two Q-values nearly tie. None did in the episodes checked (the tests, and the
 action sequences of 390 episodes of 40 x 40 maps with 4, 8 and 16 agents, 1.3 million decisions
 of a partly trained and a random small network); it is a property of the BLAS, not a guarantee
-of this code. In bfloat16 the batch runs the bfloat16 encoder copy
-`act` uses (`SigmaPolicy._encode_bf16`) and the same float32 rest; its episodes are not promised
+of this code. Both paths encode through `SigmaPolicy.encode` (the
+packed oneDNN encoder where available). In bfloat16 the batch runs the bfloat16 encoder `act`
+uses and the same float32 rest; its episodes are not promised
 (nor tested) to equal one-episode bfloat16 rollouts.
 
 Workers are spawned processes with one torch thread each, each loading the policy once; each
@@ -283,8 +284,8 @@ class EpisodeRunner:
         for each episode as it finishes, in order of finishing.
 
         Each step stacks the running episodes' observations into (B, n, 6, k, k) and positions
-        into (B, n, 2) and runs one `SigmaNetwork.step` for all of them (through the bfloat16
-        encoder copy of `SigmaPolicy.act` in bfloat16); every env then takes its row's argmax
+        into (B, n, 2) and runs one `SigmaNetwork.step` for all of them (stalks from
+        `SigmaPolicy.encode`, as `act` computes them); every env then takes its row's argmax
         actions. A finished episode's rows leave the recurrent state and the next instance
         joins with a zero state, as `act` starts one after `reset()`. The wall share is the
         episode's env set-up time plus, for every step it was in, the step's wall time over
@@ -298,7 +299,6 @@ class EpisodeRunner:
         if len(counts) > 1:
             raise EvalError(f"a batch needs one agent count, got {sorted(counts)}")
         policy, network = self.policy, self.policy.network
-        bf16 = policy.precision == "bfloat16"
         radius = policy.config.obs_radius
         per_call = max(1, ENCODER_ROWS // next(iter(counts), 1))  # episodes per encoder call
         torch.manual_seed(self.seed)  # as `_rollout` (the network draws no random numbers)
@@ -327,8 +327,7 @@ class EpisodeRunner:
                     hidden = torch.cat((hidden, fresh))
                 obs_t = torch.from_numpy(np.stack([e.obs for e in running])).to(torch.float32)
                 pos_t = torch.from_numpy(np.stack([e.pos for e in running])).to(torch.int64)
-                stalk = torch.cat([policy._encode_bf16(part) if bf16 else network.encode(part)
-                                   for part in obs_t.split(per_call)])
+                stalk = torch.cat([policy.encode(part) for part in obs_t.split(per_call)])
                 q, hidden, _, _ = network.step(obs_t, pos_t, hidden, stalk=stalk)
                 actions = q.argmax(-1).numpy()
             keep, finished = [], []

@@ -16,6 +16,7 @@ import torch
 
 from .config import NetworkConfig, Variant, preset
 from .network import SigmaNetwork
+from .packed import PackedEncoder
 
 CHECKPOINT_FORMAT = "sigma-policy/1"
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "sigma.pt"
@@ -66,10 +67,13 @@ class SigmaPolicy:
 
     `precision="bfloat16"` runs the convolutional encoder in bfloat16 (fast on CPUs with AMX
     or AVX-512 BF16); decisions can then differ from float32 where Q-values nearly tie.
+    The encoder runs with pre-packed oneDNN weights (`packed.PackedEncoder`; in float32 the
+    same stalks as the eager encoder) where this PyTorch has oneDNN; `packed=False`, or a build
+    without it, runs the eager encoder.
     """
 
     def __init__(self, network: SigmaNetwork, precision: Precision = "float32",
-                 meta: dict | None = None) -> None:
+                 meta: dict | None = None, packed: bool = True) -> None:
         if precision not in ("float32", "bfloat16"):
             raise ValueError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
         self.network = network.eval()
@@ -78,7 +82,8 @@ class SigmaPolicy:
         self.meta = dict(meta or {})
         self.hidden: torch.Tensor | None = None
         self.last_q: np.ndarray | None = None
-        self._encoder_bf16: torch.nn.Module | None = None
+        self.packed = packed
+        self._encoder: PackedEncoder | torch.nn.Module | None = None
 
     @classmethod
     def from_preset(cls, name: str = "paper", variant: Variant = "sigma", seed: int = 0,
@@ -102,18 +107,34 @@ class SigmaPolicy:
         save_checkpoint(path, self.network, self.meta)
 
     def weights_changed(self) -> None:
-        """Call after loading new weights into `network` (drops the bfloat16 encoder copy)."""
-        self._encoder_bf16 = None
+        """Call after loading new weights into `network` (drops the encoder's packed copy)."""
+        self._encoder = None
 
-    def _encode_bf16(self, obs: torch.Tensor) -> torch.Tensor:
-        if self._encoder_bf16 is None:
-            # A bfloat16, channels-last copy: what oneDNN's AMX / AVX-512 BF16 kernels want.
-            self._encoder_bf16 = copy.deepcopy(self.network.encoder).to(torch.bfloat16).to(
-                memory_format=torch.channels_last)
+    def _inference_encoder(self) -> PackedEncoder | torch.nn.Module:
+        if self._encoder is None:
+            dtype = torch.bfloat16 if self.precision == "bfloat16" else torch.float32
+            encoder = self.network.encoder
+            packed = (PackedEncoder.build(encoder, dtype, self.config.fov) if self.packed
+                      else None)
+            if packed is not None:
+                self._encoder = packed
+            elif dtype == torch.float32:
+                self._encoder = encoder
+            else:  # a bfloat16, channels-last copy: what oneDNN's bfloat16 kernels want
+                self._encoder = copy.deepcopy(encoder).to(torch.bfloat16).to(
+                    memory_format=torch.channels_last)
+        return self._encoder
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        """(B, n, 6, k, k) observations -> (B, n, stalk_dim) float32 stalks, in this policy's
+        precision: the encoder part of `act`, for callers that batch episodes themselves."""
         b, n = obs.shape[:2]
-        x = obs.reshape(b * n, *obs.shape[2:]).to(torch.bfloat16)
-        x = x.contiguous(memory_format=torch.channels_last)
-        return self._encoder_bf16(x).view(b, n, -1).to(torch.float32)
+        x = obs.reshape(b * n, *obs.shape[2:])
+        encoder = self._inference_encoder()
+        if not isinstance(encoder, PackedEncoder):
+            x = x.to(next(encoder.parameters()).dtype).contiguous(
+                memory_format=torch.channels_last)
+        return encoder(x).view(b, n, -1).to(torch.float32)
 
     def reset(self) -> None:
         """Forget every agent's memory (call at the start of an episode)."""
@@ -135,7 +156,7 @@ class SigmaPolicy:
                              f"{obs.shape[0]}; call reset() between episodes")
         obs_t = torch.from_numpy(np.ascontiguousarray(obs)).to(torch.float32)[None]
         pos_t = torch.from_numpy(np.ascontiguousarray(pos)).to(torch.int64)[None]
-        stalk = self._encode_bf16(obs_t) if self.precision == "bfloat16" else None
-        q, self.hidden, _, _ = self.network.step(obs_t, pos_t, self.hidden, stalk=stalk)
+        q, self.hidden, _, _ = self.network.step(obs_t, pos_t, self.hidden,
+                                                 stalk=self.encode(obs_t))
         self.last_q = q[0].numpy()
         return q[0].argmax(-1).numpy()

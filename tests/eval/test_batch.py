@@ -130,8 +130,8 @@ def test_bfloat16_batches_run_the_bfloat16_encoder(checkpoints, monkeypatch):
     spec = prepare_planner("sigma", checkpoints["sigma"], precision="bfloat16")
     cases = load_suite(["room-20-8"], limit=3)
     calls = []
-    encode = SigmaPolicy._encode_bf16
-    monkeypatch.setattr(SigmaPolicy, "_encode_bf16",
+    encode = SigmaPolicy.encode
+    monkeypatch.setattr(SigmaPolicy, "encode",
                         lambda self, obs: calls.append(obs.shape[0]) or encode(self, obs))
     report = evaluate(spec, cases, batch=3, max_steps=40)
     assert calls and max(calls) == 3  # all three episodes in one encoder call
