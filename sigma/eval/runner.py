@@ -21,17 +21,18 @@ one-episode rollout through `SigmaPolicy.act` (`wall_s`: the episode's own wall 
 In float32 each episode's rows of a batched forward are meant to come out as a forward of that
 episode alone would give them, so that episodes are the same as one-episode rollouts for any
 batch and any number of workers. That rests on the CPU kernels working row by row: the encoder
-runs in calls of whole episodes (`ENCODER_ROWS`) and oneDNN's convolutions gave bitwise equal
-stalks for any number of images; MKL's GEMMs (the GRUs, attention and heads, over B x n rows)
-gave bitwise equal Q-values for 32 agents and more, but with fewer agents (n x 784 inputs, n
-< 16 rows, take another kernel) they can differ in the last bits, so a greedy action could then
-differ where two Q-values nearly tie. None did in the episodes checked (the tests, and the
-action sequences of 390 episodes of 40 x 40 maps with 4, 8 and 16 agents, 1.3 million decisions
-of a partly trained and a random small network); it is a property of the BLAS, not a guarantee
-of this code. Both paths encode through `SigmaPolicy.encode` (the
-packed oneDNN encoder where available). In bfloat16 the batch runs the bfloat16 encoder `act`
-uses and the same float32 rest; its episodes are not promised
-(nor tested) to equal one-episode bfloat16 rollouts.
+encodes only the observations that changed since the step before (in calls of at most
+`ENCODER_ROWS` images; an episode's first observations all count as changed), and oneDNN's
+convolutions gave bitwise equal stalks for any number of images; MKL's GEMMs (the GRUs,
+attention and heads, over B x n rows) gave bitwise equal Q-values for 32 agents and more, but
+with fewer agents (n x 784 inputs, n < 16 rows, take another kernel) they can differ in the
+last bits, so a greedy action could then differ where two Q-values nearly tie. None did in the
+episodes checked (the tests, and the action sequences of 390 episodes of 40 x 40 maps with 4, 8
+and 16 agents, 1.3 million decisions of a partly trained and a random small network); it is a
+property of the BLAS, not a guarantee of this code. Both paths encode through
+`SigmaPolicy.encode` (the packed oneDNN encoder where available). In bfloat16 the batch runs
+the bfloat16 encoder `act` uses and the same float32 rest; its episodes are not promised (nor
+tested) to equal one-episode bfloat16 rollouts.
 
 Workers are spawned processes with one torch thread each, each loading the policy once; each
 runs batches over its share of the cases (slices of a setting, at least `batch` cases each).
@@ -60,7 +61,7 @@ from sigma.grid import GridEnv, Instance
 from sigma.grid.metrics import EpisodeResult, Metrics, summarize
 from sigma.planners import PLANNERS, PlanViolation, make_planner, validate_plan
 from sigma.policy import VARIANTS, CheckpointError, SigmaPolicy
-from sigma.policy.policy import SHIPPED_CHECKPOINT
+from sigma.policy.policy import ENCODER_ROWS, SHIPPED_CHECKPOINT
 
 from .suite import Case, EvalError, SettingKey, display_path
 
@@ -71,11 +72,6 @@ PLANNER_NAMES = LEARNED + CLASSICAL
 _PIBT_ARRIVED = re.compile(r"^(\d+)/(\d+) agents on goal")
 DEFAULT_BATCH = 16
 """Episodes a learned planner rolls out together (`evaluate(batch=...)`, `--batch`)."""
-ENCODER_ROWS = 256
-"""Observations per encoder call in a batched step, in whole episodes (at least one): the
-encoder is arithmetic-bound from about a hundred images a call, and per image it got slower
-past about a thousand (its activations outgrow the cache)."""
-
 Progress = Callable[[int, int, float], None]
 """progress(done, total, elapsed_s), called after every finished episode."""
 
@@ -300,11 +296,13 @@ class EpisodeRunner:
             raise EvalError(f"a batch needs one agent count, got {sorted(counts)}")
         policy, network = self.policy, self.policy.network
         radius = policy.config.obs_radius
-        per_call = max(1, ENCODER_ROWS // next(iter(counts), 1))  # episodes per encoder call
         torch.manual_seed(self.seed)  # as `_rollout` (the network draws no random numbers)
         pending = iter(enumerate(instances))
         running: list[_Episode] = []
         hidden: torch.Tensor | None = None  # (B, n, H) rows in `running`'s order; None: zeros
+        # the last step's (observations, stalks), rows in `running`'s order: only the
+        # observations that changed are encoded again (`SigmaPolicy.encode`)
+        previous: tuple[torch.Tensor, torch.Tensor] | None = None
         while True:
             joined = 0
             while len(running) < batch and (item := next(pending, None)) is not None:
@@ -325,9 +323,17 @@ class EpisodeRunner:
                 if joined and hidden is not None:
                     fresh = hidden.new_zeros((joined, *hidden.shape[1:]))
                     hidden = torch.cat((hidden, fresh))
+                if joined and previous is not None:
+                    prev_obs, prev_stalk = previous
+                    previous = (torch.cat((prev_obs, torch.full((joined, *prev_obs.shape[1:]),
+                                                                float("nan")))),
+                                torch.cat((prev_stalk, prev_stalk.new_zeros(
+                                    (joined, *prev_stalk.shape[1:])))))
                 obs_t = torch.from_numpy(np.stack([e.obs for e in running])).to(torch.float32)
                 pos_t = torch.from_numpy(np.stack([e.pos for e in running])).to(torch.int64)
-                stalk = torch.cat([policy.encode(part) for part in obs_t.split(per_call)])
+                stalk = policy.encode(obs_t, previous)
+                if policy.skip_unchanged:
+                    previous = (obs_t, stalk)
                 q, hidden, _, _ = network.step(obs_t, pos_t, hidden, stalk=stalk)
                 actions = q.argmax(-1).numpy()
             keep, finished = [], []
@@ -343,6 +349,8 @@ class EpisodeRunner:
             if finished:
                 with torch.inference_mode():
                     hidden = hidden[keep] if keep else None
+                    if previous is not None:
+                        previous = (previous[0][keep], previous[1][keep]) if keep else None
                 running = [running[row] for row in keep]
 
     def _rollout(self, inst: Instance) -> dict:

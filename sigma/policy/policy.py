@@ -21,6 +21,9 @@ from .packed import PackedEncoder
 CHECKPOINT_FORMAT = "sigma-policy/1"
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "sigma.pt"
 Precision = Literal["float32", "bfloat16"]
+ENCODER_ROWS = 256
+"""Observations per encoder call: the encoder is arithmetic-bound from about a hundred images a
+call, and per image it got slower past about a thousand (its activations outgrow the cache)."""
 
 
 class CheckpointError(ValueError):
@@ -69,11 +72,13 @@ class SigmaPolicy:
     or AVX-512 BF16); decisions can then differ from float32 where Q-values nearly tie.
     The encoder runs with pre-packed oneDNN weights (`packed.PackedEncoder`; in float32 the
     same stalks as the eager encoder) where this PyTorch has oneDNN; `packed=False`, or a build
-    without it, runs the eager encoder.
+    without it, runs the eager encoder. Each step encodes only the observations that changed
+    since the step before (`encode`); `skip_unchanged=False` encodes all of them every step.
     """
 
     def __init__(self, network: SigmaNetwork, precision: Precision = "float32",
-                 meta: dict | None = None, packed: bool = True) -> None:
+                 meta: dict | None = None, packed: bool = True,
+                 skip_unchanged: bool = True) -> None:
         if precision not in ("float32", "bfloat16"):
             raise ValueError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
         self.network = network.eval()
@@ -82,7 +87,9 @@ class SigmaPolicy:
         self.meta = dict(meta or {})
         self.hidden: torch.Tensor | None = None
         self.last_q: np.ndarray | None = None
+        self._previous: tuple[torch.Tensor, torch.Tensor] | None = None  # last obs, stalks
         self.packed = packed
+        self.skip_unchanged = skip_unchanged
         self._encoder: PackedEncoder | torch.nn.Module | None = None
 
     @classmethod
@@ -107,8 +114,10 @@ class SigmaPolicy:
         save_checkpoint(path, self.network, self.meta)
 
     def weights_changed(self) -> None:
-        """Call after loading new weights into `network` (drops the encoder's packed copy)."""
+        """Call after loading new weights into `network` (drops the encoder's packed copy and
+        the last step's stalks)."""
         self._encoder = None
+        self._previous = None
 
     def _inference_encoder(self) -> PackedEncoder | torch.nn.Module:
         if self._encoder is None:
@@ -125,21 +134,48 @@ class SigmaPolicy:
                     memory_format=torch.channels_last)
         return self._encoder
 
-    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+    def encode(self, obs: torch.Tensor,
+               previous: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
         """(B, n, 6, k, k) observations -> (B, n, stalk_dim) float32 stalks, in this policy's
-        precision: the encoder part of `act`, for callers that batch episodes themselves."""
+        precision: the encoder part of `act`, for callers that batch episodes themselves.
+
+        `previous` = (observations, stalks) of the step before, of the same shapes (NaN
+        observation rows: agents that have none): only the observations that changed are
+        encoded, the others keep their stalks. The encoder works image by image, so the stalks
+        are the ones a full encode gives (bit for bit on oneDNN, where checked); late in an
+        episode most agents wait, and most observations repeat.
+        """
         b, n = obs.shape[:2]
-        x = obs.reshape(b * n, *obs.shape[2:])
+        flat = obs.reshape(b * n, *obs.shape[2:])
+        if previous is None:
+            return self._encode_rows(flat).view(b, n, -1)
+        prev_obs, prev_stalk = previous
+        if prev_obs.shape != obs.shape or prev_stalk.shape[:2] != (b, n):
+            raise ValueError(f"previous observations {tuple(prev_obs.shape)} / stalks "
+                             f"{tuple(prev_stalk.shape)} do not match observations "
+                             f"{tuple(obs.shape)}")
+        changed = (flat != prev_obs.reshape(flat.shape)).flatten(1).any(1).nonzero()[:, 0]
+        stalk = prev_stalk.reshape(b * n, -1).clone()
+        if changed.numel():
+            stalk[changed] = self._encode_rows(flat[changed])
+        return stalk.view(b, n, -1)
+
+    def _encode_rows(self, images: torch.Tensor) -> torch.Tensor:
+        """(M, 6, k, k) -> (M, stalk_dim) float32, in calls of at most ENCODER_ROWS images."""
         encoder = self._inference_encoder()
-        if not isinstance(encoder, PackedEncoder):
-            x = x.to(next(encoder.parameters()).dtype).contiguous(
-                memory_format=torch.channels_last)
-        return encoder(x).view(b, n, -1).to(torch.float32)
+        parts = []
+        for x in images.split(ENCODER_ROWS):
+            if not isinstance(encoder, PackedEncoder):
+                x = x.to(next(encoder.parameters()).dtype).contiguous(
+                    memory_format=torch.channels_last)
+            parts.append(encoder(x).to(torch.float32))
+        return torch.cat(parts) if len(parts) > 1 else parts[0]
 
     def reset(self) -> None:
         """Forget every agent's memory (call at the start of an episode)."""
         self.hidden = None
         self.last_q = None
+        self._previous = None
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, pos: np.ndarray) -> np.ndarray:
@@ -154,9 +190,12 @@ class SigmaPolicy:
         if self.hidden is not None and self.hidden.shape[1] != obs.shape[0]:
             raise ValueError(f"policy holds memory for {self.hidden.shape[1]} agents, got "
                              f"{obs.shape[0]}; call reset() between episodes")
-        obs_t = torch.from_numpy(np.ascontiguousarray(obs)).to(torch.float32)[None]
+        # A copy: GridEnv reuses its observation buffers, and the next call compares with it.
+        obs_t = torch.tensor(obs, dtype=torch.float32)[None]
         pos_t = torch.from_numpy(np.ascontiguousarray(pos)).to(torch.int64)[None]
-        q, self.hidden, _, _ = self.network.step(obs_t, pos_t, self.hidden,
-                                                 stalk=self.encode(obs_t))
+        stalk = self.encode(obs_t, self._previous)
+        if self.skip_unchanged:
+            self._previous = (obs_t, stalk)
+        q, self.hidden, _, _ = self.network.step(obs_t, pos_t, self.hidden, stalk=stalk)
         self.last_q = q[0].numpy()
         return q[0].argmax(-1).numpy()

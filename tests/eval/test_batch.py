@@ -132,7 +132,8 @@ def test_bfloat16_batches_run_the_bfloat16_encoder(checkpoints, monkeypatch):
     calls = []
     encode = SigmaPolicy.encode
     monkeypatch.setattr(SigmaPolicy, "encode",
-                        lambda self, obs: calls.append(obs.shape[0]) or encode(self, obs))
+                        lambda self, obs, previous=None: calls.append(obs.shape[0])
+                        or encode(self, obs, previous))
     report = evaluate(spec, cases, batch=3, max_steps=40)
     assert calls and max(calls) == 3  # all three episodes in one encoder call
     # The heuristic agent's weights and inputs are exact in bfloat16: same episodes as float32.
@@ -162,3 +163,14 @@ def test_slices_for_workers():
     for learned, batch in ((False, 16), (True, 1)):
         tasks = _tasks(by_setting, learned=learned, batch=batch, workers=2)
         assert [t[0] for t in tasks] == [[i] for i in range(25)]
+
+
+def test_batches_play_the_same_episodes_with_and_without_reusing_stalks(checkpoints):
+    spec = prepare_planner("sigma", checkpoints["memory"])
+    insts = load_testset(20, 8)[:5]
+    played = []
+    for skip in (True, False):
+        runner = EpisodeRunner(spec, 40, 0)
+        runner.policy = SigmaPolicy(runner.policy.network, skip_unchanged=skip)
+        played.append(sorted((i, f) for i, f, _ in runner.batched_rollouts(insts, 2)))
+    assert played[0] == played[1] and len(played[0]) == 5

@@ -99,3 +99,45 @@ def test_an_encoder_of_another_shape_is_refused():
     with pytest.raises(ValueError, match="expects conv, ReLU"):
         PackedEncoder(torch.nn.Sequential(torch.nn.Conv2d(6, 8, 3), torch.nn.Flatten()),
                       torch.float32, 9)
+
+
+def test_act_encodes_only_changed_observations_and_decides_as_a_full_encode(monkeypatch):
+    inst = sample_instance(room_map(20, seed=7), 20, seed=7)
+    env = GridEnv(inst, max_steps=40)
+    policy = SigmaPolicy.from_preset("small", seed=2)
+    encoded = []
+    rows = SigmaPolicy._encode_rows
+    monkeypatch.setattr(SigmaPolicy, "_encode_rows",
+                        lambda self, x: (encoded.append(x.shape[0]) if self is policy else None)
+                        or rows(self, x))
+    hidden = None
+    obs, pos = env.observe()
+    done, steps = False, 0
+    with torch.inference_mode():
+        while not done:
+            actions = policy.act(obs, pos)
+            o, p = torch.from_numpy(obs).float()[None], torch.from_numpy(pos)[None]
+            full = SigmaPolicy(policy.network, packed=policy.packed).encode(o)
+            q, hidden, _, _ = policy.network.step(o, p, hidden, stalk=full)
+            assert torch.equal(torch.from_numpy(policy.last_q), q[0])
+            assert np.array_equal(actions, q[0].argmax(-1).numpy())
+            # half the agents wait, and every third step all do: unchanged observations
+            moves = np.where(np.arange(20) < 10, 0, actions) if steps % 3 else 0 * actions
+            (obs, pos), _, done, _ = env.step(moves)
+            steps += 1
+    assert encoded[0] == 20 and len(encoded) < steps and sum(encoded) < 15 * steps
+
+
+def test_encode_with_previous_reencodes_changed_and_nan_rows_only():
+    policy = SigmaPolicy.from_preset("small", seed=0)
+    x = torch.stack([observations(4, seed=1), observations(4, seed=2)])  # (2, 4, 6, 9, 9)
+    full = policy.encode(x)
+    stale = torch.full_like(full, 7.0)
+    prev = x.clone()
+    prev[0, 1] = float("nan")  # no observation before: encode
+    prev[1, 3, 0, 4, 4] += 1.0  # changed in one cell: encode
+    got = policy.encode(x, (prev, stale))
+    assert torch.equal(got[0, 1], full[0, 1]) and torch.equal(got[1, 3], full[1, 3])
+    assert (got[0, 0] == 7.0).all() and (got[1, 2] == 7.0).all()  # unchanged: kept
+    with pytest.raises(ValueError, match="do not match"):
+        policy.encode(x, (prev[:1], stale[:1]))
