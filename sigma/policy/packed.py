@@ -14,12 +14,14 @@ the additions are the same, only the weight reorder and the elementwise passes a
 bfloat16 it matches the eager bfloat16 encoder to bfloat16 rounding (the fused add rounds
 once instead of twice).
 
-Where this PyTorch build has no oneDNN, or no bfloat16 support in it, `PackedEncoder.build`
-returns None and callers use the eager encoder.
+Where this PyTorch build has no oneDNN, or no bfloat16 support in it, or the private op
+refuses a trial image (its signature is not a public promise), `PackedEncoder.build` returns
+None and callers use the eager encoder.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -77,8 +79,18 @@ class PackedEncoder:
 
     @classmethod
     def build(cls, encoder: nn.Sequential, dtype: torch.dtype, fov: int) -> PackedEncoder | None:
-        """A packed encoder, or None where oneDNN cannot run it in `dtype` here."""
-        return cls(encoder, dtype, fov) if onednn_available(dtype) else None
+        """A packed encoder, or None where oneDNN cannot run it in `dtype` here (missing, or
+        its private fused-convolution op refuses a trial image: another PyTorch version)."""
+        if not onednn_available(dtype):
+            return None
+        packed = cls(encoder, dtype, fov)
+        try:
+            packed(torch.zeros(1, encoder[0].in_channels, fov, fov))
+        except (RuntimeError, TypeError) as exc:
+            warnings.warn(f"oneDNN's fused convolution failed ({type(exc).__name__}: {exc}); "
+                          f"using the eager encoder", RuntimeWarning, stacklevel=2)
+            return None
+        return packed
 
     def _pack(self, conv: nn.Conv2d, input_shape: tuple[int, ...]) -> _Conv:
         if conv.groups != 1 or conv.stride != (1, 1) or conv.dilation != (1, 1):

@@ -141,3 +141,13 @@ def test_encode_with_previous_reencodes_changed_and_nan_rows_only():
     assert (got[0, 0] == 7.0).all() and (got[1, 2] == 7.0).all()  # unchanged: kept
     with pytest.raises(ValueError, match="do not match"):
         policy.encode(x, (prev[:1], stale[:1]))
+
+
+@needs_onednn
+def test_a_fused_op_that_fails_falls_back_to_the_eager_encoder(monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("unknown schema")
+    monkeypatch.setattr(PackedEncoder, "_conv_relu", staticmethod(broken))
+    net = SigmaNetwork(NetworkConfig(cnn_channels=8, res_blocks=1))
+    with pytest.warns(RuntimeWarning, match="eager encoder"):
+        assert PackedEncoder.build(net.encoder, torch.float32, net.config.fov) is None
