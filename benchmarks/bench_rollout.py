@@ -69,13 +69,13 @@ def main() -> None:
                                      f"({agents} agents)")
         default = times[names[-1]]
         cells = [f"{statistics.median(times[n]):.2f}" for n in names]
-        ratios = [f"{statistics.median(a / b for a, b in zip(times[n], default)):.2f}"
+        ratios = [f"{statistics.median(a / b for a, b in zip(times[n], default, strict=True)):.2f}"
                   for n in names[:-1]]
         print(f"| {agents} | " + " | ".join(cells) + " | " + " | ".join(ratios) + " |",
               flush=True)
     default = totals[names[-1]]
     cells = [f"{statistics.median(totals[n]):.2f}" for n in names]
-    ratios = [f"{statistics.median(a / b for a, b in zip(totals[n], default)):.2f}"
+    ratios = [f"{statistics.median(a / b for a, b in zip(totals[n], default, strict=True)):.2f}"
               for n in names[:-1]]
     print("| all | " + " | ".join(cells) + " | " + " | ".join(ratios) + " |")
     print("all configurations played the same episodes")

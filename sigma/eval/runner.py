@@ -22,16 +22,16 @@ In float32 each episode's rows of a batched forward are meant to come out as a f
 episode alone would give them, so that episodes are the same as one-episode rollouts for any
 batch and any number of workers. That rests on the CPU kernels working row by row: the encoder
 encodes only the observations that changed since the step before (in calls of at most
-`ENCODER_ROWS` images; an episode's first observations all count as changed), and oneDNN's
-convolutions gave bitwise equal stalks for any number of images; MKL's GEMMs (the GRUs,
-attention and heads, over B x n rows) gave bitwise equal Q-values for 32 agents and more, but
-with fewer agents (n x 784 inputs, n < 16 rows, take another kernel) they can differ in the
-last bits, so a greedy action could then differ where two Q-values nearly tie. None did in the
-episodes checked (the tests, and the action sequences of 390 episodes of 40 x 40 maps with 4, 8
-and 16 agents, 1.3 million decisions of a partly trained and a random small network); it is a
-property of the BLAS, not a guarantee of this code. Both paths encode through
-`SigmaPolicy.encode` (the packed oneDNN encoder where available). In bfloat16 the batch runs
-the bfloat16 encoder `act` uses and the same float32 rest; its episodes are not promised (nor
+`sigma.policy.policy.ENCODER_ROWS` images; an episode's first observations all count as
+changed), and oneDNN's convolutions gave bitwise equal stalks for any number of images; MKL's
+GEMMs (the GRUs, attention and heads, over B x n rows) gave bitwise equal Q-values for 32 agents
+and more, but with fewer agents (n x 784 inputs, n < 16 rows, take another kernel) they can
+differ in the last bits, so a greedy action could then differ where two Q-values nearly tie.
+None did in the episodes checked (the tests, and the action sequences of 390 episodes of 40 x 40
+maps with 4, 8 and 16 agents, 1.3 million decisions of a partly trained and a random small
+network); it is a property of the BLAS, not a guarantee of this code. Both paths encode through
+`SigmaPolicy.encode` (the packed oneDNN encoder where available). In bfloat16 the batch runs the
+bfloat16 encoder `act` uses and the same float32 rest; its episodes are not promised (nor
 tested) to equal one-episode bfloat16 rollouts.
 
 Workers are spawned processes with one torch thread each, each loading the policy once; each
@@ -61,7 +61,7 @@ from sigma.grid import GridEnv, Instance
 from sigma.grid.metrics import EpisodeResult, Metrics, summarize
 from sigma.planners import PLANNERS, PlanViolation, make_planner, validate_plan
 from sigma.policy import VARIANTS, CheckpointError, SigmaPolicy
-from sigma.policy.policy import ENCODER_ROWS, SHIPPED_CHECKPOINT
+from sigma.policy.policy import SHIPPED_CHECKPOINT
 
 from .suite import Case, EvalError, SettingKey, display_path
 
