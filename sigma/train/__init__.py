@@ -1,15 +1,17 @@
 """Sheaf-informed DQN training (DHC/SIGMA): actors with per-actor epsilon, prioritized sequence
 replay with n-step returns, a double-DQN learner with the section loss, the curriculum, and
-optional PIBT demonstrations with a large-margin loss. Runs inline, on local processes or Ray.
+optional PIBT demonstrations (the expert's episodes, or DAgger labels on the policy's own
+states) with a large-margin loss. Runs inline, on local processes or Ray.
 """
 
-from .actor import Actor, Curriculum, actor_epsilon
+from .actor import ROLES, Actor, Curriculum, actor_epsilon, actor_roles
 from .config import TrainConfig
 from .learner import Learner, build_network
 from .replay import Batch, Episode, SequenceReplay, SumTree
 from .runner import evaluate, train_inline, train_local
 
 __all__ = [
+    "ROLES",
     "Actor",
     "Batch",
     "Curriculum",
@@ -19,6 +21,7 @@ __all__ = [
     "SumTree",
     "TrainConfig",
     "actor_epsilon",
+    "actor_roles",
     "build_network",
     "evaluate",
     "train_inline",

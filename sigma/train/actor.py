@@ -2,9 +2,12 @@
 
 An actor plays episodes on freshly sampled instances with its own exploration rate (Ape-X:
 actor i of N explores with eps_base ** (1 + alpha * i / (N - 1))) and hands them to the replay.
-A demonstration actor plays the PIBT expert instead. The curriculum (DHC/SIGMA) starts with a
-few agents on small maps and unlocks one more agent, or a map 5 cells larger, whenever a
-setting's recent pass rate reaches the threshold.
+A demonstration actor plays the PIBT expert instead. A DAgger actor (Ross et al. 2011) plays the
+policy and labels every state it visits with the action the PIBT expert would take there, so that
+the demonstration term also covers the states the policy gets itself into (the expert's own
+episodes never show how to get out of a deadlock it never enters). The curriculum (DHC/SIGMA)
+starts with a few agents on small maps and unlocks one more agent, or a map 5 cells larger,
+whenever a setting's recent pass rate reaches the threshold.
 """
 
 from __future__ import annotations
@@ -22,6 +25,17 @@ from .config import TrainConfig
 from .replay import Episode
 
 Setting = tuple[int, int]  # (agents, map size)
+ROLES = ("explore", "expert", "dagger")
+
+
+def actor_roles(cfg: TrainConfig) -> list[tuple[int, str]]:
+    """(index, role) of every actor a recipe runs: exploring actors first, then the experts,
+    then the DAgger actors."""
+    roles = [(i, "explore") for i in range(cfg.num_actors)]
+    roles += [(cfg.num_actors + i, "expert") for i in range(cfg.demo_actors)]
+    base = cfg.num_actors + cfg.demo_actors
+    roles += [(base + i, "dagger") for i in range(cfg.dagger_actors)]
+    return roles
 
 
 def actor_epsilon(cfg: TrainConfig, index: int) -> float:
@@ -81,15 +95,21 @@ class Curriculum:
 
 
 class Actor:
-    """Plays episodes with a local copy of the network (or the PIBT expert when `demo`)."""
+    """Plays episodes as its role says: 'explore' with a local copy of the network and its
+    Ape-X epsilon, 'expert' with the PIBT expert, 'dagger' with the network (epsilon
+    `dagger_epsilon`) while recording the expert's action for every agent at every step."""
 
     def __init__(self, cfg: TrainConfig, index: int, network: SigmaNetwork | None,
-                 demo: bool = False, seed: int | None = None) -> None:
+                 role: str = "explore", seed: int | None = None) -> None:
+        if role not in ROLES:
+            raise ValueError(f"actor role {role!r}: allowed {list(ROLES)}")
         self.cfg = cfg
         self.index = index
-        self.demo = demo
+        self.role = role
+        self.demo = role == "expert"
         self.network = network
-        self.epsilon = 0.0 if demo else actor_epsilon(cfg, index)
+        self.epsilon = {"expert": 0.0, "dagger": cfg.dagger_epsilon}.get(
+            role, actor_epsilon(cfg, index))
         self.rng = np.random.default_rng(seed if seed is not None else cfg.seed * 1000 + index)
         self.env_steps = 0
 
@@ -109,15 +129,18 @@ class Actor:
 
     @torch.inference_mode()
     def play(self, setting: Setting, greedy: bool = False) -> Episode:
+        if not self.demo and self.network is None:
+            raise ValueError(f"actor {self.index} ({self.role}) has no network to play")
         env = self.new_env(setting)
         n = env.n_agents
         obs, pos = env.observe()
-        obs_buf, pos_buf, act_buf, rew_buf = [obs], [pos], [], []
-        expert = PIBT(env.instance, seed=int(self.rng.integers(2**31))) if self.demo else None
+        obs_buf, pos_buf, act_buf, rew_buf, label_buf = [obs], [pos], [], [], []
+        expert = (PIBT(env.instance, seed=int(self.rng.integers(2**31)))
+                  if self.role != "explore" else None)
         hidden = None
         done, info = False, None
         while not done:
-            if expert is not None:
+            if self.demo:
                 actions = expert.next_actions(pos)
             else:
                 q, hidden, _, _ = self.network.step(
@@ -125,9 +148,11 @@ class Actor:
                 actions = q[0].argmax(-1).numpy()
                 if not greedy:
                     explore = self.rng.random(n) < self.epsilon
-                    if not self.cfg.explore_all_agents:
+                    if self.role == "explore" and not self.cfg.explore_all_agents:
                         explore[1:] = False
                     actions = np.where(explore, self.rng.integers(0, 5, n), actions)
+                if expert is not None:  # DAgger: what the expert would do here
+                    label_buf.append(expert.next_actions(pos).astype(np.uint8))
             (obs, pos), rewards, done, info = env.step(actions)
             obs_buf.append(obs)
             pos_buf.append(pos)
@@ -137,4 +162,5 @@ class Actor:
         return Episode(obs=np.stack(obs_buf), pos=np.stack(pos_buf).astype(np.int16),
                        actions=np.stack(act_buf), rewards=np.stack(rew_buf).astype(np.float32),
                        success=bool(info.success), demo=self.demo, setting=setting,
-                       actor=self.index)
+                       actor=self.index,
+                       expert=np.stack(label_buf) if self.role == "dagger" else None)

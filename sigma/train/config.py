@@ -82,6 +82,13 @@ class TrainConfig:
     demo_settings: tuple[tuple[int, int], ...] = ()
     """(agents, map size) settings the expert actors play, drawn uniformly; empty: the
     curriculum's unlocked settings, like the exploring actors."""
+    dagger_actors: int = 0
+    """Actors that play the policy on `demo_settings` (or the curriculum's settings) and label
+    every visited state with the PIBT expert's action (DAgger, Ross et al. 2011): the
+    large-margin term then pulls the policy towards the expert on its own states, the TD
+    term learns from the actions it took. Their episodes do not count for the curriculum."""
+    dagger_epsilon: float = 0.0
+    """Exploration of the DAgger actors (every agent)."""
     pretrain_updates: int = 0
     """DQfD's pre-training phase: this many updates on expert episodes alone before any
     actor plays (0: none)."""
@@ -134,8 +141,12 @@ class TrainConfig:
         for key in positive:
             if getattr(self, key) < 1:
                 raise ValueError(f"{key} = {getattr(self, key)}: must be >= 1")
-        if self.num_actors + self.demo_actors < 1:
-            raise ValueError("num_actors + demo_actors must be >= 1")
+        if min(self.num_actors, self.demo_actors, self.dagger_actors) < 0:
+            raise ValueError("num_actors, demo_actors and dagger_actors must be >= 0")
+        if self.num_actors + self.demo_actors + self.dagger_actors < 1:
+            raise ValueError("num_actors + demo_actors + dagger_actors must be >= 1")
+        if not 0 <= self.dagger_epsilon <= 1:
+            raise ValueError(f"dagger_epsilon = {self.dagger_epsilon}: must be in [0, 1]")
         for setting in self.pretrain_settings + self.demo_settings:
             if len(setting) != 2 or not 1 <= setting[0] <= self.max_agents or setting[1] < 4:
                 raise ValueError(f"pretrain/demo_settings: {list(setting)} is not [agents, size] "

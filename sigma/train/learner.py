@@ -4,7 +4,8 @@ with demonstrations), and one optimizer step. The whole update reads top to bott
 
 L_Q   double DQN on n-step returns, Huber, weighted by prioritized-replay importance weights
 l_sec global-section loss over every agent of the sequence's last trained step
-L_E   max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E), on demonstrated transitions only
+L_E   max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E), on transitions with an expert label
+      (the expert's own episodes, and the states DAgger actors visited)
 
 The trained transitions are each sample's focus agent (the authors' way) or, with
 `train_all_agents`, every real agent at the sample's trained step.
@@ -119,8 +120,13 @@ class Learner:
         demo = _tensor(batch.demo)[:, None] & trained
         loss_e = torch.zeros(())
         if demo.any() and cfg.demo_weight > 0:
-            margin = torch.full_like(q, cfg.demo_margin).scatter(2, action[..., None], 0.0)
-            loss_e = ((q + margin).max(-1).values - q_taken)[demo].mean()
+            # The expert's action: the taken one in expert episodes, the label in DAgger's.
+            label = _tensor(batch.labels)
+            if not cfg.train_all_agents:
+                label = label[:, :1].expand_as(valid)
+            margin = torch.full_like(q, cfg.demo_margin).scatter(2, label[..., None], 0.0)
+            q_expert = q.gather(2, label[..., None])[..., 0]
+            loss_e = ((q + margin).max(-1).values - q_expert)[demo].mean()
             loss = loss + cfg.demo_weight * loss_e
 
         self.optimizer.zero_grad(set_to_none=True)

@@ -32,6 +32,23 @@ class Episode:
     setting: tuple[int, int] = (0, 0)
     """(agents, map size), for the curriculum."""
     actor: int = -1
+    expert: np.ndarray | None = None
+    """(T, n) uint8: the expert's action in each visited state (DAgger actors), else None."""
+
+    def __post_init__(self) -> None:
+        if self.expert is not None and self.expert.shape != self.actions.shape:
+            raise ValueError(f"expert labels {self.expert.shape} do not match actions "
+                             f"{self.actions.shape}")
+
+    @property
+    def labelled(self) -> bool:
+        """Its transitions get the large-margin term (expert episodes and DAgger labels)."""
+        return self.demo or self.expert is not None
+
+    @property
+    def counts_for_curriculum(self) -> bool:
+        """Only the exploring actors' episodes measure the policy's pass rate."""
+        return not self.labelled
 
     @property
     def steps(self) -> int:
@@ -61,7 +78,10 @@ class Batch:
     discount: np.ndarray
     """(B,) gamma^n' times (1 - terminal)."""
     demo: np.ndarray
-    """(B,) bool."""
+    """(B,) bool: the sample's transitions carry expert labels."""
+    labels: np.ndarray
+    """(B, N) the expert's action at t for every agent (the taken action in expert episodes;
+    padding and unlabelled samples 0)."""
     weights: np.ndarray
     """(B,) importance-sampling weights."""
     actions: np.ndarray
@@ -199,6 +219,7 @@ class SequenceReplay:
         demo = np.zeros(batch_size, dtype=bool)
         actions = np.zeros((batch_size, max_agents), dtype=np.int64)
         returns = np.zeros((batch_size, max_agents), dtype=np.float32)
+        labels = np.zeros((batch_size, max_agents), dtype=np.int64)
         for b, slot in enumerate(slots):  # one small copy per sequence, not per agent
             ep, packed, _ = self.episodes[int(self.slot_episode[slot])]
             t, a = int(self.slot_step[slot]), int(self.slot_agent[slot])
@@ -222,10 +243,12 @@ class SequenceReplay:
             ret[b] = returns[b, 0]
             terminal = ep.success and t + ahead == ep.steps
             discount[b] = 0.0 if terminal else self.gamma**ahead
-            demo[b] = ep.demo
+            demo[b] = ep.labelled
+            if ep.labelled:
+                labels[b, :n] = (ep.actions if ep.expert is None else ep.expert)[t, order]
         return Batch(obs=obs, pos=pos, valid=valid, t_index=t_index, n_index=n_index,
                      action=action, ret=ret, discount=discount, demo=demo, weights=weights,
-                     actions=actions, returns=returns, slots=slots)
+                     labels=labels, actions=actions, returns=returns, slots=slots)
 
     def _any_live(self, count: int) -> np.ndarray:
         live = np.flatnonzero(self.slot_episode >= 0)

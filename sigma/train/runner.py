@@ -24,7 +24,7 @@ import torch
 from sigma.grid.metrics import EpisodeResult, summarize
 from sigma.policy import save_checkpoint
 
-from .actor import Actor, Curriculum
+from .actor import Actor, Curriculum, actor_roles
 from .config import TrainConfig
 from .learner import Learner, build_network
 from .replay import SequenceReplay
@@ -137,8 +137,13 @@ def _setup(cfg: TrainConfig, out_dir: Path, resume: bool):
 
 def _settings_for(actor: Actor, cfg: TrainConfig, unlocked: list) -> list:
     """What an actor draws its next episode's setting from: the curriculum's unlocked
-    settings, or `demo_settings` for an expert actor when the recipe gives them."""
-    return list(cfg.demo_settings) if actor.demo and cfg.demo_settings else list(unlocked)
+    settings, or `demo_settings` for an expert or DAgger actor when the recipe gives them."""
+    labelled = actor.role in ("expert", "dagger")
+    return list(cfg.demo_settings) if labelled and cfg.demo_settings else list(unlocked)
+
+
+def _make_actor(cfg: TrainConfig, index: int, role: str) -> Actor:
+    return Actor(cfg, index, None if role == "expert" else build_network(cfg), role=role)
 
 
 def _sync(actor: Actor, learner: Learner) -> None:
@@ -185,7 +190,7 @@ def pretrain(cfg: TrainConfig, learner: Learner, book: _Bookkeeping) -> None:
         return
     settings = list(cfg.pretrain_settings) or [(cfg.start_agents, cfg.start_size)]
     replay = _replay(cfg)
-    expert = Actor(cfg, index=-2, network=None, demo=True, seed=cfg.seed + 4242)
+    expert = Actor(cfg, index=-2, network=None, role="expert", seed=cfg.seed + 4242)
     t0 = time.perf_counter()
     for k in range(cfg.pretrain_episodes):
         replay.add(expert.play(tuple(settings[k % len(settings)])))
@@ -217,8 +222,7 @@ def train_inline(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     learner, curriculum, counters = _setup(cfg, out_dir, resume)
     replay = _replay(cfg)
     rng = np.random.default_rng(cfg.seed)
-    actors = [Actor(cfg, i, build_network(cfg)) for i in range(cfg.num_actors)]
-    actors += [Actor(cfg, cfg.num_actors + i, None, demo=True) for i in range(cfg.demo_actors)]
+    actors = [_make_actor(cfg, i, role) for i, role in actor_roles(cfg)]
     book = _Bookkeeping(cfg, out_dir, learner, curriculum, counters, emit)
     last_sync = {id(a): -cfg.actor_sync_every for a in actors}
     try:
@@ -235,7 +239,7 @@ def train_inline(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 replay.add(ep)
                 counters["env_steps"] += ep.steps
                 counters["episodes"] += 1
-                if not ep.demo:
+                if ep.counts_for_curriculum:
                     curriculum.record(ep.setting, ep.success)
             if len(replay) < cfg.learning_starts:
                 continue
@@ -255,11 +259,11 @@ def train_inline(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
 # Local processes: actors -> episode queue -> replay process -> batch queue -> learner (here).
 
 
-def _actor_process(cfg_dict: dict, index: int, demo: bool, shared_net, settings, episodes,
+def _actor_process(cfg_dict: dict, index: int, role: str, shared_net, settings, episodes,
                    stop) -> None:
     cfg = TrainConfig.from_dict(cfg_dict)
     torch.set_num_threads(1)
-    actor = Actor(cfg, index, None if demo else build_network(cfg), demo=demo)
+    actor = _make_actor(cfg, index, role)
     rng = np.random.default_rng(cfg.seed * 7919 + index)
     last_sync = -cfg.actor_sync_every
     while not stop.is_set():
@@ -308,7 +312,7 @@ def _replay_process(cfg_dict: dict, curriculum_state: dict, episodes, batches, p
             replay.add(ep)
             moved = True
             status.put(("episode", ep.steps, ep.demo))
-            if not ep.demo:
+            if ep.counts_for_curriculum:
                 curriculum.record(ep.setting, ep.success)
         while True:
             try:
@@ -347,11 +351,9 @@ def train_local(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     procs = [ctx.Process(target=_replay_process, name="replay", daemon=True,
                          args=(cfg_dict, curriculum.state_dict(), episodes, batches, priorities,
                                settings, status, stop))]
-    roles = [(i, False) for i in range(cfg.num_actors)]
-    roles += [(cfg.num_actors + i, True) for i in range(cfg.demo_actors)]
     procs += [ctx.Process(target=_actor_process, name=f"actor-{i}", daemon=True,
-                          args=(cfg_dict, i, demo, shared_net, settings, episodes, stop))
-              for i, demo in roles]
+                          args=(cfg_dict, i, role, shared_net, settings, episodes, stop))
+              for i, role in actor_roles(cfg)]
     for p in procs:
         p.start()
     finished = False
@@ -416,7 +418,7 @@ class _ReplayService:
         self.replay.add(ep)
         self.env_steps += ep.steps
         self.episodes += 1
-        if not ep.demo:
+        if ep.counts_for_curriculum:
             self.curriculum.record(ep.setting, ep.success)
 
     def sample(self):
@@ -453,13 +455,13 @@ class _WeightStore:
 
 
 class _ActorService:
-    def __init__(self, cfg_dict: dict, index: int, demo: bool, replay, weights) -> None:
+    def __init__(self, cfg_dict: dict, index: int, role: str, replay, weights) -> None:
         import ray
 
         self.ray = ray
         self.cfg = TrainConfig.from_dict(cfg_dict)
         torch.set_num_threads(1)
-        self.actor = Actor(self.cfg, index, None if demo else build_network(self.cfg), demo=demo)
+        self.actor = _make_actor(self.cfg, index, role)
         self.replay, self.weights = replay, weights
         self.rng = np.random.default_rng(self.cfg.seed * 7919 + index)
 
@@ -492,10 +494,8 @@ def train_ray(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     cfg_dict = cfg.to_dict()
     replay = ray.remote(num_cpus=0)(_ReplayService).remote(cfg_dict, curriculum.state_dict())
     weights = ray.remote(num_cpus=0)(_WeightStore).remote(learner.net.state_dict())
-    roles = [(i, False) for i in range(cfg.num_actors)]
-    roles += [(cfg.num_actors + i, True) for i in range(cfg.demo_actors)]
     service = ray.remote(num_cpus=1)(_ActorService)
-    actors = [service.remote(cfg_dict, i, demo, replay, weights) for i, demo in roles]
+    actors = [service.remote(cfg_dict, i, role, replay, weights) for i, role in actor_roles(cfg)]
     runs = [a.run.remote() for a in actors]
     base_steps, base_episodes = counters["env_steps"], counters["episodes"]
     finished = False

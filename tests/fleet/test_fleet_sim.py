@@ -108,11 +108,17 @@ def test_ctrl_c_leaves_a_finished_log(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--out",
                              str(tmp_path), "--fidelity", "rollers", "--robots", "8",
                              "--map-size", "20"],  # a run of half a minute or more
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while not (tmp_path / "run.mcap").exists() and time.time() < deadline:
-        time.sleep(0.2)
-    time.sleep(2.0)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            # A suite started in the background (`pytest &`) inherits an
+                            # ignored SIGINT, and Python then installs no Ctrl-C handler.
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # Interrupt once the control loop is writing (the log has grown past its first chunk),
+    # not after a fixed delay: on a loaded machine planning alone can take longer than that.
+    log_file, deadline = tmp_path / "run.mcap", time.time() + 120
+    while time.time() < deadline and proc.poll() is None and \
+            (not log_file.exists() or log_file.stat().st_size < 8000):
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be interrupted"
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert "interrupted" in stderr + stdout

@@ -75,3 +75,39 @@ def test_bad_use_is_reported():
     replay.add(episode(steps=3, n=3))
     with pytest.raises(ValueError, match="3 agents"):
         replay.sample(4, max_agents=2)
+
+
+def test_expert_labels_travel_with_their_samples_in_the_focus_agents_order():
+    replay = SequenceReplay(1000, seq_len=4, n_step=2, gamma=0.5, seed=0)
+    plain, dagger, expert = episode(steps=6, n=3), episode(steps=5, n=3), \
+        episode(steps=4, n=2, demo=True)
+    dagger.expert = (dagger.actions + 1) % 5  # labels that differ from every taken action
+    for ep in (plain, dagger, expert):
+        replay.add(ep)
+    batch = replay.sample(256, max_agents=4)
+    seen = set()
+    for b in range(256):
+        slot = batch.slots[b]
+        eid, t, a = replay.slot_episode[slot], replay.slot_step[slot], replay.slot_agent[slot]
+        ep = replay.episodes[int(eid)][0]
+        seen.add(id(ep))
+        n = ep.n_agents
+        order = np.concatenate(([a], np.delete(np.arange(n), a)))
+        assert batch.demo[b] == ep.labelled
+        if ep is dagger:
+            np.testing.assert_array_equal(batch.labels[b, :n], dagger.expert[t, order])
+            assert (batch.labels[b, :n] != batch.actions[b, :n]).all()
+        elif ep is expert:
+            np.testing.assert_array_equal(batch.labels[b, :n], ep.actions[t, order])
+        else:
+            assert not batch.labels[b].any()
+    assert seen == {id(plain), id(dagger), id(expert)}
+    assert not plain.labelled and plain.counts_for_curriculum
+    assert dagger.labelled and not dagger.counts_for_curriculum and not dagger.demo
+
+
+def test_expert_labels_must_match_the_actions():
+    ep = episode(steps=6, n=3)
+    with pytest.raises(ValueError, match=r"expert labels \(6, 2\) do not match actions"):
+        Episode(obs=ep.obs, pos=ep.pos, actions=ep.actions, rewards=ep.rewards, success=True,
+                expert=ep.actions[:, :2])

@@ -16,6 +16,8 @@ from sigma.train import (
     SequenceReplay,
     TrainConfig,
     actor_epsilon,
+    actor_roles,
+    build_network,
     train_inline,
 )
 from sigma.train.runner import evaluate
@@ -71,7 +73,7 @@ def test_curriculum_unlocks_more_agents_and_larger_maps_at_the_pass_rate():
 
 
 def _batch(cfg, demo: bool):
-    actor = Actor(cfg, 0, None, demo=True, seed=0)
+    actor = Actor(cfg, 0, None, role="expert", seed=0)
     replay = SequenceReplay(10_000, cfg.seq_len, cfg.n_step, cfg.gamma, seed=0)
     for _ in range(3):
         ep = actor.play((2, 10))
@@ -162,7 +164,7 @@ def test_expert_actors_play_the_demo_settings():
     from sigma.train.runner import _settings_for
 
     cfg = TrainConfig(**SMOKE, demo_settings=((3, 12), (2, 14)))
-    expert, explorer = Actor(cfg, 1, None, demo=True), Actor(cfg, 0, None)
+    expert, explorer = Actor(cfg, 1, None, role="expert"), Actor(cfg, 0, build_network(cfg))
     assert _settings_for(expert, cfg, [(2, 10)]) == [(3, 12), (2, 14)]
     assert _settings_for(explorer, cfg, [(2, 10)]) == [(2, 10)]
     plain = TrainConfig(**SMOKE)
@@ -269,3 +271,88 @@ def test_sigterm_stops_training_with_a_final_checkpoint(tmp_path):
     assert proc.returncode == 130, stderr[-2000:]
     policy = SigmaPolicy.load(tmp_path / "run" / "policy.pt")
     assert policy.meta["updates"] > 0  # saved at the stop, not only at checkpoint_every
+
+
+def test_dagger_actor_plays_the_policy_and_records_the_experts_action_in_each_state(monkeypatch):
+    import sigma.train.actor as actor_module
+
+    calls: list[tuple[np.ndarray, np.ndarray]] = []
+
+    class RecordingPIBT(actor_module.PIBT):
+        def next_actions(self, positions):
+            out = super().next_actions(positions)
+            calls.append((np.array(positions), out))
+            return out
+
+    monkeypatch.setattr(actor_module, "PIBT", RecordingPIBT)
+    cfg = TrainConfig(**{**SMOKE, "max_episode_steps": 40}, dagger_actors=1)
+    torch.manual_seed(0)
+    actor = Actor(cfg, 2, build_network(cfg), role="dagger", seed=3)
+    ep = actor.play((3, 10))
+    assert not ep.demo and ep.labelled and not ep.counts_for_curriculum
+    assert ep.expert.shape == ep.actions.shape == (ep.steps, 3)
+    # One expert query per step, from the state the policy reached, in order.
+    assert len(calls) == ep.steps
+    for t, (positions, labels) in enumerate(calls):
+        np.testing.assert_array_equal(positions, ep.pos[t])
+        np.testing.assert_array_equal(labels, ep.expert[t])
+    # An untrained network does not act like the expert: the labels carry information.
+    assert (ep.expert != ep.actions).mean() > 0.3
+    with pytest.raises(ValueError, match="actor role 'student'"):
+        Actor(cfg, 0, None, role="student")
+    with pytest.raises(ValueError, match=r"actor 0 \(dagger\) has no network"):
+        Actor(cfg, 0, None, role="dagger").play((2, 10))
+
+
+def test_margin_loss_pulls_towards_the_labels_not_the_taken_actions():
+    import dataclasses
+
+    from sigma.train.learner import unroll
+
+    cfg = TrainConfig(**SMOKE, train_all_agents=True)
+    batch = _batch(cfg, demo=True)
+    torch.manual_seed(0)
+    initial = Learner(cfg).state_dict()
+
+    def loss_demo(batch):
+        learner = Learner(cfg)
+        learner.load_state_dict(initial)
+        return learner.update(batch)[1]["loss_demo"]
+
+    def expected(batch):
+        learner = Learner(cfg)
+        learner.load_state_dict(initial)
+        with torch.no_grad():
+            q_seq, _ = unroll(learner.net, torch.from_numpy(batch.obs),
+                              torch.from_numpy(batch.pos), torch.from_numpy(batch.valid),
+                              torch.from_numpy(batch.n_index))
+        q = q_seq[torch.arange(len(batch.t_index)), torch.from_numpy(batch.t_index)].numpy()
+        labels = batch.labels
+        margin = np.where(np.arange(5) == labels[..., None], 0.0, cfg.demo_margin)
+        per = (q + margin).max(-1) - np.take_along_axis(q, labels[..., None], -1)[..., 0]
+        return per[batch.valid & batch.demo[:, None]].mean()
+
+    # Expert episodes: the labels are the taken actions.
+    np.testing.assert_array_equal(batch.labels[batch.valid], batch.actions[batch.valid])
+    assert loss_demo(batch) == pytest.approx(expected(batch), rel=1e-4)
+    relabelled = dataclasses.replace(batch, labels=np.where(
+        batch.valid, (batch.labels + 2) % 5, 0))
+    assert loss_demo(relabelled) == pytest.approx(expected(relabelled), rel=1e-4)
+    assert loss_demo(relabelled) != pytest.approx(loss_demo(batch), rel=1e-3)
+
+
+def test_actor_roles_and_a_short_run_with_a_dagger_actor(tmp_path):
+    cfg = TrainConfig(**SMOKE, dagger_actors=1, demo_settings=((2, 10),), learning_starts=100,
+                      total_updates=4, checkpoint_every=10**9, eval_every=10**9)
+    assert actor_roles(cfg) == [(0, "explore"), (1, "expert"), (2, "dagger")]
+    result = train_inline(cfg, tmp_path, emit=lambda line: None)
+    assert result["updates"] == 4
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    # Every actor played 2 agents on 10 x 10 in turn; only the exploring actor's episodes
+    # count towards the curriculum's pass rate.
+    episodes = state["counters"]["episodes"]
+    assert episodes % 3 == 0 and len(state["curriculum"]["2x10"]) == episodes // 3
+    with pytest.raises(ValueError, match="dagger_actors must be >= 0"):
+        TrainConfig(**SMOKE, dagger_actors=-1)
+    with pytest.raises(ValueError, match="dagger_epsilon"):
+        TrainConfig(**SMOKE, dagger_epsilon=1.5)

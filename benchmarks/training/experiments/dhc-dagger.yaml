@@ -1,0 +1,35 @@
+# Experiment (not shipped): the shipped DHC recipe (sigma/train/recipes/dhc-small-dqfd.yaml)
+# plus one DAgger actor: it plays the policy greedily on the expert's settings (up to 16 agents
+# on 40 x 40) and labels every state it visits with the PIBT expert's action, so the
+# large-margin term covers the deadlocks the policy gets itself into. Resumed from the shipped
+# DHC run's 9048-update training checkpoint, to 14000 updates like sigma-demo-weight-0.1.yaml.
+preset: small
+variant: dhc
+seq_len: 8
+batch_size: 32
+lr: 0.0005
+target_update_every: 1000
+train_all_agents: true
+burn_in_no_grad: true
+train_precision: bfloat16
+num_actors: 1
+epsilon_base: 0.2
+demo_actors: 1
+learning_starts: 2000
+replay_transitions: 400000
+max_episode_steps: 256
+pretrain_updates: 4000
+pretrain_episodes: 480
+pretrain_settings: [[4, 10], [8, 20], [16, 20], [8, 40], [16, 40], [12, 30]]
+demo_settings: [[4, 10], [8, 20], [16, 20], [8, 40], [16, 40], [12, 30]]
+start_agents: 3
+max_agents: 16
+start_size: 10
+max_size: 40
+total_updates: 14000
+checkpoint_every: 500
+eval_every: 1000
+eval_episodes: 20
+eval_setting: [8, 20]
+log_every_s: 60
+dagger_actors: 1
