@@ -356,3 +356,17 @@ def test_actor_roles_and_a_short_run_with_a_dagger_actor(tmp_path):
         TrainConfig(**SMOKE, dagger_actors=-1)
     with pytest.raises(ValueError, match="dagger_epsilon"):
         TrainConfig(**SMOKE, dagger_epsilon=1.5)
+
+
+def test_every_shipped_recipe_is_a_valid_config():
+    from pathlib import Path
+
+    import sigma.train
+
+    recipes = sorted((Path(sigma.train.__file__).parent / "recipes").glob("*.yaml"))
+    assert len(recipes) >= 6
+    for path in recipes:
+        cfg = TrainConfig.from_yaml(path)
+        assert cfg.variant in path.name.split("-")[0], path.name
+    dagger = TrainConfig.from_yaml(recipes[0].parent / "sigma-small-dagger.yaml")
+    assert dagger.dagger_actors == 1 and dagger.total_updates == 17000
