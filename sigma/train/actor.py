@@ -106,12 +106,16 @@ class Actor:
         self.cfg = cfg
         self.index = index
         self.role = role
-        self.demo = role == "expert"
         self.network = network
         self.epsilon = {"expert": 0.0, "dagger": cfg.dagger_epsilon}.get(
             role, actor_epsilon(cfg, index))
         self.rng = np.random.default_rng(seed if seed is not None else cfg.seed * 1000 + index)
         self.env_steps = 0
+
+    @property
+    def demo(self) -> bool:
+        """Plays the expert: its episodes are demonstrations."""
+        return self.role == "expert"
 
     def new_env(self, setting: Setting) -> GridEnv:
         agents, size = setting
