@@ -1,8 +1,9 @@
-# Experiment (running at the end of the 2026-12-12 fourth session; not shipped): the shipped
-# SIGMA stage 3 (sigma/train/recipes/sigma-small-dagger.yaml) continued with DAgger and the
-# expert on crowded settings too (24 and 32 agents on 40 x 40), where the shipped checkpoint
-# still deadlocks (SR 10.5 % at 32 agents). Resume from the shipped run's 17000-update training
-# checkpoint:
+# Experiment (2026-12-12, fifth session; not shipped unless BENCHMARKS.md says so): the shipped
+# SIGMA stage 3 (sigma/train/recipes/sigma-small-dagger.yaml) continued with DAgger and the expert on
+# crowded settings too (24 and 32 agents on 40 x 40), where the 17000-update checkpoint still
+# deadlocks. SIGMA and DHC get the same recipe and budget (4000 more updates), side by side on
+# the 2 cores. Copy the 17000-update training checkpoint of the sigma-small-dagger run into the
+# output folder and resume:
 #   python -m sigma.train --config benchmarks/training/experiments/sigma-dagger-crowd.yaml \
 #       --backend inline --out runs/sigma-dagger-crowd --resume
 preset: small
@@ -28,7 +29,7 @@ start_agents: 3
 max_agents: 32
 start_size: 10
 max_size: 40
-total_updates: 25000
+total_updates: 21000
 checkpoint_every: 500
 eval_every: 1000
 eval_episodes: 20
