@@ -8,7 +8,16 @@ paper's results table, and every episode's record as JSON. `python -m sigma.eval
     print(format_table([report]))
 """
 
-from .report import format_table, notes, report_dict, to_dict, to_json, to_markdown, versions
+from .report import (
+    check_output,
+    format_table,
+    notes,
+    report_dict,
+    to_dict,
+    to_json,
+    to_markdown,
+    versions,
+)
 from .runner import (
     CLASSICAL,
     DEFAULT_BATCH,
@@ -51,6 +60,7 @@ __all__ = [
     "Progress",
     "ProgressPrinter",
     "SettingKey",
+    "check_output",
     "display_path",
     "evaluate",
     "format_table",

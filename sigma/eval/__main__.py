@@ -32,6 +32,7 @@ from . import (
     PLANNER_NAMES,
     EvalError,
     ProgressPrinter,
+    check_output,
     evaluate,
     format_table,
     load_suite,
@@ -82,15 +83,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _check_output(path: Path | None, option: str) -> None:
-    if path is None:
-        return
-    if path.is_dir():
-        raise EvalError(f"{option} {path}: is a folder, expected a file name")
-    if not path.parent.is_dir():
-        raise EvalError(f"{option} {path}: folder {path.parent} does not exist")
-
-
 def _prepare(args: argparse.Namespace) -> list:
     unknown = [n for n in args.planner if n not in PLANNER_NAMES]
     if unknown:
@@ -121,10 +113,12 @@ def main(argv: list[str] | None = None) -> int:
             raise EvalError(f"--batch must be >= 1, got {args.batch}")
         if args.max_steps < 1:
             raise EvalError(f"--max-steps must be >= 1, got {args.max_steps}")
+        if args.seed < 0:
+            raise EvalError(f"--seed must be >= 0, got {args.seed}")
         if not args.time_limit > 0:
             raise EvalError(f"--time-limit must be positive, got {args.time_limit}")
-        _check_output(args.json, "--json")
-        _check_output(args.markdown, "--markdown")
+        check_output(args.json, "--json")
+        check_output(args.markdown, "--markdown")
         cases = load_suite(args.testset, args.suite, args.agents, args.limit)
         specs = _prepare(args)
     except (_UsageError, EvalError) as exc:
@@ -164,10 +158,14 @@ def main(argv: list[str] | None = None) -> int:
         "seed": args.seed,
         "precision": args.precision,
     }
-    if args.json:
-        args.json.write_text(to_json(reports, config))
-    if args.markdown:
-        args.markdown.write_text(to_markdown(reports))
+    try:
+        if args.json:
+            args.json.write_text(to_json(reports, config))
+        if args.markdown:
+            args.markdown.write_text(to_markdown(reports))
+    except OSError as exc:  # checked before the run; the folder may have gone since
+        print(f"error: cannot write {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 2
     return 0
 
 

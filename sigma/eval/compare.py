@@ -16,24 +16,28 @@ import argparse
 import json
 import math
 import sys
+import zlib
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .report import JSON_FORMAT
+from .report import JSON_FORMAT, check_output
 from .suite import EvalError, SettingKey
 
 COMPARE_FORMAT = "sigma-eval-compare/1"
+InstanceKey = tuple[str, int, int]
 _EPISODE_FIELDS: dict[str, tuple[type, ...]] = {
     "testset": (str,), "index": (int,), "maps": (str,), "height": (int,), "width": (int,),
     "n_agents": (int,), "success": (bool,), "episode_length": (int, float),
-    "arrival_rate": (int, float), "makespan_lower_bound": (int, float),
+    "arrival_rate": (int, float), "makespan_lower_bound": (int, float), "max_steps": (int,),
 }
-# Fields two records of one instance must agree on; a difference means different test sets
-# behind the same file name.
-_IDENTITY = ("maps", "height", "width", "n_agents", "makespan_lower_bound")
+# Fields two records of one instance must agree on: a difference means another test set behind
+# the same file name, or another step limit (which changes what SR and EL mean).
+_IDENTITY = ("maps", "height", "width", "makespan_lower_bound", "max_steps")
+# Bootstrap index draws per chunk: bounds memory whatever the resamples x instances.
+_CHUNK = 1 << 21
 
 
 @dataclass(frozen=True)
@@ -44,8 +48,9 @@ class Run:
     """How tables name it: the report's label, with the file's stem where labels repeat."""
     path: str
     label: str
-    episodes: dict[tuple[str, int], dict]
-    """(test set, index) -> the episode record."""
+    episodes: dict[InstanceKey, dict]
+    """(test set, index, agents) -> the episode record (a MovingAI scenario is one instance
+    played with several agent counts)."""
 
 
 @dataclass(frozen=True)
@@ -105,8 +110,19 @@ def _episode_error(where: str, record: object) -> str | None:
         if not isinstance(value, types) or (bool not in types and isinstance(value, bool)):
             names = " or ".join(t.__name__ for t in types)
             return f"{where}: {key!r} should be {names}, got {value!r}"
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"{where}: {key!r} is {value!r}"
+    for key in ("index", "episode_length", "makespan_lower_bound"):
+        if record[key] < 0:
+            return f"{where}: {key!r} is negative ({record[key]!r})"
+    for key in ("n_agents", "height", "width", "max_steps"):
+        if record[key] < 1:
+            return f"{where}: {key!r} should be >= 1, got {record[key]!r}"
     if not 0.0 <= record["arrival_rate"] <= 1.0:
         return f"{where}: 'arrival_rate' {record['arrival_rate']!r} is outside [0, 1]"
+    if record["success"] and record["arrival_rate"] != 1.0:
+        return (f"{where}: solved ('success' true) with 'arrival_rate' "
+                f"{record['arrival_rate']!r} (a solved episode has every agent on its goal)")
     return None
 
 
@@ -137,25 +153,34 @@ def load_runs(paths: Sequence[str | Path]) -> list[Run]:
                 raise EvalError(f"{path}: reports[{r}] needs a 'label' and an 'episodes' list")
             loaded.append((path.as_posix(), report))
     labels = [report["label"] for _, report in loaded]
+    stems = [Path(path).stem for path, _ in loaded]
     runs = []
-    for (path, report), label in zip(loaded, labels, strict=True):
-        name = label if labels.count(label) == 1 else f"{Path(path).stem}:{label}"
-        episodes: dict[tuple[str, int], dict] = {}
+    for (path, report), label, stem in zip(loaded, labels, stems, strict=True):
+        if labels.count(label) == 1:
+            name = label
+        else:  # the file tells them apart: its stem, or its path where stems repeat too
+            twins = [s for s, lab in zip(stems, labels, strict=True) if lab == label]
+            name = f"{stem if twins.count(stem) == 1 else path}:{label}"
+        episodes: dict[InstanceKey, dict] = {}
         for e, record in enumerate(report["episodes"]):
             where = f"{path}: report {label!r}, episodes[{e}]"
             error = _episode_error(where, record)
             if error:
                 raise EvalError(error)
-            key = (record["testset"], record["index"])
+            key = (record["testset"], record["index"], record["n_agents"])
             if key in episodes:
-                raise EvalError(f"{where}: instance {key[0]}[{key[1]}] appears twice")
+                raise EvalError(f"{where}: instance {_show(key)} appears twice")
             episodes[key] = record
         runs.append(Run(name, path, label, episodes))
     names = [r.name for r in runs]
     if len(set(names)) != len(names):
         twice = next(n for n in names if names.count(n) > 1)
-        raise EvalError(f"two reports are both named {twice!r} (same file given twice?)")
+        raise EvalError(f"two reports are both named {twice!r} (the same file given twice)")
     return runs
+
+
+def _show(key: InstanceKey) -> str:
+    return f"{key[0]}[{key[1]}] with {key[2]} agents"
 
 
 # --------------------------------------------------------------------------------------------
@@ -168,42 +193,90 @@ def mcnemar_exact(b: int, c: int) -> float:
     n = b + c
     if n == 0:
         return 1.0
-    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1)) / 2.0 ** n
-    return min(1.0, 2.0 * tail)
+    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1))
+    return min(1.0, 2 * tail / 2 ** n)  # integer division into a float: exact for any n
 
 
-def paired_bootstrap_ci(diff: np.ndarray, resamples: int, rng: np.random.Generator,
-                        level: float = 0.95) -> tuple[float, float]:
-    """Percentile interval of the mean of `diff` over resamples of its instances."""
+def bootstrap_means(diff: np.ndarray, resamples: int, rng: np.random.Generator) -> np.ndarray:
+    """The mean of `diff` over each of `resamples` resamples (with replacement) of its
+    instances, drawn in chunks so that memory stays bounded."""
     n = len(diff)
-    means = diff[rng.integers(0, n, size=(resamples, n))].mean(axis=1)
+    out = np.empty(resamples)
+    step = max(1, _CHUNK // n)
+    for start in range(0, resamples, step):
+        stop = min(resamples, start + step)
+        out[start:stop] = diff[rng.integers(0, n, size=(stop - start, n))].mean(axis=1)
+    return out
+
+
+def percentile_interval(means: np.ndarray, level: float = 0.95) -> tuple[float, float]:
     alpha = (1.0 - level) / 2.0
     lo, hi = np.quantile(means, [alpha, 1.0 - alpha])
     return float(lo), float(hi)
 
 
-def _compare_records(setting: SettingKey | None, base: list[dict], other: list[dict],
-                     resamples: int, rng: np.random.Generator) -> SettingComparison:
-    def column(records: list[dict], key: str) -> np.ndarray:
-        return np.array([r[key] for r in records], dtype=np.float64)
+def paired_bootstrap_ci(diff: np.ndarray, resamples: int, rng: np.random.Generator,
+                        level: float = 0.95) -> tuple[float, float]:
+    """Percentile interval of the mean of `diff` over resamples of its instances."""
+    return percentile_interval(bootstrap_means(diff, resamples, rng), level)
 
-    sb, so = column(base, "success").astype(bool), column(other, "success").astype(bool)
-    arb, aro = column(base, "arrival_rate"), column(other, "arrival_rate")
-    elb, elo = column(base, "episode_length"), column(other, "episode_length")
+
+@dataclass
+class _Paired:
+    """The paired columns of one setting and its bootstrap means of the AR and EL differences."""
+
+    success: tuple[np.ndarray, np.ndarray]
+    arrival: tuple[np.ndarray, np.ndarray]
+    length: tuple[np.ndarray, np.ndarray]
+    ar_means: np.ndarray
+    el_means: np.ndarray
+
+
+def _paired(base: list[dict], other: list[dict], resamples: int,
+            rng: np.random.Generator) -> _Paired:
+    def columns(key: str) -> tuple[np.ndarray, np.ndarray]:
+        return (np.array([r[key] for r in base], dtype=np.float64),
+                np.array([r[key] for r in other], dtype=np.float64))
+
+    arrival, length = columns("arrival_rate"), columns("episode_length")
+    return _Paired(columns("success"), arrival, length,
+                   bootstrap_means(arrival[1] - arrival[0], resamples, rng),
+                   bootstrap_means(length[1] - length[0], resamples, rng))
+
+
+def _row(setting: SettingKey | None, parts: list[_Paired]) -> SettingComparison:
+    """One row from the settings' paired columns. Over several settings the bootstrap is
+    stratified: each resample keeps every setting's instance count."""
+    def cat(field: str, side: int) -> np.ndarray:
+        return np.concatenate([getattr(p, field)[side] for p in parts])
+
+    sb, so = cat("success", 0).astype(bool), cat("success", 1).astype(bool)
+    weights = np.array([len(p.success[0]) for p in parts], dtype=np.float64)
+    weights /= weights.sum()
+    ar_means = sum(w * p.ar_means for w, p in zip(weights, parts, strict=True))
+    el_means = sum(w * p.el_means for w, p in zip(weights, parts, strict=True))
     only_base, only_other = int((sb & ~so).sum()), int((so & ~sb).sum())
     return SettingComparison(
-        setting=setting, instances=len(base),
-        base=Side(float(sb.mean()), float(arb.mean()), float(elb.mean())),
-        other=Side(float(so.mean()), float(aro.mean()), float(elo.mean())),
+        setting=setting, instances=len(sb),
+        base=Side(float(sb.mean()), float(cat("arrival", 0).mean()),
+                  float(cat("length", 0).mean())),
+        other=Side(float(so.mean()), float(cat("arrival", 1).mean()),
+                   float(cat("length", 1).mean())),
         solved_only_by_base=only_base, solved_only_by_other=only_other,
         sr_p_value=mcnemar_exact(only_base, only_other),
-        ar_ci=paired_bootstrap_ci(aro - arb, resamples, rng),
-        el_ci=paired_bootstrap_ci(elo - elb, resamples, rng),
+        ar_ci=percentile_interval(ar_means), el_ci=percentile_interval(el_means),
     )
 
 
 def _setting(record: dict) -> SettingKey:
     return SettingKey(record["height"], record["width"], record["maps"], record["n_agents"])
+
+
+def _setting_rng(seed: int, s: SettingKey) -> np.random.Generator:
+    """A stream of its own per setting: a setting's interval does not change when other
+    settings join or leave the comparison."""
+    return np.random.default_rng([seed, s.height, s.width, s.n_agents,
+                                  zlib.crc32(s.maps.encode())])
 
 
 def compare(base: Run, other: Run, *, resamples: int = 10_000, seed: int = 0) -> Comparison:
@@ -212,6 +285,8 @@ def compare(base: Run, other: Run, *, resamples: int = 10_000, seed: int = 0) ->
     one instance differs between them."""
     if resamples < 1:
         raise EvalError(f"resamples must be >= 1, got {resamples}")
+    if seed < 0:
+        raise EvalError(f"seed must be >= 0, got {seed}")
     common = [k for k in base.episodes if k in other.episodes]
     if not common:
         raise EvalError(f"{other.name} and {base.name} share no instance (test set and index): "
@@ -220,21 +295,18 @@ def compare(base: Run, other: Run, *, resamples: int = 10_000, seed: int = 0) ->
         b, o = base.episodes[key], other.episodes[key]
         for field in _IDENTITY:
             if b[field] != o[field]:
-                raise EvalError(f"instance {key[0]}[{key[1]}] differs between {base.name} "
+                raise EvalError(f"instance {_show(key)} differs between {base.name} "
                                 f"({field} {b[field]!r}) and {other.name} ({field} "
-                                f"{o[field]!r}): not the same test set")
-    by_setting: dict[SettingKey, list[tuple[str, int]]] = {}
+                                f"{o[field]!r}): not the same test set and protocol")
+    by_setting: dict[SettingKey, list[InstanceKey]] = {}
     for key in common:
         by_setting.setdefault(_setting(base.episodes[key]), []).append(key)
-    rng = np.random.default_rng(seed)
-    rows = []
-    for setting in sorted(by_setting):
-        keys = by_setting[setting]
-        rows.append(_compare_records(setting, [base.episodes[k] for k in keys],
-                                     [other.episodes[k] for k in keys], resamples, rng))
+    parts = {s: _paired([base.episodes[k] for k in keys], [other.episodes[k] for k in keys],
+                        resamples, _setting_rng(seed, s))
+             for s, keys in sorted(by_setting.items())}
+    rows = [_row(s, [p]) for s, p in parts.items()]
     if len(rows) > 1:
-        rows.append(_compare_records(None, [base.episodes[k] for k in common],
-                                     [other.episodes[k] for k in common], resamples, rng))
+        rows.append(_row(None, list(parts.values())))
     return Comparison(base, other, rows, only_in_base=len(base.episodes) - len(common),
                       only_in_other=len(other.episodes) - len(common))
 
@@ -344,6 +416,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
+        if args.resamples < 1:
+            raise EvalError(f"--resamples must be >= 1, got {args.resamples}")
+        if args.seed < 0:
+            raise EvalError(f"--seed must be >= 0, got {args.seed}")
+        check_output(args.markdown, "--markdown")
+        check_output(args.json, "--json")
         runs = load_runs(args.reports)
         if len(runs) < 2:
             raise EvalError(f"{len(runs)} report in {', '.join(map(str, args.reports))}: "
@@ -358,11 +436,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(format_comparison(comparisons), end="")
-    if args.markdown:
-        args.markdown.write_text(to_markdown(comparisons))
-    if args.json:
-        args.json.write_text(json.dumps(to_dict(comparisons, args.resamples, args.seed),
-                                        indent=1) + "\n")
+    try:
+        if args.markdown:
+            args.markdown.write_text(to_markdown(comparisons))
+        if args.json:
+            args.json.write_text(json.dumps(to_dict(comparisons, args.resamples, args.seed),
+                                            indent=1) + "\n")
+    except OSError as exc:
+        print(f"error: cannot write {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -23,7 +23,7 @@ import numpy as np
 from sigma.grid.metrics import Metrics
 
 from .runner import EvalReport
-from .suite import SettingKey
+from .suite import EvalError, SettingKey
 
 JSON_FORMAT = "sigma-eval/1"
 METRICS = ("EL", "AR", "SR")
@@ -152,6 +152,17 @@ def to_markdown(reports: Sequence[EvalReport]) -> str:
         else:
             out.append("| " + " | ".join(body) + " |")
     return "\n".join(out) + "\n\n" + "\n".join(f"- {n}" for n in notes(reports)) + "\n"
+
+
+def check_output(path: Path | None, option: str) -> None:
+    """Refuse, before any work, an output file that could not be written: a folder, or a
+    file in a folder that does not exist."""
+    if path is None:
+        return
+    if path.is_dir():
+        raise EvalError(f"{option} {path}: is a folder, expected a file name")
+    if not path.parent.is_dir():
+        raise EvalError(f"{option} {path}: folder {path.parent} does not exist")
 
 
 # --------------------------------------------------------------------------------------------

@@ -173,13 +173,14 @@ def _bad_inputs(tmp_path, checkpoints):
         "bad limit": (["--planner", "pibt", "--testset", f"{t}/ok.pth", "--limit", "0"], "--limit must be >= 1"),
         "bad batch": (["--planner", "pibt", "--testset", f"{t}/ok.pth", "--batch", "0"], "--batch must be >= 1"),
         "json folder missing": (["--planner", "pibt", "--testset", f"{t}/ok.pth", "--json", f"{t}/no/x.json"], "does not exist"),
+        "negative seed": (["--planner", "pibt", "--testset", f"{t}/ok.pth", "--seed", "-1"], "--seed must be >= 0"),
     }
 
 
 BAD = ["missing file", "malformed npz", "malformed pickle", "scen without agents",
        "scen too few agents", "agents without scen", "unknown planner", "variant mismatch",
        "corrupt checkpoint", "checkpoint count", "no test set", "unknown size", "folder",
-       "bad option value", "bad limit", "bad batch", "json folder missing"]
+       "bad option value", "bad limit", "bad batch", "json folder missing", "negative seed"]
 
 
 @pytest.mark.parametrize("case", BAD)

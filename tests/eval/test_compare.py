@@ -2,21 +2,28 @@
 and bad reports refused with one line that names the file and the record."""
 
 import json
-import math
 
 import numpy as np
 import pytest
+from scipy.stats import binomtest
 
 from sigma.eval import EvalError
 from sigma.eval.__main__ import main as eval_main
-from sigma.eval.compare import compare, load_runs, main, mcnemar_exact, paired_bootstrap_ci
+from sigma.eval.compare import (
+    bootstrap_means,
+    compare,
+    load_runs,
+    main,
+    mcnemar_exact,
+    paired_bootstrap_ci,
+)
 
 
-def episode(testset, index, success, el, ar, n_agents=4, size=20, lb=10):
+def episode(testset, index, success, el, ar, n_agents=4, size=20, lb=10, max_steps=64):
     return {"testset": testset, "index": index, "instance": f"{testset}[{index}]",
             "group": f"{size} x {size} room", "maps": "room", "height": size, "width": size,
             "n_agents": n_agents, "success": success, "steps": el, "episode_length": el,
-            "arrived": round(ar * n_agents), "arrival_rate": ar, "max_steps": 64,
+            "arrived": round(ar * n_agents), "arrival_rate": ar, "max_steps": max_steps,
             "makespan_lower_bound": lb, "status": "solved" if success else "timeout",
             "makespan": None, "arrived_known": True, "message": "", "wall_s": 0.01}
 
@@ -33,17 +40,29 @@ def test_mcnemar_exact_against_hand_values():
     assert mcnemar_exact(0, 6) == pytest.approx(2 / 64)  # both all-one-way outcomes of 6
     assert mcnemar_exact(1, 5) == pytest.approx(2 * 7 / 64)  # P(k <= 1) of Bin(6, 1/2) twice
     assert mcnemar_exact(5, 1) == mcnemar_exact(1, 5)
-    assert mcnemar_exact(10, 30) == pytest.approx(
-        2 * sum(math.comb(40, k) for k in range(11)) / 2 ** 40)
+    for b, c in [(10, 30), (0, 1), (7, 9), (55, 28), (400, 700), (1100, 1200)]:
+        # scipy's exact binomial test of b successes in b + c at 1/2, an independent computation
+        assert mcnemar_exact(b, c) == pytest.approx(binomtest(b, b + c, 0.5).pvalue, rel=1e-9)
+    assert 0.0 <= mcnemar_exact(3000, 3100) <= 1.0  # over 1024 pairs: 2 ** n is no float
 
 
 def test_bootstrap_interval_brackets_the_mean_and_is_seeded():
     diff = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 10.0])
     lo, hi = paired_bootstrap_ci(diff, 4000, np.random.default_rng(0))
     assert lo < diff.mean() < hi
-    assert min(diff) <= lo and hi <= max(diff)
+    # the standard error of the mean is std / sqrt(n): a 95 % interval is about 4 of them wide
+    se = diff.std() / np.sqrt(len(diff))
+    assert 3.0 * se < hi - lo < 4.5 * se
     assert (lo, hi) == paired_bootstrap_ci(diff, 4000, np.random.default_rng(0))
     assert paired_bootstrap_ci(np.full(5, 2.5), 100, np.random.default_rng(1)) == (2.5, 2.5)
+
+
+def test_bootstrap_in_chunks_is_one_stream(monkeypatch):
+    import sigma.eval.compare as module
+    diff = np.random.default_rng(3).normal(size=50)
+    whole = bootstrap_means(diff, 300, np.random.default_rng(0))
+    monkeypatch.setattr(module, "_CHUNK", 50 * 7)  # 7 resamples a chunk, the last one short
+    assert np.array_equal(bootstrap_means(diff, 300, np.random.default_rng(0)), whole)
 
 
 def test_pairs_on_common_instances_per_setting(tmp_path):
@@ -73,6 +92,32 @@ def test_pairs_on_common_instances_per_setting(tmp_path):
     assert (total.solved_only_by_base, total.solved_only_by_other) == (6, 2)
     again = compare(base, other, resamples=2000, seed=0)
     assert again.settings == c.settings
+    # each setting draws from its own stream: dropping one leaves the other's interval alone
+    alone = compare(base, load_runs([write_report(tmp_path / "o4.json", "dhc", other_eps[:10])])[0],
+                    resamples=2000, seed=0)
+    assert alone.settings[0].el_ci == four.el_ci and len(alone.settings) == 1
+
+
+def test_the_row_over_all_settings_is_stratified(tmp_path):
+    # 4 agents: every pair differs by +10 steps; 8 agents: by -10. Resampling within each
+    # setting keeps the pooled EL difference at exactly 0; pooled resampling would spread it.
+    base = [episode("a.npz", i, True, 20, 1.0) for i in range(6)]
+    base += [episode("b.npz", i, True, 30, 1.0, n_agents=8) for i in range(6)]
+    other = [episode("a.npz", i, True, 30, 1.0) for i in range(6)]
+    other += [episode("b.npz", i, True, 20, 1.0, n_agents=8) for i in range(6)]
+    runs = load_runs([write_report(tmp_path / "a.json", "x", base),
+                      write_report(tmp_path / "b.json", "y", other)])
+    total = compare(*runs, resamples=500).settings[-1]
+    assert total.setting is None and total.el_ci == (0.0, 0.0)
+
+
+def test_a_scenario_played_with_several_agent_counts(tmp_path):
+    # a MovingAI .scen is one instance (index 0) evaluated with each --agents count
+    eps = [episode("maze.scen", 0, True, 40, 1.0, n_agents=n) for n in (16, 32)]
+    runs = load_runs([write_report(tmp_path / "a.json", "pibt", eps),
+                      write_report(tmp_path / "b.json", "lacam", eps)])
+    c = compare(*runs, resamples=100)
+    assert [r.setting.n_agents for r in c.settings[:-1]] == [16, 32]
 
 
 def test_cli_prints_the_table_and_writes_markdown_and_json(tmp_path, capsys):
@@ -129,6 +174,10 @@ def test_malformed_files_are_refused(tmp_path, capsys, content, message):
     ({"arrival_rate": 1.5}, "'arrival_rate' 1.5 is outside [0, 1]"),
     ({"episode_length": "20"}, "'episode_length' should be int or float"),
     ({"testset": None}, "'testset' should be str"),
+    ({"episode_length": float("inf")}, "'episode_length' is inf"),
+    ({"index": -1}, "'index' is negative (-1)"),
+    ({"n_agents": 0}, "'n_agents' should be >= 1, got 0"),
+    ({"arrival_rate": 0.5}, "solved ('success' true) with 'arrival_rate' 0.5"),
 ])
 def test_malformed_records_name_the_record(tmp_path, change, message):
     eps = [episode("a.npz", 0, True, 9, 1.0), {**episode("a.npz", 1, True, 9, 1.0), **change}]
@@ -144,7 +193,7 @@ def test_missing_field_and_duplicate_instance(tmp_path):
     with pytest.raises(EvalError, match=r"episodes\[0\]: missing 'arrival_rate'"):
         load_runs([write_report(tmp_path / "m.json", "x", [record])])
     twice = [episode("a.npz", 3, True, 9, 1.0)] * 2
-    with pytest.raises(EvalError, match=r"episodes\[1\]: instance a.npz\[3\] appears twice"):
+    with pytest.raises(EvalError, match=r"episodes\[1\]: instance a.npz\[3\] with 4 agents appears twice"):
         load_runs([write_report(tmp_path / "d.json", "x", twice)])
 
 
@@ -157,7 +206,7 @@ def test_runs_that_do_not_pair(tmp_path, capsys):
     moved = write_report(tmp_path / "c.json", "lacam", [episode("a.npz", 0, True, 9, 1.0, lb=11)])
     assert main([str(a), str(moved)]) == 2
     err = capsys.readouterr().err
-    assert "instance a.npz[0] differs" in err and "makespan_lower_bound 10" in err
+    assert "instance a.npz[0] with 4 agents differs" in err and "makespan_lower_bound 10" in err
     assert main([str(a)]) == 2
     assert "need two runs" in capsys.readouterr().err
     assert main([str(a), str(a)]) == 2
@@ -166,3 +215,32 @@ def test_runs_that_do_not_pair(tmp_path, capsys):
     assert "--base 'nope': no such run" in capsys.readouterr().err
     assert main([str(a), str(tmp_path / "missing.json")]) == 2
     assert "missing.json: no such file" in capsys.readouterr().err
+    # another step limit: SR and EL mean something else
+    limit = write_report(tmp_path / "e.json", "lacam",
+                         [episode("a.npz", 0, True, 9, 1.0, max_steps=512)])
+    assert main([str(a), str(limit)]) == 2
+    assert "max_steps 64" in capsys.readouterr().err
+
+
+def test_same_label_in_files_of_the_same_name(tmp_path, capsys):
+    (tmp_path / "x").mkdir()
+    (tmp_path / "y").mkdir()
+    eps = [episode("a.npz", 0, True, 9, 1.0)]
+    a = write_report(tmp_path / "x" / "eval.json", "sigma", eps)
+    b = write_report(tmp_path / "y" / "eval.json", "sigma", eps)
+    assert [r.name for r in load_runs([a, b])] == [f"{a.as_posix()}:sigma", f"{b.as_posix()}:sigma"]
+    assert main([str(a), str(b)]) == 0
+
+
+@pytest.mark.parametrize("option, message", [
+    (["--seed", "-1"], "--seed must be >= 0"),
+    (["--resamples", "0"], "--resamples must be >= 1"),
+    (["--markdown", "no-such-folder/c.md"], "folder no-such-folder does not exist"),
+    (["--json", "."], "--json .: is a folder"),
+])
+def test_bad_options_are_refused_before_any_work(tmp_path, capsys, option, message):
+    a = write_report(tmp_path / "a.json", "pibt", [episode("a.npz", 0, True, 9, 1.0)])
+    b = write_report(tmp_path / "b.json", "lacam", [episode("a.npz", 0, True, 9, 1.0)])
+    assert main([str(a), str(b), *option]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and message in err
