@@ -1,7 +1,7 @@
 # Experiment (2026-12-12, fifth session; not shipped unless BENCHMARKS.md says so): the shipped
 # SIGMA stage 3 (sigma/train/recipes/sigma-small-dagger.yaml) continued with DAgger and the expert on
 # crowded settings too (24 and 32 agents on 40 x 40), where the 17000-update checkpoint still
-# deadlocks. SIGMA and DHC get the same recipe and budget (4000 more updates), side by side on
+# deadlocks. SIGMA and DHC get the same recipe and budget (6000 more updates), side by side on
 # the 2 cores. Copy the 17000-update training checkpoint of the sigma-small-dagger run into the
 # output folder and resume:
 #   python -m sigma.train --config benchmarks/training/experiments/sigma-dagger-crowd.yaml \
@@ -29,7 +29,7 @@ start_agents: 3
 max_agents: 32
 start_size: 10
 max_size: 40
-total_updates: 21000
+total_updates: 23000
 checkpoint_every: 500
 eval_every: 1000
 eval_episodes: 20
