@@ -54,7 +54,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
 
-    receiver = RobotReceiver(args.robot_id, (args.host, args.port))
+    if not 0 <= args.port <= 65535:
+        parser.error(f"--port {args.port}: out of range 0..65535")
+    try:
+        receiver = RobotReceiver(args.robot_id, (args.host, args.port))
+    except ValueError as exc:  # the robot id
+        parser.error(str(exc))
+    except OSError as exc:  # port in use, address not on this machine
+        print(f"error: cannot listen on {args.host}:{args.port}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return 2
     host, port = receiver.address[:2]
     say(f"robot {args.robot_id} listening on {host}:{port}, polling at {args.rate:g} Hz")
     period = 1.0 / args.rate

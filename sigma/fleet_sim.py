@@ -51,6 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     try:
+        if args.summary_json is not None and (args.summary_json.is_dir()
+                                              or not args.summary_json.parent.is_dir()):
+            raise ValueError(f"--summary-json {args.summary_json}: not a file in an existing "
+                             f"folder")
         scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario()
         overrides = {k: getattr(args, k) for k in (
             "map", "map_size", "instance_index", "seed", "robots", "planner", "checkpoint",
@@ -75,7 +79,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(describe(summary))
     if args.summary_json:
-        args.summary_json.write_text(json.dumps(summary, indent=2))
+        try:
+            args.summary_json.write_text(json.dumps(summary, indent=2))
+        except OSError as exc:  # checked before the run; the folder may have gone since
+            print(f"error: cannot write {exc.filename}: {exc.strerror}", file=sys.stderr)
+            return 2
     return 0 if summary["success"] else 1
 
 

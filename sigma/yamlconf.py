@@ -20,6 +20,12 @@ def read_mapping(path: str | Path, what: str) -> dict:
         data = yaml.safe_load(path.read_text())
     except FileNotFoundError:
         raise ValueError(f"{path}: no such {what} file") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a folder, expected a {what} file") from None
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read the {what} file ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text file, expected {what} YAML") from None
     except yaml.YAMLError as exc:
         raise ValueError(f"{path}: not valid YAML ({exc})") from None
     if data is None:
@@ -37,7 +43,12 @@ def build_strict(cls: type[T], data: dict, where: str,
     unknown = sorted(set(data) - set(known))
     if unknown:
         raise ValueError(f"{where}: unknown keys {unknown}; allowed: {', '.join(known)}")
-    values = {k: convert(k, v) if convert else v for k, v in data.items()}
+    values = {}
+    for key, value in data.items():
+        try:
+            values[key] = convert(key, value) if convert else value
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: {key} = {value!r}: {exc}") from None
     try:
         return cls(**values)
     except (TypeError, ValueError) as exc:

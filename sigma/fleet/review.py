@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import zstandard
 from mcap.exceptions import McapError
 from mcap.stream_reader import StreamReader
 
@@ -49,7 +50,8 @@ def read_log(path: str | Path) -> RunLog:
     with open(path, "rb") as f:
         try:
             _records(log, StreamReader(f, skip_magic=False).records, schemas, channels)
-        except (McapError, EOFError, ValueError, KeyError, struct.error) as exc:
+        except (McapError, EOFError, ValueError, KeyError, struct.error,
+                zstandard.ZstdError) as exc:  # mcap decompresses chunks itself too
             log.complete = False
             log.problem = f"{type(exc).__name__}: {exc}"
     if log.complete and "summary" not in log.metadata:
@@ -79,15 +81,22 @@ def _records(log: RunLog, records, schemas: dict, channels: dict) -> None:
 
 
 def _decompress(chunk) -> bytes:
+    """A chunk's records; a chunk that does not decompress is a ValueError (a damaged log)."""
     if chunk.compression == "zstd":
-        import zstandard
-
-        return zstandard.ZstdDecompressor().decompress(
-            chunk.data, max_output_size=chunk.uncompressed_size)
+        try:
+            return zstandard.ZstdDecompressor().decompress(
+                chunk.data, max_output_size=chunk.uncompressed_size)
+        except zstandard.ZstdError as exc:
+            raise ValueError(f"corrupt zstd chunk ({exc})") from None
     if chunk.compression == "lz4":
         import lz4.frame
 
-        return lz4.frame.decompress(chunk.data)
+        try:
+            return lz4.frame.decompress(chunk.data)
+        except RuntimeError as exc:
+            raise ValueError(f"corrupt lz4 chunk ({exc})") from None
+    if chunk.compression:
+        raise ValueError(f"chunk compression {chunk.compression!r} is not zstd, lz4 or none")
     return chunk.data
 
 
@@ -260,10 +269,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--video", type=Path, help="MP4 re-rendered from the log")
     p.add_argument("--json", type=Path, help="write the recomputed summary as JSON")
     args = p.parse_args(argv)
+    for option, out in (("--plot", args.plot), ("--video", args.video), ("--json", args.json)):
+        if out is not None and (out.is_dir() or not out.parent.is_dir()):
+            print(f"error: {option} {out}: not a file in an existing folder", file=sys.stderr)
+            return 2
     try:
         log = read_log(args.log)
     except FileNotFoundError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: {args.log}: cannot read ({exc.strerror})", file=sys.stderr)
         return 2
     if log.plan is None:
         print(f"error: {args.log}: no plan in the log ({log.messages} messages read"

@@ -3,6 +3,7 @@ dataclass, from YAML (unknown keys rejected with the allowed ones named) or from
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -52,12 +53,24 @@ class Scenario:
     headless: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.seed, numbers.Integral) or isinstance(self.seed, bool) \
+                or self.seed < 0:
+            raise ValueError(f"seed = {self.seed!r}: must be an integer >= 0")
         if self.planner not in PLANNERS:
             raise ValueError(f"planner = {self.planner!r}: allowed {list(PLANNERS)}")
         if self.fallback not in ("lacam", "none"):
             raise ValueError(f"fallback = {self.fallback!r}: allowed ['lacam', 'none']")
         if self.fidelity not in FIDELITIES:
             raise ValueError(f"fidelity = {self.fidelity!r}: allowed {list(FIDELITIES)}")
+        for key in ("map_size", "robots", "max_plan_steps", "instance_index"):
+            value = getattr(self, key)
+            if not isinstance(value, numbers.Integral) or isinstance(value, bool):
+                raise ValueError(f"{key} = {value!r}: must be an integer")
+        for key in ("control_hz", "log_hz", "state_hz", "video_hz", "time_limit_s",
+                    "cell_size", "plan_time_limit_s"):
+            value = getattr(self, key)
+            if not isinstance(value, numbers.Real) or isinstance(value, bool):
+                raise ValueError(f"{key} = {value!r}: must be a number")
         for key in ("map_size", "robots", "control_hz", "log_hz", "state_hz", "video_hz",
                     "time_limit_s", "cell_size",
                     "max_plan_steps", "plan_time_limit_s"):

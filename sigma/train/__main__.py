@@ -43,6 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.out.exists() and not args.out.is_dir():
+        print(f"error: --out {args.out}: is a file, expected a run folder", file=sys.stderr)
+        return 2
     try:
         if args.backend == "inline":
             result = train_inline(cfg, args.out, resume=args.resume)
@@ -50,8 +53,12 @@ def main(argv: list[str] | None = None) -> int:
             result = train_local(cfg, args.out, resume=args.resume)
         else:
             result = train_ray(cfg, args.out, resume=args.resume, address=args.ray_address)
-    except (FileNotFoundError, ValueError, RuntimeError) as exc:
+    except (ValueError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a run folder that cannot be written, a full disk
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"stopped; last checkpoint in {args.out}", file=sys.stderr)

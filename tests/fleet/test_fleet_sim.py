@@ -130,6 +130,10 @@ def test_ctrl_c_leaves_a_finished_log(tmp_path):
     ("robots: 4\ncolour: red\n", r"unknown keys \['colour'\]"),
     ("planner: astar\n", "planner = 'astar': allowed"),
     ("faults: [{kind: explode}]\n", r"faults\[0\]"),
+    ("faults: 5\n", "faults = 5: "),
+    ("seed: x\n", "seed = 'x': must be an integer >= 0"),
+    ("seed: -3\n", "seed = -3: must be an integer >= 0"),
+    ("robots: four\n", "robots"),
 ])
 def test_bad_scenarios_are_rejected_naming_the_key(tmp_path, text, message):
     (tmp_path / "s.yaml").write_text(text)
@@ -137,6 +141,42 @@ def test_bad_scenarios_are_rejected_naming_the_key(tmp_path, text, message):
         Scenario.from_yaml(tmp_path / "s.yaml")
     proc = fleet_sim("--scenario", str(tmp_path / "s.yaml"), "--out", str(tmp_path / "o"))
     assert proc.returncode == 2 and "error:" in proc.stderr
+
+
+def test_a_scenario_path_that_is_a_folder_or_binary(tmp_path):
+    with pytest.raises(ValueError, match="is a folder, expected a scenario file"):
+        Scenario.from_yaml(tmp_path)
+    (tmp_path / "s.yaml").write_bytes(b"\xff\xfe\x00binary")
+    with pytest.raises(ValueError, match="not a text file"):
+        Scenario.from_yaml(tmp_path / "s.yaml")
+
+
+def test_summary_json_into_a_missing_folder_is_refused_before_the_run(tmp_path):
+    proc = fleet_sim("--out", str(tmp_path / "o"), "--summary-json",
+                     str(tmp_path / "no" / "s.json"), timeout=60)
+    assert proc.returncode == 2 and "--summary-json" in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "o").exists()
+
+
+def test_review_of_a_log_with_a_corrupt_chunk(default_run, tmp_path):
+    out, _ = default_run
+    data = bytearray((out / "run.mcap").read_bytes())
+    with open(out / "run.mcap", "rb") as f:  # the compressed bytes of the second chunk
+        chunks = [c for c in make_reader(f).get_summary().chunk_indexes]
+    second = chunks[1]
+    start = second.chunk_start_offset + second.chunk_length // 2
+    data[start:start + 32] = bytes(32)
+    (tmp_path / "bad.mcap").write_bytes(bytes(data))
+    log = read_log(tmp_path / "bad.mcap")
+    assert not log.complete and log.plan is not None
+    proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(tmp_path / "bad.mcap"),
+                           "--json", str(tmp_path / "r.json")],
+                          capture_output=True, text=True, timeout=120)
+    assert "incomplete" in proc.stdout and "Traceback" not in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(out / "run.mcap"),
+                           "--plot", str(tmp_path / "no" / "p.png")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--plot" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_video_is_h264(tmp_path):

@@ -530,6 +530,30 @@ def test_cli_runs_and_prints(capsys):
     assert out[-1] == "accepted 0 packets, rejected 0"
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--robot-id", "70000", "--port", "0"], "robot id 70000 out of range"),
+    (["--robot-id", "3", "--port", "70000"], "--port 70000: out of range"),
+    (["--robot-id", "3", "--port", "0", "--host", "192.0.2.1"], "cannot listen on 192.0.2.1:0"),
+])
+def test_cli_bad_arguments_exit_2_in_one_line(capsys, args, message):
+    try:  # argparse's errors exit, the others return
+        code = receiver_cli.main(["--host", "127.0.0.1", *args])
+    except SystemExit as exc:
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_cli_port_in_use_exits_2(capsys):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        assert receiver_cli.main(["--robot-id", "3", "--port", str(port),
+                                  "--host", "127.0.0.1"]) == 2
+    assert f"cannot listen on 127.0.0.1:{port}" in capsys.readouterr().err
+
+
 def test_cli_ctrl_c_exits_zero(monkeypatch, capsys):
     def interrupt(_):
         raise KeyboardInterrupt

@@ -216,6 +216,18 @@ def test_cli_rejects_a_bad_config_in_one_line(tmp_path):
     assert out.returncode == 2 and "unknown keys ['colour']" in out.stderr
 
 
+@pytest.mark.parametrize("case", ["config is a folder", "out is a file"])
+def test_cli_refuses_unusable_paths_in_one_line(tmp_path, case):
+    (tmp_path / "file").write_text("x")
+    args = (["--config", str(tmp_path), "--out", str(tmp_path / "o")] if case == "config is a folder"
+            else ["--updates", "1", "--out", str(tmp_path / "file")])
+    out = subprocess.run([sys.executable, "-m", "sigma.train", *args],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert ("is a folder, expected a config file" if case == "config is a folder"
+            else "is a file, expected a run folder") in out.stderr
+
+
 def test_local_processes_train_end_to_end(tmp_path):
     (tmp_path / "c.yaml").write_text("\n".join(f"{k}: {v}" for k, v in {
         **SMOKE, "learning_starts": 200, "total_updates": 6, "checkpoint_every": 3,
