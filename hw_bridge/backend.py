@@ -179,7 +179,7 @@ class HardwareBackend:
 
     def _send(self, twists: np.ndarray) -> None:
         ids = np.arange(self.n_robots)
-        seqs = [self.sender.next_seq(i) for i in range(self.n_robots)]
+        seqs = self.sender.next_seqs(ids).tolist()
         self.commands_sent += self.sender.send(ids, twists)
         t = self.clock.now()
         tw = np.round(twists, 4)

@@ -288,7 +288,10 @@ class CommandSender:
             first_seq = int(time.time() * 1000)
         self.ttl_ms = ttl_ms
         self._addresses = {int(rid): (str(a[0]), int(a[1])) for rid, a in addresses.items()}
-        self._next_seq = {rid: first_seq % SEQ_MODULUS for rid in self._addresses}
+        self._known = np.array(sorted(self._addresses), dtype=np.int64)
+        # indexed by robot id: a tick's bookkeeping is one gather and one scatter
+        self._next_seq = np.zeros(MAX_ROBOT_ID + 1, dtype=np.int64)
+        self._next_seq[self._known] = first_seq % SEQ_MODULUS
         self._owns_sock = sock is None
         if sock is None:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -305,7 +308,13 @@ class CommandSender:
 
     def next_seq(self, robot_id: int) -> int:
         """The sequence number the next packet to ``robot_id`` will carry."""
-        return self._next_seq[robot_id]
+        if robot_id not in self._addresses:
+            raise KeyError(f"no address for robot {robot_id}")
+        return int(self._next_seq[robot_id])
+
+    def next_seqs(self, robot_ids: np.ndarray) -> np.ndarray:
+        """`next_seq` of each robot (ids with an address)."""
+        return self._next_seq[np.asarray(robot_ids, dtype=np.int64)].copy()
 
     def send(self, robot_ids: Iterable[int], twists) -> int:
         """One command per robot (twists (n, 3): vx, vy, wz); returns how many went out."""
@@ -317,10 +326,10 @@ class CommandSender:
             raise ValueError(f"need robot_ids (n,) and twists (n, 3); got {ids.shape}, {tw.shape}")
         if not np.issubdtype(ids.dtype, np.integer):
             raise ValueError(f"robot_ids must be integers, got {ids.dtype}")
-        unknown = [int(r) for r in ids if int(r) not in self._addresses]
-        if unknown:
-            raise ValueError(f"no address for robot(s) {unknown}")
-        if len(set(ids.tolist())) != len(ids):
+        unknown = ids[~np.isin(ids, self._known)]
+        if len(unknown):
+            raise ValueError(f"no address for robot(s) {unknown.tolist()}")
+        if len(np.unique(ids)) != len(ids):
             raise ValueError(f"robot ids repeated in one send: {ids.tolist()}")
         with np.errstate(over="ignore", invalid="ignore"):
             bad = ~np.isfinite(tw.astype(np.float32)).all(axis=1)
@@ -354,10 +363,10 @@ class CommandSender:
 
     def _send(self, ids: np.ndarray, twists: np.ndarray, flags: int) -> int:
         with self._lock:
-            seqs = np.array([self._next_seq[int(r)] for r in ids], dtype=np.int64)
+            ids = ids.astype(np.int64)
+            seqs = self._next_seq[ids]
             packets = encode_many(ids, seqs, twists, self.ttl_ms, flags)
-            for r, s in zip(ids.tolist(), seqs.tolist(), strict=True):
-                self._next_seq[r] = (s + 1) % SEQ_MODULUS
+            self._next_seq[ids] = (seqs + 1) % SEQ_MODULUS
             ok = 0
             for rid, packet in zip(ids.tolist(), packets, strict=True):
                 address = self._addresses[rid]

@@ -58,8 +58,9 @@ def test_standalone_scene_has_the_named_parts_and_loads_from_its_xml(tmp_path):
     rollers = [model.body(i).name for i in range(model.nbody)
                if model.body(i).name.startswith("roller_")]
     assert len(rollers) == 4 * P.rollers.count and P.rollers.count >= 12
-    for name in ("base_pos", "base_quat", "base_linvel", "base_gyro", "wheel_fl_vel"):
-        assert model.sensor(name) is not None
+    dims = {"base_pos": 3, "base_quat": 4, "base_linvel": 3, "base_gyro": 3, "wheel_fl_vel": 1}
+    for name, dim in dims.items():
+        assert model.sensor(name).dim[0] == dim
 
 
 def test_rolling_profile_has_no_gaps():

@@ -39,14 +39,20 @@ def test_scene_holds_walls_cameras_goals_and_robots_at_their_starts():
     fleet = MecanumFleet(model, info.prefixes, "planar")
     np.testing.assert_allclose(fleet.poses(data)[:, :2], cell_to_world(inst.starts, 20),
                                atol=1e-9)
-    assert model.body("robot_03/base") is not None
+    base = model.body("robot_03/base")  # planar: slides in x and y, turns about z, prefixed
+    joints = range(base.jntadr[0], base.jntadr[0] + base.jntnum[0])
+    assert [(model.joint(j).name, int(model.jnt_type[j])) for j in joints] == [
+        ("robot_03/base_x", mujoco.mjtJoint.mjJNT_SLIDE), ("robot_03/base_y", mujoco.mjtJoint.mjJNT_SLIDE),
+        ("robot_03/base_yaw", mujoco.mjtJoint.mjJNT_HINGE)]
 
 
 def test_rollers_robots_can_be_placed_too():
     inst = sample_instance(room_map(10, seed=0), 2, seed=0)
     spec, info = build_room_scene(inst.map, inst.starts, inst.goals, fidelity="rollers")
     model = spec.compile()
-    assert model.actuator("robot_01/wheel_rr") is not None
+    wheel = model.actuator("robot_01/wheel_rr")  # prefixed names, down to the joint it drives
+    assert wheel.trntype[0] == mujoco.mjtTrn.mjTRN_JOINT
+    assert model.joint(wheel.trnid[0]).name == "robot_01/wheel_rr"
 
 
 def test_robots_stop_at_walls_and_at_each_other():
