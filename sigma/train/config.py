@@ -115,6 +115,9 @@ class TrainConfig:
     seed: int = 0
     log_every_s: float = 10.0
     checkpoint_every: int = 1000
+    snapshot_every: int = 0
+    """Also keep OUT/snapshots/policy-<updates>.pt every this many updates, for learning curves
+    (0: never)."""
     eval_every: int = 2000
     eval_episodes: int = 20
     eval_setting: tuple[int, int] = (4, 10)
@@ -137,10 +140,13 @@ class TrainConfig:
                 raise ValueError(f"{key} = {getattr(self, key)!r}: allowed {allowed}")
         positive = ("n_step", "seq_len", "batch_size", "target_update_every", "replay_transitions",
                     "max_episode_steps", "start_agents", "start_size", "max_agents", "max_size",
-                    "pass_window", "total_updates", "threads_per_process", "size_step")
+                    "pass_window", "total_updates", "threads_per_process", "size_step",
+                    "checkpoint_every", "eval_every", "eval_episodes")
         for key in positive:
             if getattr(self, key) < 1:
                 raise ValueError(f"{key} = {getattr(self, key)}: must be >= 1")
+        if self.snapshot_every < 0:
+            raise ValueError(f"snapshot_every = {self.snapshot_every}: must be >= 0 (0: never)")
         if min(self.num_actors, self.demo_actors, self.dagger_actors) < 0:
             raise ValueError("num_actors, demo_actors and dagger_actors must be >= 0")
         if self.num_actors + self.demo_actors + self.dagger_actors < 1:

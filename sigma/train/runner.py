@@ -96,9 +96,17 @@ def save_training(out_dir: Path, cfg: TrainConfig, learner: Learner, curriculum:
     tmp = out_dir / "checkpoint.pt.tmp"
     torch.save(state, tmp)
     os.replace(tmp, out_dir / "checkpoint.pt")  # never leave a half-written checkpoint
-    save_checkpoint(out_dir / "policy.pt", learner.net,
+    save_policy(out_dir / "policy.pt", cfg, learner, counters)
+
+
+def save_policy(path: Path, cfg: TrainConfig, learner: Learner, counters: dict) -> None:
+    """The learner's network as a `SigmaPolicy` checkpoint, with the recipe that trained it;
+    written next to `path` and moved into place, so a reader never sees half a file."""
+    tmp = path.with_name(path.name + ".tmp")
+    save_checkpoint(tmp, learner.net,
                     {"updates": learner.updates, "variant": cfg.variant, "preset": cfg.preset,
                      "env_steps": counters.get("env_steps", 0), "recipe": cfg.to_dict()})
+    os.replace(tmp, path)
 
 
 def load_training(out_dir: Path, cfg: TrainConfig, learner: Learner,
@@ -167,6 +175,11 @@ class _Bookkeeping:
             self.sr = evaluate(self.cfg, self.learner.net)
         if self.learner.updates % self.cfg.checkpoint_every == 0:
             save_training(self.out_dir, self.cfg, self.learner, self.curriculum, self.counters)
+        if self.cfg.snapshot_every and self.learner.updates % self.cfg.snapshot_every == 0:
+            folder = self.out_dir / "snapshots"
+            folder.mkdir(exist_ok=True)
+            save_policy(folder / f"policy-{self.learner.updates}.pt", self.cfg, self.learner,
+                        self.counters)
 
     def report(self, extra: str = "", force: bool = False) -> None:
         if not extra and self.sr is not None:

@@ -46,6 +46,12 @@ def test_yaml_config_rejects_unknown_keys_and_bad_values(tmp_path):
     (tmp_path / "c.yaml").write_text("lr_milestones: [10, 20]\nseq_len: 8\n")
     cfg = TrainConfig.from_yaml(tmp_path / "c.yaml")
     assert cfg.lr_milestones == (10, 20) and cfg.seq_len == 8
+    for key, value, message in [("snapshot_every", -1, "must be >= 0"),
+                                ("checkpoint_every", 0, "must be >= 1"),
+                                ("eval_every", 0, "must be >= 1")]:
+        (tmp_path / "d.yaml").write_text(f"{key}: {value}\n")
+        with pytest.raises(ValueError, match=f"{key} = {value}: {message}"):
+            TrainConfig.from_yaml(tmp_path / "d.yaml")
 
 
 def test_ape_x_epsilons():
@@ -196,11 +202,16 @@ def test_a_short_training_run_clearly_beats_the_random_policy(tmp_path):
 
 def test_training_resumes_from_its_checkpoint(tmp_path):
     cfg = TrainConfig(**SMOKE, learning_starts=200, total_updates=10, checkpoint_every=5,
-                      eval_every=10**9)
+                      eval_every=10**9, snapshot_every=4)
     first = train_inline(cfg, tmp_path, emit=lambda line: None)
     cfg2 = TrainConfig(**{**cfg.to_dict(), "total_updates": 14})
     second = train_inline(cfg2, tmp_path, resume=True, emit=lambda line: None)
     assert first["updates"] == 10 and second["updates"] == 14
+    # policy snapshots every 4 updates, across the resume, each loadable with its update count
+    snaps = sorted((tmp_path / "snapshots").glob("policy-*.pt"), key=lambda p: int(p.stem[7:]))
+    assert [p.name for p in snaps] == ["policy-4.pt", "policy-8.pt", "policy-12.pt"]
+    assert [SigmaPolicy.load(p).meta["updates"] for p in snaps] == [4, 8, 12]
+    assert not list(tmp_path.rglob("*.tmp"))
     assert second["env_steps"] > first["env_steps"]
     assert "updates 14/14" in (tmp_path / "train.log").read_text()
     bad = TrainConfig(**{**cfg.to_dict(), "variant": "dhc"})
