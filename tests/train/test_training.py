@@ -387,9 +387,12 @@ def test_every_shipped_recipe_is_a_valid_config():
     import sigma.train
 
     recipes = sorted((Path(sigma.train.__file__).parent / "recipes").glob("*.yaml"))
-    assert len(recipes) >= 6
+    assert len(recipes) >= 8
     for path in recipes:
         cfg = TrainConfig.from_yaml(path)
         assert cfg.variant in path.name.split("-")[0], path.name
     dagger = TrainConfig.from_yaml(recipes[0].parent / "sigma-small-dagger.yaml")
     assert dagger.dagger_actors == 1 and dagger.total_updates == 17000
+    crowd = TrainConfig.from_yaml(recipes[0].parent / "sigma-small-crowd.yaml")
+    assert crowd.max_agents == 32 and [32, 40] in map(list, crowd.demo_settings)
+    assert crowd.total_updates == 22000
