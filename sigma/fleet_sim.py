@@ -22,6 +22,7 @@ from pathlib import Path
 
 from sigma.fleet.run import describe, run_fleet
 from sigma.fleet.scenario import FIDELITIES, PLANNERS, Scenario
+from sigma.paths import check_output_file
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,10 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     try:
-        if args.summary_json is not None and (args.summary_json.is_dir()
-                                              or not args.summary_json.parent.is_dir()):
-            raise ValueError(f"--summary-json {args.summary_json}: not a file in an existing "
-                             f"folder")
+        check_output_file(args.summary_json, "--summary-json")
         scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario()
         overrides = {k: getattr(args, k) for k in (
             "map", "map_size", "instance_index", "seed", "robots", "planner", "checkpoint",

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from sigma.grid.metrics import Metrics
+from sigma.paths import check_output_file
 
 from .runner import EvalReport
 from .suite import EvalError, SettingKey
@@ -155,14 +156,11 @@ def to_markdown(reports: Sequence[EvalReport]) -> str:
 
 
 def check_output(path: Path | None, option: str) -> None:
-    """Refuse, before any work, an output file that could not be written: a folder, or a
-    file in a folder that does not exist."""
-    if path is None:
-        return
-    if path.is_dir():
-        raise EvalError(f"{option} {path}: is a folder, expected a file name")
-    if not path.parent.is_dir():
-        raise EvalError(f"{option} {path}: folder {path.parent} does not exist")
+    """`sigma.paths.check_output_file`, as an EvalError."""
+    try:
+        check_output_file(path, option)
+    except ValueError as exc:
+        raise EvalError(str(exc)) from None
 
 
 # --------------------------------------------------------------------------------------------

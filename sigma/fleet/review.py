@@ -24,6 +24,7 @@ from mcap.exceptions import McapError
 from mcap.stream_reader import StreamReader
 
 from sigma.grid.frames import cell_to_world
+from sigma.paths import check_output_file
 
 
 @dataclass
@@ -269,10 +270,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--video", type=Path, help="MP4 re-rendered from the log")
     p.add_argument("--json", type=Path, help="write the recomputed summary as JSON")
     args = p.parse_args(argv)
-    for option, out in (("--plot", args.plot), ("--video", args.video), ("--json", args.json)):
-        if out is not None and (out.is_dir() or not out.parent.is_dir()):
-            print(f"error: {option} {out}: not a file in an existing folder", file=sys.stderr)
-            return 2
+    try:
+        for option, out in (("--plot", args.plot), ("--video", args.video), ("--json", args.json)):
+            check_output_file(out, option)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     try:
         log = read_log(args.log)
     except FileNotFoundError as exc:
