@@ -4,7 +4,7 @@
 # that the large-margin term also covers the deadlocks the policy gets itself into (the
 # expert's own episodes never enter them). Resume a finished sigma-small-dqfd run with it:
 #   python -m sigma.train --config sigma/train/recipes/sigma-small-dagger.yaml --out RUN --resume
-# The shipped checkpoint resumed the sigma-small-dqfd run's training checkpoint at 9048 updates
+# The checkpoint shipped before stage 4 resumed the sigma-small-dqfd run's training checkpoint at 9048 updates
 # and ran to 17000 (benchmarks/training/sigma-small-dagger/).
 preset: small
 variant: sigma
