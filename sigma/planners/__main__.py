@@ -20,6 +20,7 @@ import numpy as np
 from sigma.grid import load_instances
 from sigma.grid.formats import FormatError
 from sigma.grid.instance import InstanceError
+from sigma.paths import check_output_file
 
 from . import PLANNERS, make_planner, validate_plan
 
@@ -43,6 +44,9 @@ def main(argv: list[str] | None = None) -> int:
                               f"holds {len(instances)} instances)")
         if args.time_limit <= 0:
             raise ValueError(f"--time-limit must be positive, got {args.time_limit}")
+        if args.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {args.seed}")
+        check_output_file(args.plan_out, "--plan-out")
     except (FormatError, InstanceError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

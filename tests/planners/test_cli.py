@@ -52,3 +52,25 @@ def test_unsolvable_exits_1_and_bad_input_exits_2(tmp_path):
     assert out.returncode == 2 and "out of range" in out.stderr
     out = run("--instance", str(tmp_path / "missing.npz"))
     assert out.returncode == 2 and "no such file" in out.stderr
+
+
+def test_bad_options_are_refused_before_planning(tmp_path):
+    grid = np.zeros((3, 4), dtype=np.uint8)
+    inst = Instance(grid, [(0, 0), (2, 3)], [(2, 3), (0, 0)])
+    write_movingai_map(tmp_path / "m.map", grid)
+    write_movingai_scen(tmp_path / "m.scen", inst, "m.map")
+    cases = [
+        (("--plan-out", str(tmp_path / "missing" / "p.npy")), "--plan-out", "does not exist"),
+        (("--plan-out", str(tmp_path)), "--plan-out", "is a folder"),
+        (("--agents", "3"), "asked for 3 agents", "the file has 2"),
+        (("--agents", "0"), "asked for 0 agents", "the file has 2"),
+        (("--seed", "-1"), "--seed", ">= 0"),
+        (("--time-limit", "0"), "--time-limit", "positive"),
+    ]
+    for extra, *needles in cases:
+        out = run("--planner", "pibt", "--instance", str(tmp_path / "m.scen"), *extra)
+        lines = out.stderr.strip().splitlines()
+        assert out.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), \
+            (extra, out.stderr)
+        assert all(n in lines[0] for n in needles), (extra, lines[0])
+    assert not (tmp_path / "missing").exists()

@@ -14,7 +14,7 @@ from sigma.planners import (
     validate_plan,
 )
 
-from .joint_bfs import optimal_makespan
+from .joint_bfs import optimal_makespan, optimal_sum_of_loss
 
 # A one-wide corridor with a side pocket above its middle: the agents swap ends.
 POCKET = (np.array([[1, 1, 0, 1, 1],
@@ -67,31 +67,32 @@ def test_pibt_fails_cleanly_where_it_cannot_solve():
 
 
 def test_lacam_star_minimizes_sum_of_loss_too():
-    grid, starts, goals = DOOR
-    result = LaCAMPlanner(anytime=True, objective="sum_of_loss").plan(
-        Instance(grid, starts, goals), time_limit=30)
-    assert result.success and result.stats["optimal"]
-    assert result.stats["cost"] <= result.stats["first_solution_cost"]
+    for grid, starts, goals in (DOOR, POCKET):
+        optimum = optimal_sum_of_loss(grid.tolist(), starts, goals)
+        inst = Instance(grid, starts, goals)
+        result = LaCAMPlanner(anytime=True, objective="sum_of_loss").plan(inst, time_limit=30)
+        assert result.success and result.stats["optimal"]
+        assert result.stats["cost"] == optimum <= result.stats["first_solution_cost"]
+        validate_plan(inst, result.plan)
+        paths, target = result.plan.paths, np.asarray(goals)
+        resting = (paths[1:] == target).all(-1) & (paths[:-1] == target).all(-1)
+        assert int((~resting).sum()) == optimum
 
 
 @pytest.mark.parametrize("seed", range(12))
 def test_random_instances_are_solved_with_valid_plans(seed):
     rng = np.random.default_rng(seed)
     grid = room_map(20, seed=seed) if seed % 2 else random_map(12, 0.2, seed=seed)
-    try:
-        inst = sample_instance(grid, int(rng.integers(2, 40)), seed=seed)
-    except ValueError:
-        pytest.skip("map too small for the drawn agent count")
+    inst = sample_instance(grid, int(rng.integers(2, 40)), seed=seed)
     for planner in (LaCAMPlanner(seed=seed), PIBTPlanner(seed=seed)):
         result = planner.plan(inst, time_limit=10)
-        if planner.name == "lacam":
-            # LaCAM is complete: it either solves or proves unsolvable (components may trap).
-            assert result.status in ("solved", "unsolvable")
-        if result.success:
-            validate_plan(inst, result.plan)
-            assert result.plan.makespan >= inst.makespan_lower_bound
-            assert result.plan.sum_of_costs >= inst.sum_of_costs_lower_bound
-            replay_in_env(inst, result.plan)
+        # These seeds are all solvable and both planners solve them (PIBT is not complete in
+        # general: a seed it cannot solve would show here as a regression to look at).
+        assert result.success, (planner.name, result.status, result.message)
+        validate_plan(inst, result.plan)
+        assert result.plan.makespan >= inst.makespan_lower_bound
+        assert result.plan.sum_of_costs >= inst.sum_of_costs_lower_bound
+        replay_in_env(inst, result.plan)
 
 
 def test_lacam_solves_a_dense_room_instance():

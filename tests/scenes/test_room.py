@@ -63,14 +63,17 @@ def test_robots_stop_at_walls_and_at_each_other():
     data = mujoco.MjData(model)
     fleet = MecanumFleet(model, info.prefixes, "planar")
     dt = model.opt.timestep
+    mujoco.mj_forward(model, data)
+    x0 = fleet.poses(data)[:, 0].copy()
     for _ in range(int(4.0 / dt)):  # both drive east: robot 0 into the wall, robot 1 into it
         fleet.command_twists(data, np.array([[0.3, 0, 0], [0.3, 0, 0]]), dt)
         mujoco.mj_step(model, data)
     x = fleet.poses(data)[:, 0]
     wall_face = 4.5 * 0.3  # west face of the block at column 5
     half = 0.23 / 2
-    assert x[0] <= wall_face - half + 0.005  # held at the wall
-    assert x[1] <= x[0] - 2 * half + 0.005  # held behind the other robot
+    assert (x - x0 > 0.25).all()  # both drove (1.2 m commanded, 0.3 m to 0.6 m of free way)
+    assert wall_face - half - 0.02 <= x[0] <= wall_face - half + 0.005  # against the wall
+    assert x[0] - 2 * half - 0.02 <= x[1] <= x[0] - 2 * half + 0.005  # against robot 0
 
 
 def test_bad_start_cells_are_rejected():

@@ -24,6 +24,30 @@ def test_sum_tree_samples_in_proportion_to_priority():
     np.testing.assert_allclose(freq, [0.1, 0.0, 0.3, 0.0, 0.6], atol=0.01)
 
 
+def test_prioritized_sampling_and_importance_weights_follow_alpha_and_beta():
+    """After known TD errors, slots are drawn with P(i) = (|td_i| + eps)^alpha / sum, and each
+    sample's weight is (N P(i))^-beta over the batch's largest (Schaul et al. 2016)."""
+    replay = SequenceReplay(1000, seq_len=2, n_step=1, gamma=0.9, alpha=0.6, beta=0.4,
+                            eps=1e-4, seed=0)
+    replay.add(episode(steps=4, n=2))  # 8 agent-transitions, slots 0..7
+    td = np.array([0.0, 0.5, 1.0, 2.0, 4.0, 0.1, 3.0, 0.0])
+    replay.update_priorities(np.arange(8), td)
+    prio = (td + 1e-4) ** 0.6
+    want = prio / prio.sum()
+    assert replay.max_priority == pytest.approx(4.0 + 1e-4)
+    counts = np.zeros(8)
+    for _ in range(200):
+        batch = replay.sample(32, max_agents=2)
+        counts += np.bincount(batch.slots, minlength=8)
+        p = want[batch.slots]
+        w = (p * 8) ** -0.4
+        np.testing.assert_allclose(batch.weights, w / w.max(), rtol=1e-9)
+    np.testing.assert_allclose(counts / counts.sum(), want, atol=0.01)
+    # A new episode enters at the largest priority seen so far.
+    replay.add(episode(steps=1, n=2))
+    np.testing.assert_allclose(replay.tree.get(np.arange(8, 10)), (4.0 + 1e-4) ** 0.6)
+
+
 def test_samples_put_the_focus_agent_first_with_its_n_step_return():
     replay = SequenceReplay(1000, seq_len=4, n_step=2, gamma=0.5, seed=0)
     ep = episode(steps=6, n=3, success=True)

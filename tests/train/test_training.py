@@ -108,6 +108,70 @@ def test_margin_loss_only_on_demonstrations_and_section_loss_only_for_sheaf_vari
     assert stats["loss"] == pytest.approx(stats["loss_q"])
 
 
+@pytest.mark.parametrize("all_agents", [False, True], ids=["focus-agent", "all-agents"])
+def test_sigma_loss_is_double_dqn_huber_plus_section_and_margin_terms(all_agents):
+    """The loss assembled by hand from the networks' outputs before the step: the n-step double
+    DQN target (online argmax, target value), the importance weights, the trained agents, plus
+    Lambda * l_sec and the margin term; and the target network follows the online one every
+    `target_update_every` updates."""
+    import dataclasses
+
+    from sigma.policy import fov_mask, section_loss
+    from sigma.train.learner import unroll
+
+    cfg = TrainConfig(**{**SMOKE, "section_weight": 0.5, "target_update_every": 2,
+                         "train_all_agents": all_agents})
+    torch.manual_seed(0)
+    learner = Learner(cfg)
+    with torch.no_grad():  # a target network that disagrees with the online one
+        for p in learner.target.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    batch = _batch(cfg, demo=True)
+    rng = np.random.default_rng(0)
+    batch = dataclasses.replace(batch, weights=rng.uniform(0.2, 1.0, cfg.batch_size)
+                                .astype(np.float32))
+    obs, pos, valid = (torch.from_numpy(x) for x in (batch.obs, batch.pos, batch.valid))
+    t, n = torch.from_numpy(batch.t_index), torch.from_numpy(batch.n_index)
+    with torch.no_grad():
+        q_on, m_on = unroll(learner.net, obs, pos, valid, n, bf16_encoder=False)
+        q_tg, _ = unroll(learner.target, obs, pos, valid, n, bf16_encoder=False)
+    rows = torch.arange(cfg.batch_size)
+    if all_agents:
+        trained, act = valid, torch.from_numpy(batch.actions)
+        ret, label = torch.from_numpy(batch.returns), torch.from_numpy(batch.labels)
+    else:
+        trained = torch.zeros_like(valid)
+        trained[:, 0] = True
+        act = torch.from_numpy(batch.action)[:, None].expand_as(valid)
+        ret = torch.from_numpy(batch.ret)[:, None].expand_as(valid)
+        label = torch.from_numpy(batch.labels)[:, :1].expand_as(valid)
+    q = q_on[rows, t]
+    q_next = q_tg[rows, n].gather(2, q_on[rows, n].argmax(-1, keepdim=True))[..., 0]
+    y = ret + torch.from_numpy(batch.discount)[:, None] * q_next
+    err = (q.gather(2, act[..., None])[..., 0] - y).abs()
+    huber = torch.where(err < 1.0, 0.5 * err**2, err - 0.5)  # kappa 1
+    w = torch.from_numpy(batch.weights)[:, None].expand_as(err)
+    loss_q = (w * huber)[trained].mean()
+    l_sec = section_loss(m_on[rows, t], fov_mask(pos[rows, t], cfg.obs_radius, valid), valid)
+    margin = torch.full_like(q, cfg.demo_margin).scatter(2, label[..., None], 0.0)
+    loss_e = ((q + margin).max(-1).values - q.gather(2, label[..., None])[..., 0])[trained].mean()
+
+    td, stats = learner.update(batch)
+    assert stats["loss_q"] == pytest.approx(loss_q.item(), rel=1e-4)
+    assert stats["l_sec"] == pytest.approx(l_sec.item(), rel=1e-4) and stats["l_sec"] > 0
+    assert stats["loss_demo"] == pytest.approx(loss_e.item(), rel=1e-4) and stats["loss_demo"] > 0
+    assert stats["loss"] == pytest.approx(
+        loss_q.item() + 0.5 * l_sec.item() + cfg.demo_weight * loss_e.item(), rel=1e-4)
+    np.testing.assert_allclose(td, err[:, 0].numpy(), rtol=1e-4, atol=1e-6)
+    # The target network: still the perturbed one after update 1, the online one after 2.
+    differs = any((a != b).any() for a, b in zip(learner.net.parameters(),
+                                                 learner.target.parameters(), strict=True))
+    assert differs
+    learner.update(batch)
+    for a, b in zip(learner.net.parameters(), learner.target.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
 def test_train_all_agents_trains_every_real_agent_and_no_padding():
     import dataclasses
 
