@@ -273,3 +273,48 @@ def test_a_failed_learned_rollout_falls_back_to_lacam_and_says_so(tmp_path):
     kept = run_fleet(Scenario(**{**scenario.to_dict(), "fallback": "none"}), tmp_path / "b",
                      emit=lambda line: None, progress=False)
     assert kept["planner"] == "sigma" and not kept["grid_success"] and not kept["success"]
+
+
+def test_a_solved_learned_rollout_is_what_the_robots_execute(tmp_path):
+    import hashlib
+
+    from tests.heuristic import heuristic_policy
+
+    ckpt = tmp_path / "heuristic.pt"
+    heuristic_policy("sigma").save(ckpt)  # solves this 3-robot instance in 10 steps
+    scenario = Scenario(robots=3, seed=5, map_size=10, planner="sigma", checkpoint=str(ckpt),
+                        max_plan_steps=64)
+    lines: list[str] = []
+    summary = run_fleet(scenario, tmp_path / "run", emit=lines.append, progress=False)
+    assert summary["planner"] == "sigma" and summary["grid_success"] and summary["success"]
+    assert not summary.get("learned_planner_failed") and not any("note:" in x for x in lines)
+    assert summary["makespan_steps"] == 10
+    log = read_log(tmp_path / "run" / "run.mcap")
+    assert log.metadata["planner"]["name"] == "sigma"
+    assert log.metadata["planner"]["checkpoint_sha256"] == \
+        hashlib.sha256(ckpt.read_bytes()).hexdigest()
+
+
+def test_no_shipped_checkpoint_plans_with_lacam_and_a_wrong_variant_is_refused(tmp_path,
+                                                                              monkeypatch):
+    from sigma.fleet.run import plan_grid
+    from sigma.policy import policy as policy_module
+    from tests.heuristic import heuristic_policy
+
+    monkeypatch.setattr(policy_module, "SHIPPED_CHECKPOINT", tmp_path / "weights" / "sigma.pt")
+    scenario = Scenario(robots=3, seed=5, map_size=10, planner="dhc")
+    lines: list[str] = []
+    plan = plan_grid(scenario, scenario.instance(), lines.append)
+    assert plan.planner == "lacam" and plan.grid_success
+    assert lines == [f"note: no shipped dhc checkpoint at {tmp_path / 'weights' / 'dhc.pt'}; "
+                     "planning with LaCAM instead"]
+
+    ckpt = tmp_path / "dhc.pt"
+    heuristic_policy("dhc").save(ckpt)
+    wrong = Scenario(robots=3, seed=5, map_size=10, planner="sigma", checkpoint=str(ckpt))
+    with pytest.raises(RuntimeError, match="holds a dhc policy, the scenario's planner is sigma"):
+        plan_grid(wrong, wrong.instance(), lines.append)
+    missing = Scenario(robots=3, seed=5, map_size=10, planner="sigma",
+                       checkpoint=str(tmp_path / "nope.pt"))
+    with pytest.raises(RuntimeError, match="nope.pt"):
+        plan_grid(missing, missing.instance(), lines.append)

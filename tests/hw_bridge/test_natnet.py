@@ -16,7 +16,11 @@ from hw_bridge import natnet
 from hw_bridge.client import NatNetClient
 from hw_bridge.mocap import Calibration, y_up_to_z_up, yaw_of
 
-sdk = pytest.importorskip("natnetsdk.NatNetClient")
+
+@pytest.fixture
+def sdk():
+    """The SDK's sample client, for the tests that decode with it (the others need no SDK)."""
+    return pytest.importorskip("natnetsdk.NatNetClient")
 
 
 def random_bodies(rng: np.random.Generator, m: int) -> natnet.RigidBodies:
@@ -37,7 +41,7 @@ def sample_frame(version, rng, m=6) -> tuple[bytes, natnet.RigidBodies]:
     return msg, bodies
 
 
-def sdk_decode(payload: bytes, version):
+def sdk_decode(sdk, payload: bytes, version):
     client = sdk.NatNetClient()
     with contextlib.redirect_stdout(io.StringIO()):
         used, data = client._NatNetClient__unpack_mocap_data(payload, len(payload), *version)
@@ -45,12 +49,12 @@ def sdk_decode(payload: bytes, version):
 
 
 @pytest.mark.parametrize("version", natnet.SUPPORTED_VERSIONS)
-def test_sdk_sample_client_decodes_our_frames_to_the_same_values(version):
+def test_sdk_sample_client_decodes_our_frames_to_the_same_values(version, sdk):
     rng = np.random.default_rng(sum(version))
     msg, bodies = sample_frame(version, rng)
     m = natnet.split_message(msg)
     assert m.message_id == natnet.NAT_FRAMEOFDATA
-    used, data = sdk_decode(m.payload, version)
+    used, data = sdk_decode(sdk, m.payload, version)
     assert used == len(m.payload)  # it read exactly our frame, no more, no less
     rbs = data.rigid_body_data.rigid_body_list
     assert [r.id_num for r in rbs] == bodies.ids.tolist()
@@ -100,11 +104,14 @@ def test_41_byte_counts_are_what_the_sections_hold():
 def test_parsing_a_frame_as_the_wrong_version_is_refused(version):
     other = (4, 1) if version == (3, 0) else (3, 0)
     msg, _ = sample_frame(version, np.random.default_rng(1))
-    with pytest.raises(natnet.NatNetError):
+    # A frame does not carry its version: the wrong layout is caught by what it then reads
+    # (a count or size the rest cannot hold), and the error says where.
+    with pytest.raises(natnet.NatNetError, match=r"at byte \d+: .*(needs|not plausible)|"
+                                                  r"at byte \d+ is not plausible"):
         natnet.parse_frame(natnet.split_message(msg).payload, other)
 
 
-def test_server_info_round_trip_and_the_sdk_reads_it():
+def test_server_info_round_trip_and_the_sdk_reads_it(sdk):
     info = natnet.ServerInfo("Motive", (3, 1, 2, 0), (4, 1, 0, 0), 10_000_000, 1511, False,
                              "239.255.42.99")
     msg = natnet.split_message(natnet.build_server_info(info))
@@ -130,7 +137,8 @@ def test_every_truncation_of_a_frame_is_refused_with_a_reason(version):
     msg, _ = sample_frame(version, np.random.default_rng(2), m=3)
     payload = natnet.split_message(msg).payload
     for cut in range(len(payload)):
-        with pytest.raises(natnet.NatNetError):
+        with pytest.raises(natnet.NatNetError,
+                           match=r"^(truncated at byte \d+: \w|marker set name at byte \d+)"):
             natnet.parse_frame(payload[:cut], version)
 
 
