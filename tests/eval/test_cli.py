@@ -156,7 +156,7 @@ def _bad_inputs(tmp_path, checkpoints):
     return {
         "missing file": (["--testset", f"{t}/missing.npz"], "missing.npz: no such test-set file"),
         "malformed npz": (["--testset", f"{t}/junk.npz"], "junk.npz: unreadable test set"),
-        "malformed pickle": (["--testset", f"{t}/junk.pth"], "junk.pth: "),
+        "malformed pickle": (["--testset", f"{t}/junk.pth"], "junk.pth: pickle data was truncated"),
         "scen without agents": (["--testset", f"{t}/m.scen"], "m.scen: a MovingAI scenario needs --agents"),
         "scen too few agents": (["--testset", f"{t}/m.scen", "--agents", "5"], "asked for 5 agents"),
         "agents without scen": (["--testset", f"{t}/ok.pth", "--agents", "2"], "--agents applies to .scen"),

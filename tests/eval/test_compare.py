@@ -43,7 +43,8 @@ def test_mcnemar_exact_against_hand_values():
     for b, c in [(10, 30), (0, 1), (7, 9), (55, 28), (400, 700), (1100, 1200)]:
         # scipy's exact binomial test of b successes in b + c at 1/2, an independent computation
         assert mcnemar_exact(b, c) == pytest.approx(binomtest(b, b + c, 0.5).pvalue, rel=1e-9)
-    assert 0.0 <= mcnemar_exact(3000, 3100) <= 1.0  # over 1024 pairs: 2 ** n is no float
+    # over 1024 pairs 2 ** n is no float: still the exact value
+    assert mcnemar_exact(3000, 3100) == pytest.approx(binomtest(3000, 6100, 0.5).pvalue, rel=1e-9)
 
 
 def test_bootstrap_interval_brackets_the_mean_and_is_seeded():

@@ -3,6 +3,7 @@ fits its schema), Ctrl-C, truncated logs, review from the log alone, bad scenari
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -133,14 +134,16 @@ def test_ctrl_c_leaves_a_finished_log(tmp_path):
     ("faults: 5\n", "faults = 5: "),
     ("seed: x\n", "seed = 'x': must be an integer >= 0"),
     ("seed: -3\n", "seed = -3: must be an integer >= 0"),
-    ("robots: four\n", "robots"),
+    ("robots: four\n", "robots = 'four': "),
 ])
 def test_bad_scenarios_are_rejected_naming_the_key(tmp_path, text, message):
     (tmp_path / "s.yaml").write_text(text)
     with pytest.raises(ValueError, match=message):
         Scenario.from_yaml(tmp_path / "s.yaml")
     proc = fleet_sim("--scenario", str(tmp_path / "s.yaml"), "--out", str(tmp_path / "o"))
-    assert proc.returncode == 2 and "error:" in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    assert re.search(message, lines[0]) and not (tmp_path / "o").exists()
 
 
 def test_a_scenario_path_that_is_a_folder_or_binary(tmp_path):

@@ -62,20 +62,26 @@ def test_observation_matches_naive_construction(radius):
             env.step(rng.integers(0, 5, inst.n_agents))
 
 
+def descending_channels(grid: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """(n, 4, h, w): a free cell's neighbour up / down / left / right is one step nearer the
+    goal, from the distance tables."""
+    d = dist.astype(np.int64)
+    free = grid == 0
+    want = np.zeros((d.shape[0], 4, *grid.shape), dtype=bool)
+    want[:, 0, 1:] = (d[:, :-1] == d[:, 1:] - 1) & free[1:]
+    want[:, 1, :-1] = (d[:, 1:] == d[:, :-1] - 1) & free[:-1]
+    want[:, 2, :, 1:] = (d[:, :, :-1] == d[:, :, 1:] - 1) & free[:, 1:]
+    want[:, 3, :, :-1] = (d[:, :, 1:] == d[:, :, :-1] - 1) & free[:, :-1]
+    return want
+
+
 def test_heuristic_channels_match_distance_tables_with_unreachable_parts():
     for seed in range(10):
         grid = random_map(25, 0.4, seed=seed)
         free = np.argwhere(grid == 0)
         goals = free[np.random.default_rng(seed).choice(len(free), 20, replace=False)]
         heur, _ = heuristic_maps(grid, goals)
-        dist = distance_tables(grid, goals).astype(np.int64)
-        free_mask = grid == 0
-        want = np.zeros_like(heur)
-        want[:, 0, 1:] = (dist[:, :-1] == dist[:, 1:] - 1) & free_mask[1:]
-        want[:, 1, :-1] = (dist[:, 1:] == dist[:, :-1] - 1) & free_mask[:-1]
-        want[:, 2, :, 1:] = (dist[:, :, :-1] == dist[:, :, 1:] - 1) & free_mask[:, 1:]
-        want[:, 3, :, :-1] = (dist[:, :, 1:] == dist[:, :, :-1] - 1) & free_mask[:, :-1]
-        np.testing.assert_array_equal(heur, want)
+        np.testing.assert_array_equal(heur, descending_channels(grid, distance_tables(grid, goals)))
 
 
 def test_heuristic_maps_for_more_than_64_agents_use_several_words():
@@ -84,9 +90,15 @@ def test_heuristic_maps_for_more_than_64_agents_use_several_words():
     heur, lengths = heuristic_maps(inst.map, inst.goals, inst.starts)
     dist = distance_tables(inst.map, inst.goals)
     assert lengths.tolist() == dist[np.arange(130), inst.starts[:, 0], inst.starts[:, 1]].tolist()
+    # Every channel of every agent, past the first 64-bit word included, against the tables.
+    np.testing.assert_array_equal(heur, descending_channels(inst.map, dist))
+    assert heur[64:].any(axis=(1, 2, 3)).all()  # no agent of the later words is left blank
     # Agent 129's goal cell itself has no descending direction; its neighbours point at it.
     g = inst.goals[129]
     assert not heur[129, :, g[0], g[1]].any()
+    # The env's observations of all 130 agents, against the naive construction.
+    obs, pos = GridEnv(inst).observe()
+    np.testing.assert_array_equal(obs, naive_observation(inst, pos, 4))
 
 
 def test_trajectories_match_the_reference_rules_step_for_step():

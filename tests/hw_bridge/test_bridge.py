@@ -168,6 +168,30 @@ def test_lost_rigid_body_stops_that_robot_within_150_ms_and_the_fleet_resumes():
     assert ticks[-1]["xyyaw"][1, 2] != pytest.approx(ticks[-1]["xyyaw"][0, 2], abs=0.1)
 
 
+def test_the_guard_thread_stops_a_lost_robot_while_the_fleet_loop_is_stalled():
+    """Defence in depth: one command (with a long time-to-live), then no fleet loop at all.
+    The backend's own guard thread must still stop the robot whose rigid body is lost, within
+    150 ms, and leave the others moving."""
+    import dataclasses
+
+    lose_at = 0.8
+    with Running(EmulatorOptions(lose=((1, lose_at, 1.0),))) as run:
+        backend = HardwareBackend(dataclasses.replace(run.config, ttl_s=5.0), 3)
+        try:
+            backend.connect()
+            backend.command(np.tile([0.0, 0.0, 0.6], (3, 1)))
+            time.sleep(lose_at + 0.5)  # the fleet loop "stalls": no poses(), no command()
+            guard_stops = backend.guard_stops
+        finally:
+            backend.close()
+        (robot, t_lost), = run.emulator.lost_at
+        stopped = run.emulator.stopped_at
+    assert robot == 1 and guard_stops == 1
+    halts = [t for r, t in stopped if r == 1 and t > t_lost]
+    assert halts and halts[0] - t_lost <= 0.15, (halts[:1], t_lost)
+    assert not [r for r, t in stopped if r != 1 and t < t_lost + 0.4]  # the others kept going
+
+
 def test_dropped_frames_stop_every_robot_within_150_ms_and_they_resume():
     dark_at, dark_for = 1.0, 0.5
     run, ticks = drive_emulated(
@@ -252,7 +276,11 @@ def test_estop_command_latches_every_robot_and_resume_clears_it(tmp_path):
         assert [rx.poll().state for rx in receivers] == ["estop"] * 3
         assert estop_main(["--config", str(tmp_path / "bridge.yaml"), "--resume"]) == 0
         time.sleep(0.05)
-        assert all(rx.poll().state != "estop" for rx in receivers)
+        after = [rx.poll() for rx in receivers]
+        # Cleared by a zero-twist command: active again, and nothing moves until the fleet
+        # commands a motion.
+        assert [c.state for c in after] == ["active"] * 3
+        assert all((c.twist == 0).all() for c in after)
     finally:
         for rx in receivers:
             rx.close()

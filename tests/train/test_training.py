@@ -63,6 +63,14 @@ def test_ape_x_epsilons():
 
 def test_curriculum_unlocks_more_agents_and_larger_maps_at_the_pass_rate():
     cfg = TrainConfig(start_agents=2, max_agents=3, start_size=10, max_size=15, pass_window=10)
+    below = Curriculum(cfg)
+    for k in range(10):
+        below.record((2, 10), k > 1)  # 80 %: short of 0.9
+    assert below.settings == [(2, 10)]
+    cur = Curriculum(cfg)
+    for _ in range(9):
+        cur.record((2, 10), True)
+    assert cur.settings == [(2, 10)]  # a window not yet full does not count
     cur = Curriculum(cfg)
     for k in range(10):
         cur.record((2, 10), k != 0)  # 90 %
