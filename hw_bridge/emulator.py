@@ -80,6 +80,21 @@ class EmulatorOptions:
         for key in ("noise_m", "noise_rad", "latency_s"):
             if getattr(self, key) < 0:
                 raise ValueError(f"{key} = {getattr(self, key)}: must be >= 0")
+        for robot, start, duration in self.lose:
+            if robot < 0 or start < 0 or duration <= 0:
+                raise ValueError(f"lose {robot}:{start}:{duration}: needs robot >= 0, "
+                                 f"start >= 0 s and duration > 0 s")
+        for start, duration in self.blackout:
+            if start < 0 or duration <= 0:
+                raise ValueError(f"blackout {start}:{duration}: needs start >= 0 s and "
+                                 f"duration > 0 s")
+
+    def check_robots(self, n: int) -> None:
+        """Every robot `lose` names must be one of the scenario's `n`."""
+        for robot, start, duration in self.lose:
+            if robot >= n:
+                raise ValueError(f"lose {robot}:{start}:{duration}: the scenario has robots "
+                                 f"0..{n - 1}")
 
 
 @dataclass
@@ -106,6 +121,7 @@ class MotiveEmulator:
         self.params = params or RobotParams.load()
         inst = scenario.instance()
         self.n = inst.n_agents
+        options.check_robots(self.n)
         if len(config.robots) < self.n:
             raise ValueError(f"the bridge config lists {len(config.robots)} robots, the "
                              f"scenario has {self.n}")
@@ -431,6 +447,7 @@ def main(argv: list[str] | None = None) -> int:
             map_size=args.map_size, robots=args.robots, seed=args.seed, planner="lacam",
             time_limit_s=90.0, control_hz=50.0)
         if args.demo:
+            options.check_robots(scenario.instance().n_agents)
             return run_demo(args.out, scenario, options)
         if args.config is None:
             p.error("--config bridge.yaml is needed (or --demo)")

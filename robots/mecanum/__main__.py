@@ -12,6 +12,8 @@ from pathlib import Path
 
 import mujoco
 
+from sigma.paths import check_output_file
+
 from .model import FIDELITIES, standalone_scene
 from .params import DEFAULT_PARAMS, RobotParams
 
@@ -37,6 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--png", type=Path, help="also render a picture here")
     args = p.parse_args(argv)
     try:
+        check_output_file(args.xml, "--xml")
+        check_output_file(args.png, "--png")
         params = RobotParams.load(args.params)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -359,11 +359,12 @@ def test_connect_to_nothing_times_out_with_a_clear_message():
         backend.close()
 
 
-def test_demo_runs_both_sides_as_processes_and_logs_like_a_simulated_run(tmp_path):
+def test_demo_runs_both_sides_as_processes_survives_a_lost_body_and_logs_like_a_simulated_run(
+        tmp_path):
     out = tmp_path / "demo"
     proc = subprocess.run(
         [sys.executable, "-m", "hw_bridge.emulator", "--demo", "--out", str(out), "--robots",
-         "3", "--map-size", "10", "--natnet", "3.1", "--drop", "0.05"],
+         "3", "--map-size", "10", "--natnet", "3.1", "--drop", "0.05", "--lose", "1:2:0.6"],
         capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "success            True" in proc.stdout
@@ -379,7 +380,30 @@ def test_demo_runs_both_sides_as_processes_and_logs_like_a_simulated_run(tmp_pat
     assert {"/tf", "/scene", "/map", "/log", "/plan", "/robots/state", "/executor/events",
             "/bridge/mocap", "/bridge/commands"} <= topics
     assert by_topic["/bridge/mocap"] > 100 and by_topic["/bridge/commands"] > 100
+    # Robot 1's rigid body was lost for 0.6 s from 2 s on: the fleet held and went on.
+    from sigma.fleet.review import read_log
+
+    texts = [m.get("message", "") for m in read_log(out / "run.mcap").logs]
+    assert any(t.startswith("watchdog: robot 1 pose stale") for t in texts), texts[:20]
+    assert any(t == "watchdog: robot 1 tracked again" for t in texts)
     review = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(out / "run.mcap")],
                             capture_output=True, text=True, timeout=120)
     assert review.returncode == 0, review.stderr
     assert "cell exclusivity: held" in review.stdout
+
+
+def test_emulator_fault_options_are_checked_before_anything_runs(tmp_path, capsys):
+    from hw_bridge.emulator import main as emulator_main
+
+    for flag, value, message in [("--lose", "1:2", "expected ROBOT:START_S:DURATION_S"),
+                                 ("--blackout", "x:1", "expected START_S:DURATION_S")]:
+        with pytest.raises(SystemExit) as exit_info:
+            emulator_main(["--demo", "--out", str(tmp_path / "o"), flag, value])
+        assert exit_info.value.code == 2 and message in capsys.readouterr().err
+    for flag, value, message in [("--lose", "7:1:1", "lose 7:1.0:1.0: the scenario has robots 0..3"),
+                                 ("--lose", "0:1:-1", "duration > 0 s"),
+                                 ("--blackout", "-1:1", "start >= 0 s")]:
+        assert emulator_main(["--demo", "--out", str(tmp_path / "o"), f"{flag}={value}"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [f"error: {err[0][7:]}"] and message in err[0], err
+    assert not (tmp_path / "o").exists()

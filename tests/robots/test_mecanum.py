@@ -196,3 +196,25 @@ def test_planar_calibration_matches_the_rollers_model():
     planar = [run_twist("planar", t)[0][k] / t[k]
               for k, t in enumerate([(0.3, 0, 0), (0, 0.3, 0), (0, 0, 1.5)])]
     np.testing.assert_allclose(planar, calibrated, atol=0.01)
+
+
+def test_cli_writes_a_scene_that_loads_and_refuses_bad_paths(tmp_path, capsys):
+    from robots.mecanum.__main__ import main
+
+    assert main(["--fidelity", "planar", "--xml", str(tmp_path / "robot.xml")]) == 0
+    model = mujoco.MjModel.from_xml_path(str(tmp_path / "robot.xml"))
+    out = capsys.readouterr().out
+    assert f"{model.nu} actuators" in out and model.nu > 0
+    (tmp_path / "p.yaml").write_text("- a\n")
+    cases = [
+        (["--xml", str(tmp_path / "no" / "r.xml")], "--xml", "does not exist"),
+        (["--xml", str(tmp_path / "r.xml"), "--png", str(tmp_path)], "--png", "is a folder"),
+        (["--xml", str(tmp_path / "r.xml"), "--params", str(tmp_path / "p.yaml")],
+         "p.yaml", "expected a mapping"),
+    ]
+    for argv, *needles in cases:
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: "), err
+        assert all(n in err[0] for n in needles), err[0]
+    assert not (tmp_path / "r.xml").exists()
