@@ -39,8 +39,11 @@ def test_text_report_for_a_scen_and_a_pickle(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "success        True" in out.stdout and "lower bound 5" in out.stdout
     write_sigma_pickle(tmp_path / "t.pth", [inst, inst])
-    out = run("--instance", str(tmp_path / "t.pth"), "--index", "1")
+    out = run("--instance", str(tmp_path / "t.pth"), "--index", "1", "--json")
     assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert report["planner"] == "lacam" and report["success"]  # LaCAM: the default planner
+    assert report["makespan"] == report["makespan_lower_bound"] == 5
 
 
 def test_unsolvable_exits_1_and_bad_input_exits_2(tmp_path):

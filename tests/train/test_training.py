@@ -296,7 +296,9 @@ def test_cli_rejects_a_bad_config_in_one_line(tmp_path):
     out = subprocess.run([sys.executable, "-m", "sigma.train", "--config",
                           str(tmp_path / "bad.yaml"), "--out", str(tmp_path / "o")],
                          capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2 and "unknown keys ['colour']" in out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2 and len(lines) == 1 and "Traceback" not in out.stderr
+    assert "unknown keys ['colour']" in lines[0] and not (tmp_path / "o").exists()
 
 
 @pytest.mark.parametrize("case", ["config is a folder", "out is a file"])
