@@ -202,7 +202,14 @@ class SequenceReplay:
         # Stratified: one draw per equal slice of the total priority mass.
         mass = (np.arange(batch_size) + self.rng.random(batch_size)) * (total / batch_size)
         slots = self.tree.find(np.minimum(mass, np.nextafter(total, 0)))
-        slots = np.where(self.slot_episode[slots] < 0, self._any_live(batch_size), slots)
+        # A draw that lands on an evicted slot (rounding at its edge; rare) takes a live slot
+        # at random instead. The replacement draw is made every time, so that the random
+        # stream does not depend on whether one was needed; the live slots are only listed
+        # when one is.
+        spare = self.rng.integers(self.transitions, size=batch_size)
+        dead = self.slot_episode[slots] < 0
+        if dead.any():
+            slots = np.where(dead, np.flatnonzero(self.slot_episode >= 0)[spare], slots)
         p = self.tree.get(slots) / total
         weights = (p * self.transitions) ** -self.beta
         weights = weights / weights.max()
@@ -249,10 +256,6 @@ class SequenceReplay:
         return Batch(obs=obs, pos=pos, valid=valid, t_index=t_index, n_index=n_index,
                      action=action, ret=ret, discount=discount, demo=demo, weights=weights,
                      labels=labels, actions=actions, returns=returns, slots=slots)
-
-    def _any_live(self, count: int) -> np.ndarray:
-        live = np.flatnonzero(self.slot_episode >= 0)
-        return live[self.rng.integers(live.size, size=count)]
 
     def update_priorities(self, slots: np.ndarray, td_errors: np.ndarray) -> None:
         slots = np.asarray(slots)
