@@ -112,22 +112,27 @@ def _resolve(
     swap[swap] = ok[other[swap]] & (there[other[swap]] == here[swap])
     ok &= ~swap
 
-    # Vertex conflicts, to a fixed point. An agent that is not moving holds its cell; a mover
-    # into a held cell goes back (and then holds its own); among movers into a free cell only
-    # the lowest id stays in. Each round can only send agents back, so this terminates.
-    held = np.zeros(h * w, dtype=bool)
-    winner = np.empty(h * w, dtype=np.int64)
-    while True:
-        held[:] = False
-        held[here[~ok]] = True
-        movers = agent_ids[ok]
-        cells = there[movers]
-        winner[cells] = n
-        np.minimum.at(winner, cells, movers)
-        back = held[cells] | (winner[cells] != movers)
-        if not back.any():
+    # Vertex conflicts. An agent that is not moving holds its cell; a mover into a held cell
+    # goes back (and then holds its own); among movers into a free cell only the lowest id
+    # stays in. All movers into one cell share that cell's fate, so the lowest id is the only
+    # one that can ever enter it, and it enters exactly when the agent now in that cell (if
+    # any) leaves. That is a chain through "the agent in my target cell": every agent on a
+    # chain moves iff all do (a chain ends at an empty cell, or closes into a rotation). The
+    # chains are resolved by pointer doubling, log2(n) vectorized rounds however long the
+    # queue in a corridor is.
+    winner = np.full(h * w, n, dtype=np.int64)
+    np.minimum.at(winner, there[ok], agent_ids[ok])
+    ok &= winner[there] == agent_ids
+    occupant_of_target = np.where(ok, occupant[there], -1)  # -1: the cell is empty
+    jump, all_ok = occupant_of_target, ok.copy()
+    for _ in range(max(1, int(np.ceil(np.log2(max(n, 2))))) + 1):
+        follow = jump >= 0
+        if not follow.any():  # every chain ended (the usual case after a round or two)
             break
-        ok[movers[back]] = False
+        nxt = np.maximum(jump, 0)
+        all_ok = all_ok & np.where(follow, all_ok[nxt], True)
+        jump = np.where(follow, jump[nxt], -1)
+    ok = all_ok
 
     next_positions = np.where(ok[:, None], target, positions)
     return next_positions, moving & ~ok

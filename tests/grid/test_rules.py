@@ -180,3 +180,23 @@ def test_env_times_out_at_the_step_limit():
     assert (done1, done2) == (False, True)
     assert info.timeout and not info.success
     assert r1.tolist() == pytest.approx([-0.075]) and r2.tolist() == [-0.5]
+
+
+@pytest.mark.parametrize("head_free", [True, False])
+def test_a_long_queue_resolves_like_the_reference(head_free):
+    """130 agents in a one-wide corridor, ids shuffled, all pushing east: a train as long as
+    the fleet (the chain the rules resolve in log2(n) rounds), with a side entrance where a
+    lower id cuts in."""
+    rng = np.random.default_rng(int(head_free))
+    grid = np.ones((2, 140), dtype=np.uint8)
+    grid[0] = 0
+    grid[1, 70] = 0  # a side entrance below column 70
+    cols = np.arange(130) if head_free else np.arange(10, 140)
+    positions = np.stack([np.zeros(130, dtype=np.int64), cols], 1)[rng.permutation(130)]
+    actions = np.full(130, RIGHT)
+    positions = np.vstack([positions, [(1, 70)]])
+    actions = np.append(actions, UP)  # id 130 loses the cell at (0, 70) to the lower id there
+    ref_next, ref_hit = reference_step(grid.tolist(), positions.tolist(), actions.tolist())
+    nxt, hit = resolve_moves(grid, positions, actions)
+    assert [tuple(p) for p in nxt.tolist()] == ref_next and hit.tolist() == ref_hit
+    assert hit[:130].sum() == (0 if head_free else 130) and hit[130]
