@@ -123,16 +123,14 @@ def _resolve(
     winner = np.full(h * w, n, dtype=np.int64)
     np.minimum.at(winner, there[ok], agent_ids[ok])
     ok &= winner[there] == agent_ids
-    occupant_of_target = np.where(ok, occupant[there], -1)  # -1: the cell is empty
-    jump, all_ok = occupant_of_target, ok.copy()
+    jump = np.where(ok, occupant[there], -1)  # the agent in my target cell (-1: none)
     for _ in range(max(1, int(np.ceil(np.log2(max(n, 2))))) + 1):
         follow = jump >= 0
         if not follow.any():  # every chain ended (the usual case after a round or two)
             break
         nxt = np.maximum(jump, 0)
-        all_ok = all_ok & np.where(follow, all_ok[nxt], True)
+        ok = ok & np.where(follow, ok[nxt], True)  # all of the next 2^k agents on my chain
         jump = np.where(follow, jump[nxt], -1)
-    ok = all_ok
 
     next_positions = np.where(ok[:, None], target, positions)
     return next_positions, moving & ~ok
