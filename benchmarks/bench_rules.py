@@ -37,8 +37,7 @@ def rules_at(rev: str) -> types.ModuleType:
     source = subprocess.run(["git", "show", f"{rev}:sigma/grid/rules.py"], cwd=ROOT,
                             capture_output=True, text=True, check=True).stdout
     module = types.ModuleType(f"rules_{rev}")
-    module.__dict__["__package__"] = "sigma.grid"  # its relative imports resolve as before
-    sys.modules[module.__name__] = module
+    sys.modules[module.__name__] = module  # its dataclasses look their module up there
     exec(compile(source, f"rules.py@{rev}", "exec"), module.__dict__)
     return module
 
