@@ -1,9 +1,11 @@
-"""`python -m sigma.train --config FILE [--out DIR] [--backend inline|local|ray] [--resume]`
+"""`python -m sigma.train --config FILE [--out DIR] [--backend inline|local|ray] [--resume]
+[--updates N] [--variant V]`
 
 Trains SIGMA (or an ablation variant) with the sheaf-informed DQN pipeline. The YAML config
 holds `sigma.train.TrainConfig` keys (unknown keys are rejected). Progress lines go to the
 terminal and to DIR/train.log; DIR/checkpoint.pt and DIR/policy.pt are rewritten as training
-goes. Ctrl-C stops cleanly after writing a final checkpoint.
+goes. Ctrl-C stops cleanly after writing a final checkpoint. `--variant` trains an ablation
+(es, wp, fi) or DHC with any recipe, in place of the recipe's `variant`.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ import argparse
 import signal
 import sys
 from pathlib import Path
+
+from sigma.policy.config import VARIANTS
 
 from .config import TrainConfig
 from .runner import train_inline, train_local, train_ray
@@ -32,14 +36,18 @@ def main(argv: list[str] | None = None) -> int:
                    "local Ray instance)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--updates", type=int, help="override total_updates")
+    p.add_argument("--variant", choices=tuple(VARIANTS), help="override variant (the ablations: "
+                   "es, wp, fi)")
     args = p.parse_args(argv)
     # A scheduler's SIGTERM (or a background job, where SIGINT is ignored) stops training as
     # Ctrl-C does: cleanly, with a final checkpoint.
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         cfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
-        if args.updates is not None:
-            cfg = TrainConfig.from_dict({**cfg.to_dict(), "total_updates": args.updates})
+        overrides = {"total_updates": args.updates, "variant": args.variant}
+        overrides = {k: v for k, v in overrides.items() if v is not None}
+        if overrides:
+            cfg = TrainConfig.from_dict({**cfg.to_dict(), **overrides})
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

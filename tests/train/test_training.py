@@ -313,6 +313,22 @@ def test_cli_refuses_unusable_paths_in_one_line(tmp_path, case):
             else "is a file, expected a run folder") in out.stderr
 
 
+def test_cli_variant_overrides_the_recipe_and_resume_keeps_it(tmp_path):
+    from sigma.train.__main__ import main
+    (tmp_path / "c.yaml").write_text("\n".join(f"{k}: {v}" for k, v in {
+        **SMOKE, "variant": "sigma", "learning_starts": 200, "total_updates": 2,
+        "eval_every": 10**9}.items()))
+    run = ["--config", str(tmp_path / "c.yaml"), "--backend", "inline", "--out", str(tmp_path / "r")]
+    assert main([*run, "--variant", "wp"]) == 0
+    policy = SigmaPolicy.load(tmp_path / "r" / "policy.pt")
+    assert policy.network.config.variant == "wp" and policy.meta["variant"] == "wp"
+    # the recipe's own variant (sigma) cannot resume the wp run, nor can another ablation
+    for variant in ([], ["--variant", "fi"]):
+        assert main([*run, "--resume", "--updates", "3", *variant]) == 2
+    assert main([*run, "--resume", "--updates", "3", "--variant", "wp"]) == 0
+    assert SigmaPolicy.load(tmp_path / "r" / "policy.pt").meta["updates"] == 3
+
+
 def test_local_processes_train_end_to_end(tmp_path):
     (tmp_path / "c.yaml").write_text("\n".join(f"{k}: {v}" for k, v in {
         **SMOKE, "learning_starts": 200, "total_updates": 6, "checkpoint_every": 3,
