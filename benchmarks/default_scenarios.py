@@ -1,5 +1,5 @@
 """How often learned checkpoints solve, on the grid, instances drawn like the embedded default of
-`python -m sigma.fleet_sim` (a generated 12 x 12 room, 6 robots; scenario seeds 0..N-1), paired
+`python -m sigma.fleet_sim` (a generated 16 x 16 room, 6 robots; scenario seeds 0..N-1), paired
 against the first checkpoint given (exact McNemar test on the instances only one of them solved).
 
     python benchmarks/default_scenarios.py --seeds 200 sigma=OLD.pt \
@@ -25,9 +25,14 @@ def main() -> None:
                    help="a learned planner name and its checkpoint, e.g. sigma=policy.pt")
     p.add_argument("--seeds", type=int, default=200, help="scenario seeds 0..N-1 (default 200)")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--map-size", type=int, default=Scenario.map_size,
+                   help=f"room size (default {Scenario.map_size}, the embedded default's)")
+    p.add_argument("--robots", type=int, default=Scenario.robots,
+                   help=f"robots (default {Scenario.robots})")
     args = p.parse_args()
-    base = Scenario()
-    cases = [Case(Scenario(seed=s).instance(), "fleet_sim default", s) for s in range(args.seeds)]
+    base = Scenario(map_size=args.map_size, robots=args.robots)
+    cases = [Case(Scenario(map_size=args.map_size, robots=args.robots, seed=s).instance(),
+                  "fleet_sim default", s) for s in range(args.seeds)]
     key = SettingKey(base.map_size, base.map_size, "room", base.robots)
     solved: dict[str, list[bool]] = {}
     for spec in args.checkpoints:

@@ -1,7 +1,7 @@
 """`python -m sigma.fleet_sim`: SIGMA plans on the grid, mecanum robots in MuJoCo drive the
 plan, the run is logged to MCAP (open it in Foxglove).
 
-With no arguments it runs the embedded default: a generated 12 x 12 room, 6 robots, the shipped
+With no arguments it runs the embedded default: a generated 16 x 16 room, 6 robots, the shipped
 SIGMA policy (LaCAM while none is shipped, and the run says so), planar robots, and writes
 runs/<timestamp>/run.mcap. Flags override the scenario; `--scenario FILE` reads a YAML of
 `sigma.fleet.Scenario` keys (unknown keys are rejected).

@@ -21,7 +21,7 @@ FIDELITIES = ("planar", "rollers")
 class Scenario:
     map: str = "room"
     """'room' (generated, seeded), 'random', a MovingAI .map file, or a test-set / .scen file."""
-    map_size: int = 12
+    map_size: int = 16
     seed: int = 0
     robots: int = 6
     instance_index: int = 0

@@ -38,6 +38,10 @@ def test_default_run_succeeds_without_contacts_and_writes_its_log(default_run):
                 "realtime_factor", "arrival_s", "tracking_error_mean_m"):
         assert key in summary
     assert summary["success"] and summary["robot_robot_contacts"] == 0
+    # the main job shows the shipped policy itself: its rollout solves the default instance,
+    # so the robots execute it and not the fallback's plan
+    assert summary["planner"] == "sigma" and summary["learned_planner_failed"] is None
+    assert summary["grid_success"]
     assert (out / "run.mcap").is_file()
     assert "success            True" in proc.stdout
 
@@ -94,7 +98,7 @@ def test_a_manufactured_double_booking_is_caught(default_run):
 
 
 def test_faults_delay_stop_and_slip_still_complete_without_contacts(tmp_path):
-    scenario = Scenario(robots=6, seed=3, faults=(
+    scenario = Scenario(robots=6, seed=3, map_size=12, faults=(
         {"kind": "delay", "robot": 0, "start_s": 0.0, "duration_s": 4.0},
         {"kind": "stop", "robot": 1, "start_s": 2.0, "duration_s": 3.0},
         {"kind": "slip", "robot": 2, "start_s": 1.0, "duration_s": 6.0, "factor": 0.4}))
@@ -230,7 +234,7 @@ class _PressedAfter:
 
 
 def test_estop_stops_every_robot_and_ends_the_run(tmp_path):
-    scenario = Scenario(robots=4, seed=3, planner="lacam")
+    scenario = Scenario(robots=4, seed=3, map_size=12, planner="lacam")
     summary = run_fleet(scenario, tmp_path, emit=lambda line: None, progress=False,
                         estop=_PressedAfter(100))  # 2 s into the run at 50 Hz
     assert not summary["success"] and summary["estop"] == "e-stop requested"
@@ -252,7 +256,7 @@ def test_a_robot_pushed_off_the_map_trips_the_geofence(tmp_path, monkeypatch):
         return reading
 
     monkeypatch.setattr(backend_module.MujocoBackend, "poses", drifting)
-    summary = run_fleet(Scenario(robots=3, seed=4, planner="lacam"), tmp_path,
+    summary = run_fleet(Scenario(robots=3, seed=4, map_size=12, planner="lacam"), tmp_path,
                         emit=lambda line: None, progress=False)
     assert not summary["success"] and summary["estop"].startswith("geofence: robot 0")
     assert summary["sim_s"] < 1.2
@@ -263,7 +267,7 @@ def test_a_failed_learned_rollout_falls_back_to_lacam_and_says_so(tmp_path):
 
     ckpt = tmp_path / "untrained.pt"
     SigmaPolicy.from_preset("tiny", seed=0).save(ckpt)  # random weights: fails on the grid
-    scenario = Scenario(robots=4, seed=2, planner="sigma", checkpoint=str(ckpt),
+    scenario = Scenario(robots=4, seed=2, map_size=12, planner="sigma", checkpoint=str(ckpt),
                         max_plan_steps=64)
     lines: list[str] = []
     summary = run_fleet(scenario, tmp_path / "a", emit=lines.append, progress=False)
