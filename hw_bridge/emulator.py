@@ -63,9 +63,12 @@ class EmulatorOptions:
     drop_rate: float = 0.0
     """Fraction of frames never sent."""
     lose: tuple[tuple[int, float, float], ...] = ()
-    """(robot, start_s, duration_s): that robot's rigid body is not tracked for a while."""
+    """(robot, start_s, duration_s): that robot's rigid body is not tracked for a while.
+    start_s counts from the first client's connection (the bridge's NAT_CONNECT), so that a
+    fault falls inside the run however long the fleet side takes to start."""
     blackout: tuple[tuple[float, float], ...] = ()
-    """(start_s, duration_s): no frame at all is sent for a while (a network outage)."""
+    """(start_s, duration_s): no frame at all is sent for a while (a network outage); start_s
+    from the first connection, as for `lose`."""
     control_hz: float = 200.0
     """Rate at which the emulated firmware reads its commands."""
     seed: int = 0
@@ -160,6 +163,9 @@ class MotiveEmulator:
         """(robot, time.monotonic()) whenever a robot's firmware went from moving to zero."""
         self._stop = False
         self.t0 = time.monotonic()
+        self.t_connect: float | None = None
+        """Emulator time (s since t0) of the first client's NAT_CONNECT: `lose` and `blackout`
+        count from it."""
         # Marker layout on each robot's top plate (body frame, m): an asymmetric triangle.
         self._markers = np.array([[0.08, 0.0], [-0.06, 0.06], [-0.06, -0.045]])
 
@@ -180,6 +186,8 @@ class MotiveEmulator:
             return
         if msg.message_id == natnet.NAT_CONNECT:
             self.clients[addr] = _Client(addr, now, self.version)
+            if self.t_connect is None:
+                self.t_connect = now
             self.command_socket.sendto(natnet.build_server_info(self.server_info()), addr)
             log.info("client %s:%d connected", *addr)
         elif msg.message_id == natnet.NAT_KEEPALIVE:
@@ -206,10 +214,15 @@ class MotiveEmulator:
 
     # -- frames ------------------------------------------------------------------------------
 
+    def _since_connect(self, t: float) -> float:
+        """Emulator time t counted from the first connection (-inf before it)."""
+        return -np.inf if self.t_connect is None else t - self.t_connect
+
     def _lost(self, t: float) -> np.ndarray:
         lost = np.zeros(self.n, dtype=bool)
+        since = self._since_connect(t)
         for robot, start, duration in self.options.lose:
-            if start <= t < start + duration and 0 <= robot < self.n:
+            if start <= since < start + duration and 0 <= robot < self.n:
                 lost[robot] = True
         return lost
 
@@ -284,7 +297,8 @@ class MotiveEmulator:
                 self.sim.advance(control_dt)
                 sim_t += control_dt
                 if sim_t >= next_frame:
-                    dark = any(a <= next_frame < a + d for a, d in o.blackout)
+                    since = self._since_connect(next_frame)
+                    dark = any(a <= since < a + d for a, d in o.blackout)
                     if dark and not self._dark:
                         self.dark_at.append(time.monotonic())
                     self._dark = dark
@@ -432,9 +446,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--latency", type=float, default=0.005, help="s")
     p.add_argument("--drop", type=float, default=0.0, help="fraction of frames dropped")
     p.add_argument("--lose", type=_lose, action="append", default=[],
-                   help="ROBOT:START_S:DURATION_S, a rigid body not tracked for a while")
+                   help="ROBOT:START_S:DURATION_S, a rigid body not tracked for a while (START_S "
+                   "from the bridge's connection)")
     p.add_argument("--blackout", type=_blackout, action="append", default=[],
-                   help="START_S:DURATION_S, no frames at all for a while")
+                   help="START_S:DURATION_S, no frames at all for a while (from the bridge's "
+                   "connection)")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")

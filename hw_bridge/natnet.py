@@ -59,6 +59,9 @@ _FLAGS = struct.Struct("<h")
 _RB_DTYPE = np.dtype([("id", "<i4"), ("pos", "<f4", 3), ("rot", "<f4", 4), ("error", "<f4"),
                       ("flags", "<i2")])
 assert _RB_DTYPE.itemsize == _RIGID_BODY.size
+_LM_DTYPE = np.dtype([("id", "<i4"), ("pos", "<f4", 3), ("size", "<f4"), ("params", "<i2"),
+                      ("residual", "<f4")])
+assert _LM_DTYPE.itemsize == _LABELED_MARKER.size
 
 
 class NatNetError(ValueError):
@@ -208,10 +211,11 @@ def build_frame(version: tuple[int, int], frame_number: int, bodies: RigidBodies
     out.append(_section(0, b"", version))  # skeletons
     if version >= (4, 1):
         out.append(_section(0, b"", version))  # assets
-    lm = np.zeros((0, 3)) if labeled_markers is None else np.asarray(labeled_markers)
-    lm_body = b"".join(_LABELED_MARKER.pack(k + 1, *p, 0.014, 0, 0.0001)
-                       for k, p in enumerate(lm.tolist()))
-    out.append(_section(len(lm), lm_body, version))
+    lm_pos = np.zeros((0, 3)) if labeled_markers is None else np.asarray(labeled_markers)
+    lm = np.zeros(len(lm_pos), _LM_DTYPE)
+    lm["id"], lm["pos"] = np.arange(1, len(lm) + 1), lm_pos
+    lm["size"], lm["residual"] = 0.014, 0.0001
+    out.append(_section(len(lm), lm.tobytes(), version))
     out.append(_section(0, b"", version))  # force plates
     out.append(_section(0, b"", version))  # devices
     out.append(_SUFFIX_3.pack(timecode, 0, timestamp, clock_ticks, clock_ticks, transmit_ticks))

@@ -147,9 +147,10 @@ def test_lost_rigid_body_stops_that_robot_within_150_ms_and_the_fleet_resumes():
     lose_at, lost_for = 1.0, 0.6
     run, ticks = drive_emulated(EmulatorOptions(lose=((1, lose_at, lost_for),)), 2.6)
     # From the emulator's first frame that reported the loss (its wall time, not its
-    # simulated time, which may lag on a loaded machine).
+    # simulated time, which may lag on a loaded machine); lose_at counts from the connection.
     (robot, t_lost), = run.emulator.lost_at
-    assert robot == 1 and abs(t_lost - (run.emulator.t0 + lose_at)) < 0.1
+    connected = run.emulator.t0 + run.emulator.t_connect
+    assert robot == 1 and abs(t_lost - (connected + lose_at)) < 0.1
     # The robot's side: its firmware (the emulator's receiver) applies zero twist.
     halts = [t for r, t in run.emulator.stopped_at if r == 1 and t > t_lost]
     assert halts, "robot 1 was never stopped"
@@ -166,6 +167,27 @@ def test_lost_rigid_body_stops_that_robot_within_150_ms_and_the_fleet_resumes():
     assert any(1 in k["events"].recovered for k in ticks)
     # the emulated robot obeyed: it turned less than the others
     assert ticks[-1]["xyyaw"][1, 2] != pytest.approx(ticks[-1]["xyyaw"][0, 2], abs=0.1)
+
+
+def test_faults_count_from_the_bridge_connection_not_from_the_emulator_start():
+    """A fleet side that takes long to start (imports, planning on a loaded machine) still
+    meets the fault it asked for: --lose and --blackout count from the first NAT_CONNECT."""
+    emulator = MotiveEmulator(SCENARIO, demo_config(3), EmulatorOptions(
+        lose=((1, 2.0, 0.6),), blackout=((1.0, 0.5),)))
+    try:
+        assert not emulator._lost(2.2).any()  # no client yet: nothing is lost
+        client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        client.bind(("127.0.0.1", 0))
+        try:  # the connect arrives 5 s into the emulator's run
+            emulator._handle_command(natnet.build_connect(), client.getsockname(), 5.0)
+        finally:
+            client.close()
+        assert emulator.t_connect == 5.0
+        assert not emulator._lost(6.9).any() and not emulator._lost(7.7).any()
+        assert emulator._lost(7.2).tolist() == [False, True, False]
+        assert emulator._since_connect(6.2) == pytest.approx(1.2)
+    finally:
+        emulator.close()
 
 
 def test_the_guard_thread_stops_a_lost_robot_while_the_fleet_loop_is_stalled():
@@ -197,7 +219,7 @@ def test_dropped_frames_stop_every_robot_within_150_ms_and_they_resume():
     run, ticks = drive_emulated(
         EmulatorOptions(drop_rate=0.1, blackout=((dark_at, dark_for),)), 2.4)
     (t_dark,) = run.emulator.dark_at
-    assert abs(t_dark - (run.emulator.t0 + dark_at)) < 0.1
+    assert abs(t_dark - (run.emulator.t0 + run.emulator.t_connect + dark_at)) < 0.1
     for robot in range(3):
         halts = [t for r, t in run.emulator.stopped_at if r == robot and t > t_dark]
         assert halts and halts[0] - t_dark <= 0.15, (robot, halts[:1], t_dark)
