@@ -6,7 +6,8 @@
 #   2. sigma-small-dqfd.yaml to 9000, 3. sigma-small-dagger.yaml to 17000,
 #   4. sigma-small-crowd.yaml to 22000 (the shipped policies' update count).
 # Each stage resumes the run folder's checkpoint with --variant in place of the recipe's.
-# Ctrl-C (or SIGTERM) stops the current stage with a checkpoint and ends the chain.
+# Each stage's final policy is kept as OUT/stages/policy-<updates>.pt. Ctrl-C (or SIGTERM)
+# stops the current stage with a checkpoint and ends the chain.
 #
 #   bash benchmarks/training/ablation.sh wp [runs/wp]
 set -euo pipefail
@@ -38,6 +39,9 @@ stage() {  # stage CONFIG TARGET
     [ -f "$out/checkpoint.pt" ] && resume=(--resume)
     python -m sigma.train --config "$1" --variant "$variant" --updates "$2" --backend inline \
         --out "$out" "${resume[@]}"
+    # each stage's final policy, for the evaluation (the next stage rewrites policy.pt)
+    mkdir -p "$out/stages"
+    cp "$out/policy.pt" "$out/stages/policy-$2.pt"
 }
 
 stage "$stage1" 6000
