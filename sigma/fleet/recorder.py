@@ -70,15 +70,19 @@ def _color(rgb, a: float = 1.0) -> dict:
     return {"r": float(rgb[0]), "g": float(rgb[1]), "b": float(rgb[2]), "a": float(a)}
 
 
+CHUNK_SIZE = 256 * 1024
+"""Uncompressed bytes per MCAP chunk (the default of `Recorder`)."""
+
+
 class Recorder:
     """Writes a run to `path`; every write takes the simulated (or wall) time in seconds."""
 
-    def __init__(self, path: str | Path, metadata: dict[str, dict], chunk_size: int = 256 * 1024,
+    def __init__(self, path: str | Path, metadata: dict[str, dict], chunk_size: int | None = None,
                  flush_every_s: float = 1.0) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=chunk_size,
+        self._writer = Writer(self._file, chunk_size=chunk_size or CHUNK_SIZE,
                               compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="sigma-fleet")
         self._channels: dict[str, int] = {}

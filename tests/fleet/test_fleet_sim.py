@@ -165,11 +165,17 @@ def test_summary_json_into_a_missing_folder_is_refused_before_the_run(tmp_path):
     assert "Traceback" not in proc.stderr and not (tmp_path / "o").exists()
 
 
-def test_review_of_a_log_with_a_corrupt_chunk(default_run, tmp_path):
-    out, _ = default_run
+def test_review_of_a_log_with_a_corrupt_chunk(tmp_path, monkeypatch):
+    from sigma.fleet import recorder
+
+    monkeypatch.setattr(recorder, "CHUNK_SIZE", 32 * 1024)  # a short run, several chunks
+    out = tmp_path / "run"
+    run_fleet(Scenario(robots=3, seed=4, map_size=12, planner="lacam"), out,
+              emit=lambda line: None, progress=False)
     data = bytearray((out / "run.mcap").read_bytes())
     with open(out / "run.mcap", "rb") as f:  # the compressed bytes of the second chunk
         chunks = [c for c in make_reader(f).get_summary().chunk_indexes]
+    assert len(chunks) >= 3
     second = chunks[1]
     start = second.chunk_start_offset + second.chunk_length // 2
     data[start:start + 32] = bytes(32)
