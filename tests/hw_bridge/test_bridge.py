@@ -331,6 +331,10 @@ def test_the_sdk_sample_client_talks_to_the_emulator():
             for s in (client.command_socket, client.data_socket):
                 poke.sendto(natnet.build_keepalive(), ("127.0.0.1", s.getsockname()[1]))
             poke.close()
+            # Let both threads end before shutdown() closes their sockets: the command thread
+            # may be past its stop check and about to send one more keep-alive.
+            client.command_thread.join(timeout=5)
+            client.data_thread.join(timeout=5)
             client.shutdown()
     assert sorted(seen) == [101, 102, 103]
     assert client.get_nat_net_version_server()[:2] == [4, 0]
