@@ -28,11 +28,11 @@ print(int(state["learner"]["updates"]))
 EOF
 }
 
-stage() {  # stage CONFIG TARGET
+stage() {  # stage CONFIG TARGET NAME
     local done_
     done_=$(updates)
     if [ "$done_" -ge "$2" ]; then
-        echo "$out: $done_ updates, past $(basename "$1")'s $2; skipped"
+        echo "$out: $done_ updates, past $3's $2; skipped"
         return
     fi
     local resume=()
@@ -44,7 +44,7 @@ stage() {  # stage CONFIG TARGET
     cp "$out/policy.pt" "$out/stages/policy-$2.pt"
 }
 
-stage "$stage1" 6000
-stage sigma/train/recipes/sigma-small-dqfd.yaml 9000
-stage sigma/train/recipes/sigma-small-dagger.yaml 17000
-stage sigma/train/recipes/sigma-small-crowd.yaml 22000
+stage "$stage1" 6000 "stage 1 (d7f63ed's sigma-small-dqfd.yaml)"
+stage sigma/train/recipes/sigma-small-dqfd.yaml 9000 "stage 2"
+stage sigma/train/recipes/sigma-small-dagger.yaml 17000 "stage 3"
+stage sigma/train/recipes/sigma-small-crowd.yaml 22000 "stage 4"
