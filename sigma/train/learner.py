@@ -51,14 +51,14 @@ def unroll(net: SigmaNetwork, obs: torch.Tensor, pos: torch.Tensor, valid: torch
     steps = torch.arange(length)[None, :, None]
     # Encode only real agents at steps that matter: padding is most of a curriculum batch.
     needed = valid[:, None, :] & (steps <= last[:, None, None])
-    stalks = obs.new_zeros(b, length, n, net.config.stalk_dim)
+    stalks = torch.zeros(b, length, n, net.config.stalk_dim)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16_encoder):
         if first_trained is not None and torch.is_grad_enabled():
             warm = needed & (steps < first_trained[:, None, None])
             with torch.no_grad():
-                stalks[warm] = net.encode_images(obs[warm]).float()
+                stalks[warm] = net.encode_images(obs[warm].float()).float()
             needed = needed & ~warm
-        stalks[needed] = net.encode_images(obs[needed]).float()
+        stalks[needed] = net.encode_images(obs[needed].float()).float()
     hidden = None
     qs, ms = [], []
     for t in range(length):  # over time; agents and batch are tensor dimensions

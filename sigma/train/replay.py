@@ -62,7 +62,8 @@ class Episode:
 @dataclass
 class Batch:
     obs: np.ndarray
-    """(B, L, N, 6, k, k) float32: L = seq_len + n_step steps, N agents (padded)."""
+    """(B, L, N, 6, k, k) bool: L = seq_len + n_step steps, N agents (padded). The learner
+    converts only the real agents' steps to float: padding is most of a curriculum batch."""
     pos: np.ndarray
     """(B, L, N, 2) int64."""
     valid: np.ndarray
@@ -215,7 +216,7 @@ class SequenceReplay:
         weights = weights / weights.max()
         length = self.seq_len + self.n_step
         k = next(iter(self.episodes.values()))[0].obs.shape[-1]
-        obs = np.zeros((batch_size, length, max_agents, 6, k, k), dtype=np.float32)
+        obs = np.zeros((batch_size, length, max_agents, 6, k, k), dtype=bool)
         pos = np.zeros((batch_size, length, max_agents, 2), dtype=np.int64)
         valid = np.zeros((batch_size, max_agents), dtype=bool)
         t_index = np.zeros(batch_size, dtype=np.int64)
@@ -237,8 +238,8 @@ class SequenceReplay:
             start = max(0, t - self.seq_len + 1)
             ahead = min(self.n_step, ep.steps - t)
             stop = t + ahead + 1
-            seq = np.unpackbits(packed[start:stop][:, order], axis=-1, count=k).astype(bool)
-            obs[b, : stop - start, :n] = seq
+            seq = np.unpackbits(packed[start:stop][:, order], axis=-1, count=k)
+            obs[b, : stop - start, :n] = seq  # 0 / 1 into bool
             pos[b, : stop - start, :n] = ep.pos[start:stop][:, order]
             valid[b, :n] = True
             t_index[b] = t - start

@@ -54,13 +54,18 @@ def test_samples_put_the_focus_agent_first_with_its_n_step_return():
     replay.add(ep)
     batch = replay.sample(64, max_agents=4)
     assert batch.obs.shape == (64, 6, 4, 6, 9, 9) and batch.valid[:, :3].all()
-    assert not batch.valid[:, 3].any()
+    assert batch.obs.dtype == bool  # the learner converts only real agents' steps to float
+    assert not batch.valid[:, 3].any() and not batch.obs[:, :, 3].any()
     for b in range(64):
         slot = batch.slots[b]
         t, a = replay.slot_step[slot], replay.slot_agent[slot]
         start = max(0, t - 3)
         assert batch.t_index[b] == t - start
         np.testing.assert_array_equal(batch.obs[b, batch.t_index[b], 0], ep.obs[t, a])
+        order = [a, *(i for i in range(3) if i != a)]
+        stop = t + min(2, 6 - t) + 1
+        np.testing.assert_array_equal(batch.obs[b, : stop - start, :3], ep.obs[start:stop][:, order])
+        assert not batch.obs[b, stop - start :].any()
         assert batch.action[b] == ep.actions[t, a]
         ahead = min(2, 6 - t)
         want = sum(ep.rewards[t + i, a] * 0.5**i for i in range(ahead))
