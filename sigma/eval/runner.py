@@ -176,7 +176,8 @@ class EpisodeRecord:
     wall_s: float
     status: str
     """`solved` / `step_limit` (learned); a classical planner's status (`solved`, `timeout`,
-    `failed`, `unsolvable`), or `step_limit` for a plan longer than the limit."""
+    `failed`, `unsolvable`), `step_limit` for a plan longer than the limit, or `invalid` for a
+    returned plan that breaks the grid's rules (counted as a failure, `message` says where)."""
     makespan: int | None = None
     """A classical plan's full makespan (it can exceed the limit); None otherwise."""
     arrived_known: bool = True
