@@ -51,7 +51,7 @@ def unroll(net: SigmaNetwork, obs: torch.Tensor, pos: torch.Tensor, valid: torch
     steps = torch.arange(length)[None, :, None]
     # Encode only real agents at steps that matter: padding is most of a curriculum batch.
     needed = valid[:, None, :] & (steps <= last[:, None, None])
-    stalks = torch.zeros(b, length, n, net.config.stalk_dim)
+    stalks = torch.zeros(b, length, n, net.config.stalk_dim, device=obs.device)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16_encoder):
         if first_trained is not None and torch.is_grad_enabled():
             warm = needed & (steps < first_trained[:, None, None])
