@@ -2,7 +2,8 @@
 plan, the run is logged to MCAP (open it in Foxglove).
 
 With no arguments it runs the embedded default: a generated 16 x 16 room, 6 robots, the shipped
-SIGMA policy (LaCAM while none is shipped, and the run says so), planar robots, and writes
+SIGMA policy in its collision shield (`--shield pibt`: PIBT with the policy's preferences; LaCAM
+while no policy is shipped, and the run says so), planar robots, and writes
 runs/<timestamp>/run.mcap. Flags override the scenario; `--scenario FILE` reads a YAML of
 `sigma.fleet.Scenario` keys (unknown keys are rejected).
 
@@ -21,7 +22,7 @@ import time
 from pathlib import Path
 
 from sigma.fleet.run import describe, run_fleet
-from sigma.fleet.scenario import FIDELITIES, PLANNERS, Scenario
+from sigma.fleet.scenario import FIDELITIES, PLANNERS, SHIELDS, Scenario
 from sigma.paths import check_output_file
 
 
@@ -36,11 +37,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robots", type=int)
     p.add_argument("--planner", choices=PLANNERS)
     p.add_argument("--checkpoint", help="policy checkpoint for --planner sigma/dhc")
+    p.add_argument("--shield", choices=SHIELDS,
+                   help="sigma/dhc's collision shield: pibt (default: PIBT with the policy's "
+                        "preferences, never a conflict) or none (the greedy policy alone)")
     p.add_argument("--fallback", choices=("lacam", "none"),
                    help="when SIGMA/DHC do not solve the instance on the grid: execute LaCAM's "
                         "plan (default) or the learned rollout as it is")
     p.add_argument("--fidelity", choices=FIDELITIES)
-    p.add_argument("--time-limit", type=float, dest="time_limit_s", help="simulated seconds")
+    p.add_argument("--time-limit", type=float, dest="time_limit_s",
+                   help="simulated seconds (default: follows the plan, a margin over its "
+                        "makespan at the robots' speed)")
     p.add_argument("--out", type=Path, help="output folder (default runs/<timestamp>)")
     p.add_argument("--video", action="store_true", default=None, help="also write video.mp4")
     p.add_argument("--headless", action="store_true", default=None,
@@ -56,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario()
         overrides = {k: getattr(args, k) for k in (
             "map", "map_size", "instance_index", "seed", "robots", "planner", "checkpoint",
-            "fallback", "fidelity", "time_limit_s", "video", "headless")}
+            "shield", "fallback", "fidelity", "time_limit_s", "video", "headless")}
         scenario = Scenario.from_dict({**scenario.to_dict(),
                                        **{k: v for k, v in overrides.items() if v is not None}},
                                       where="command line")

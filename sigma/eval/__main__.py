@@ -15,7 +15,9 @@ adds every shipped set of those map sizes (only the --agents counts, if given).
 --limit N keeps the first N instances of each setting. Learned planners roll out --batch B
 episodes of a setting together (one network forward per step for all of them; 1: one episode at
 a time); in float32 the episodes come out as one-episode rollouts, for any --batch and
---workers (how far that is guaranteed: sigma.eval.runner). Progress goes to stderr.
+--workers (how far that is guaranteed: sigma.eval.runner). --shield pibt runs the learned
+planners inside the collision shield (sigma.planners.Shield; the rows are then named
+"sigma + pibt shield"); the default, none, is the paper's protocol. Progress goes to stderr.
 Exit status: 0 done, 2 bad input (a one-line message on stderr).
 """
 
@@ -25,6 +27,8 @@ import argparse
 import sys
 from collections import Counter
 from pathlib import Path
+
+from sigma.planners import SHIELD_MODES
 
 from . import (
     DEFAULT_BATCH,
@@ -40,6 +44,7 @@ from . import (
     to_json,
     to_markdown,
 )
+from .runner import shielded_label
 
 
 class _UsageError(Exception):
@@ -77,6 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the planners and of torch")
     p.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
                    help="learned policies' encoder precision (default float32)")
+    p.add_argument("--shield", choices=SHIELD_MODES, default="none",
+                   help="learned planners' collision shield: none (default, the paper's "
+                        "protocol) or pibt (PIBT with the policy's preferences; "
+                        "sigma.planners.Shield)")
     p.add_argument("--json", type=Path, metavar="OUT", help="write the full report as JSON")
     p.add_argument("--markdown", type=Path, metavar="OUT", help="write the table as markdown")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -97,9 +106,12 @@ def _prepare(args: argparse.Namespace) -> list:
     specs = []
     for name in args.planner:
         ckpt = next(checkpoints, None) if name in LEARNED else None
-        label = f"{name} ({ckpt.stem})" if name in repeated and ckpt is not None else name
+        label = shielded_label(name, args.shield) if name in LEARNED else name
+        if name in repeated and ckpt is not None:
+            label = f"{label} ({ckpt.stem})"
         specs.append(prepare_planner(name, ckpt, precision=args.precision,
-                                     time_limit=args.time_limit, label=label))
+                                     time_limit=args.time_limit, label=label,
+                                     shield=args.shield if name in LEARNED else "none"))
     return specs
 
 
@@ -135,6 +147,10 @@ def main(argv: list[str] | None = None) -> int:
         if info is not None:
             updates = f", {info.meta['updates']} updates" if "updates" in info.meta else ""
             what = f"checkpoint {info.path} (sha256 {info.sha256[:12]}, {info.variant}{updates})"
+            changed = [e.shield_changed for e in report.episodes if e.shield_changed is not None]
+            if changed:
+                what += (f", {spec.shield} shield changed {100 * sum(changed) / len(changed):.1f} "
+                         f"% of actions")
         else:
             what = f"time limit {spec.time_limit:g} s per instance"
         print(f"# {spec.label}: {what}; {total} episodes in {len(cases)} settings, "
@@ -157,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
         "time_limit_s": args.time_limit,
         "seed": args.seed,
         "precision": args.precision,
+        "shield": args.shield,
     }
     try:
         if args.json:

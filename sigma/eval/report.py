@@ -192,6 +192,7 @@ def report_dict(report: EvalReport) -> dict:
         "kind": "learned" if spec.learned else "classical",
         "checkpoint": asdict(info) if info is not None else None,
         "precision": spec.precision if spec.learned else None,
+        "shield": spec.shield if spec.learned else None,
         "time_limit_s": None if spec.learned else spec.time_limit,
         "max_steps": report.max_steps,
         "seed": report.seed,
@@ -206,7 +207,7 @@ def report_dict(report: EvalReport) -> dict:
              "arrival_rate": e.result.arrival_rate, "max_steps": e.max_steps,
              "makespan_lower_bound": e.makespan_lower_bound, "status": e.status,
              "makespan": e.makespan, "arrived_known": e.arrived_known, "message": e.message,
-             "wall_s": round(e.wall_s, 4)}
+             "shield_changed": e.shield_changed, "wall_s": round(e.wall_s, 4)}
             for e in report.episodes
         ],
     }

@@ -59,7 +59,14 @@ import torch
 
 from sigma.grid import GridEnv, Instance
 from sigma.grid.metrics import EpisodeResult, Metrics, summarize
-from sigma.planners import PLANNERS, PlanViolation, make_planner, validate_plan
+from sigma.planners import (
+    PLANNERS,
+    SHIELD_MODES,
+    PlanViolation,
+    Shield,
+    make_planner,
+    validate_plan,
+)
 from sigma.policy import VARIANTS, CheckpointError, SigmaPolicy
 from sigma.policy.policy import SHIPPED_CHECKPOINT
 
@@ -101,6 +108,9 @@ class PlannerSpec:
     precision: str = "float32"
     time_limit: float = 10.0
     """Seconds per instance (classical planners)."""
+    shield: str = "none"
+    """A learned planner's collision shield (`sigma.planners.Shield`): 'none' (the paper's
+    protocol: the greedy actions as they are) or 'pibt'."""
 
     @property
     def learned(self) -> bool:
@@ -120,15 +130,23 @@ def file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+def shielded_label(name: str, shield: str) -> str:
+    """How tables name a learned planner in its shield: 'sigma', 'sigma + pibt shield'."""
+    return name if shield == "none" else f"{name} + {shield} shield"
+
+
 def prepare_planner(name: str, checkpoint: str | Path | None = None,
                     precision: str = "float32", time_limit: float = 10.0,
-                    label: str | None = None) -> PlannerSpec:
+                    label: str | None = None, shield: str = "none") -> PlannerSpec:
     """Check a planner request and, for a learned one, load its checkpoint once: it must be
-    readable and hold the variant asked for. Raises `EvalError`."""
+    readable and hold the variant asked for. `shield` applies to learned planners only (a
+    classical plan breaks no rule). Raises `EvalError`."""
     if name not in PLANNER_NAMES:
         raise EvalError(f"unknown planner {name!r} (choose from {', '.join(PLANNER_NAMES)})")
     if precision not in ("float32", "bfloat16"):
         raise EvalError(f"precision must be float32 or bfloat16, got {precision!r}")
+    if shield not in SHIELD_MODES:
+        raise EvalError(f"shield must be one of {', '.join(SHIELD_MODES)}, got {shield!r}")
     if name in CLASSICAL:
         if checkpoint is not None:
             raise EvalError(f"planner {name!r} is a classical planner: it takes no checkpoint")
@@ -155,7 +173,8 @@ def prepare_planner(name: str, checkpoint: str | Path | None = None,
                         f"checkpoint)")
     info = CheckpointInfo(display_path(path), file_sha256(path), variant, shipped,
                           policy.config.to_dict(), dict(policy.meta))
-    return PlannerSpec(name, label or name, path, info, precision, time_limit)
+    return PlannerSpec(name, label or shielded_label(name, shield), path, info, precision,
+                       time_limit, shield)
 
 
 @dataclass(frozen=True)
@@ -184,6 +203,9 @@ class EpisodeRecord:
     """False where a classical planner returned neither a plan nor an arrival count (AR counts
     0 agents arrived)."""
     message: str = ""
+    shield_changed: float | None = None
+    """A shielded learned planner: the share of the policy's greedy actions the shield
+    replaced in this episode; None without a shield."""
 
     @property
     def result(self) -> EpisodeResult:
@@ -311,9 +333,10 @@ class EpisodeRunner:
                 i, inst = item
                 env = GridEnv(inst, obs_radius=radius, max_steps=self.max_steps)
                 obs, pos = env.observe()
-                episode = _Episode(i, env, obs, pos, time.perf_counter() - t0)
+                episode = _Episode(i, env, obs, pos, time.perf_counter() - t0,
+                                   self._shield(inst))
                 if env.on_goal.all():  # solved at step 0: no forward, as in `_rollout`
-                    yield i, _result_fields(env), episode.wall_s
+                    yield i, _result_fields(env, episode.shield), episode.wall_s
                 else:
                     running.append(episode)
                     joined += 1
@@ -336,17 +359,20 @@ class EpisodeRunner:
                 if policy.skip_unchanged:
                     previous = (obs_t, stalk)
                 q, hidden, _, _ = network.step(obs_t, pos_t, hidden, stalk=stalk)
-                actions = q.argmax(-1).numpy()
+                q = q.numpy()
             keep, finished = [], []
-            for row, episode in enumerate(running):
-                (episode.obs, episode.pos), _, done, _ = episode.env.step(actions[row])
+            for row, episode in enumerate(running):  # over episodes; each is vectorized
+                shield = episode.shield
+                actions = q[row].argmax(-1) if shield is None else \
+                    shield.correct(q[row], episode.pos)
+                (episode.obs, episode.pos), _, done, _ = episode.env.step(actions)
                 (finished if done else keep).append(row)
             share = (time.perf_counter() - t0) / len(running)
             for episode in running:
                 episode.wall_s += share
             for row in finished:
                 episode = running[row]
-                yield episode.index, _result_fields(episode.env), episode.wall_s
+                yield episode.index, _result_fields(episode.env, episode.shield), episode.wall_s
             if finished:
                 with torch.inference_mode():
                     hidden = hidden[keep] if keep else None
@@ -358,11 +384,21 @@ class EpisodeRunner:
         torch.manual_seed(self.seed)
         env = GridEnv(inst, obs_radius=self.policy.config.obs_radius, max_steps=self.max_steps)
         self.policy.reset()
+        shield = self._shield(inst)
         obs, pos = env.observe()
         done = bool(env.on_goal.all())
         while not done:
-            (obs, pos), _, done, _ = env.step(self.policy.act(obs, pos))
-        return _result_fields(env)
+            actions = self.policy.act(obs, pos)
+            if shield is not None:
+                actions = shield.correct(self.policy.last_q, pos)
+            (obs, pos), _, done, _ = env.step(actions)
+        return _result_fields(env, shield)
+
+    def _shield(self, inst: Instance) -> Shield | None:
+        """A fresh shield for one episode (the env's rules: rotations allowed), or None."""
+        if self.spec.shield == "none":
+            return None
+        return Shield(None, inst, mode=self.spec.shield, seed=self.seed)
 
     def _plan(self, inst: Instance) -> dict:
         limit = self.max_steps
@@ -395,13 +431,15 @@ class _Episode:
     obs: np.ndarray
     pos: np.ndarray
     wall_s: float
+    shield: Shield | None = None
 
 
-def _result_fields(env: GridEnv) -> dict:
-    """A learned rollout's `EpisodeRecord` fields, read off its finished env."""
+def _result_fields(env: GridEnv, shield: Shield | None = None) -> dict:
+    """A learned rollout's `EpisodeRecord` fields, read off its finished env (and shield)."""
     r = EpisodeResult.from_env(env)
     return {"success": r.success, "steps": r.steps, "arrived": r.arrived,
-            "status": "solved" if r.success else "step_limit"}
+            "status": "solved" if r.success else "step_limit",
+            "shield_changed": None if shield is None else shield.changed}
 
 
 # --------------------------------------------------------------------------------------------

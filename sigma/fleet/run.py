@@ -28,7 +28,7 @@ from scenes import build_room_scene, merge_rectangles, robot_color
 from scenes.room import WALL_HEIGHT
 from sigma.grid import GridEnv, Instance
 from sigma.grid.frames import cell_to_world
-from sigma.planners import Plan, make_planner, validate_plan
+from sigma.planners import Plan, Shield, make_planner, validate_plan
 
 from .backend import MujocoBackend
 from .executor import ActionDependencyGraph, Executor
@@ -48,6 +48,24 @@ class GridPlan:
     checkpoint_sha256: str = ""
     tried: str = ""
     """A learned planner whose failed rollout the fleet did not execute (see `fallback`)."""
+    shield: str = ""
+    """The collision shield the learned planner's rollout ran in ('pibt', 'none'); '' for a
+    classical plan."""
+    shield_changed: float | None = None
+    """Share of the policy's greedy actions the shield replaced in the rollout."""
+
+
+TIME_MARGIN = 3.0
+"""The default time limit allows this many times the plan's makespan at the tracker's speed."""
+TIME_SLACK_S = 20.0
+
+
+def time_limit_for(makespan: int, cell_size: float, params: RobotParams) -> float:
+    """Simulated seconds a run of a plan may take by default: a margin over the plan's makespan
+    driven at the tracker's top speed (robots accelerate, wait for each other at cells the plan
+    shares, and the slowest one sets the end), plus a fixed slack for the start."""
+    step_s = cell_size / params.controller.max_linear_speed
+    return TIME_MARGIN * makespan * step_s + TIME_SLACK_S
 
 
 def rotations(paths: np.ndarray) -> list[tuple[int, list[int]]]:
@@ -103,10 +121,13 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
                     f"LaCAM found no plan ({result.status}: {result.message})") from None
             return GridPlan(result.plan, "lacam", True, note)
         sha = hashlib.sha256(used.read_bytes()).hexdigest()
-        # Robots that can be late cannot execute rotations: the rollout's rules cancel them.
+        # Robots that can be late cannot execute rotations: the rollout's rules cancel them,
+        # and the shield plans none.
         env = GridEnv(inst, obs_radius=policy.config.obs_radius,
                       max_steps=scenario.max_plan_steps, rotations=False)
-        policy.reset()
+        shield = Shield(policy, inst, mode=scenario.shield, rotations=False,
+                        seed=scenario.seed)
+        shield.reset()
         obs, pos = env.observe()
         steps, done, info = [pos], False, None
         # One thread: a fleet's decision step is small, and torch's worker threads stall
@@ -115,24 +136,29 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
         torch.set_num_threads(1)
         try:
             while not done:
-                (obs, pos), _, done, info = env.step(policy.act(obs, pos))
+                (obs, pos), _, done, info = env.step(shield.act(obs, pos))
                 steps.append(pos)
         finally:
             torch.set_num_threads(threads)
+        shielded = {"shield": scenario.shield, "shield_changed": shield.changed}
+        if scenario.shield != "none":
+            emit(f"{name} planned in the {scenario.shield} shield, which changed "
+                 f"{100 * shield.changed:.1f} % of its actions")
         if not info.success and scenario.fallback == "lacam":
             arrived = int(env.on_goal.sum())
             note = (f"{name} did not solve this instance on the grid ({arrived}/{inst.n_agents} "
-                    f"agents on their goals after {env.steps} steps); the robots execute "
-                    f"LaCAM's plan instead (scenario key fallback: none executes {name}'s)")
+                    f"agents on their goals after {env.steps} steps, shield "
+                    f"{scenario.shield}); the robots execute LaCAM's plan instead (scenario "
+                    f"key fallback: none executes {name}'s)")
             emit(f"note: {note}")
             result = make_planner("lacam", rotations=False).plan(
                 inst, time_limit=scenario.plan_time_limit_s)
             if result.success:
                 return GridPlan(result.plan, "lacam", True, note, checkpoint_sha256=sha,
-                                tried=name)
+                                tried=name, **shielded)
             emit(f"note: LaCAM found no plan either ({result.status}); executing {name}'s")
         return GridPlan(Plan(np.stack(steps)), name, bool(info.success),
-                        checkpoint_sha256=sha)
+                        checkpoint_sha256=sha, **shielded)
     # Robots that can be late cannot execute rotations: plan without them.
     result = make_planner(name, rotations=False).plan(inst, time_limit=scenario.plan_time_limit_s)
     if not result.success:
@@ -206,9 +232,13 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
         t, robots = cycles[0]
         raise RuntimeError(f"the {grid_plan.planner} plan moves robots {robots} in a rotation at "
                            f"step {t}; the executor needs plans without rotations")
-    emit(f"planned with {grid_plan.planner}: {n} robots, makespan {grid_plan.plan.makespan} "
-         f"steps (lower bound {inst.makespan_lower_bound}), grid success "
-         f"{grid_plan.grid_success}")
+    emit(f"planned with {grid_plan.planner}"
+         + (f" in the {grid_plan.shield} shield" if grid_plan.shield
+            and grid_plan.planner not in ("lacam", "pibt") else "")
+         + f": {n} robots, makespan {grid_plan.plan.makespan} steps (lower bound "
+         f"{inst.makespan_lower_bound}), grid success {grid_plan.grid_success}")
+    time_limit = scenario.time_limit_s or time_limit_for(grid_plan.plan.makespan,
+                                                         scenario.cell_size, params)
 
     if bridge is not None:
         if scenario.video:
@@ -249,7 +279,11 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
         "versions": {"sigma-fleet": sigma.__version__, "mujoco": mujoco.__version__,
                      "numpy": np.__version__, "python": platform.python_version()},
         "planner": {"name": grid_plan.planner, "note": grid_plan.note, "tried": grid_plan.tried,
-                    "checkpoint_sha256": grid_plan.checkpoint_sha256},
+                    "checkpoint_sha256": grid_plan.checkpoint_sha256,
+                    "shield": grid_plan.shield,
+                    "shield_changed": "" if grid_plan.shield_changed is None
+                    else f"{grid_plan.shield_changed:.6f}",
+                    "time_limit_s": f"{time_limit:g}"},
     }
     recorder = Recorder(out_dir / "run.mcap", metadata) if record else NullRecorder()
     video = None
@@ -276,7 +310,7 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
     gather_s = 0.0
     interrupted = False
     tick = 0
-    bar = tqdm(total=scenario.time_limit_s, unit="sim s", disable=not progress,
+    bar = tqdm(total=time_limit, unit="sim s", disable=not progress,
                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}<{remaining}]")
     try:
         while True:
@@ -316,7 +350,7 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
                 tick_events.append((t, "fault", -1, -1, -1, -1, -1, f"e-stop: {watch.estop}"))
                 recorder.log(t, f"E-STOP: {watch.estop}", "error")
                 emit(f"E-STOP: {watch.estop}")
-            if executor.arrived.all() or t >= scenario.time_limit_s or safety.estopped:
+            if executor.arrived.all() or t >= time_limit or safety.estopped:
                 recorder.events(t, tick_events)
                 break
             targets = executor.targets()
@@ -372,6 +406,9 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
         "grid_success": grid_plan.grid_success,
         "interrupted": interrupted,
         "planner": grid_plan.planner,
+        "shield": grid_plan.shield or None,
+        "shield_changed": grid_plan.shield_changed,
+        "time_limit_s": time_limit,
         "note": grid_plan.note or None,
         "learned_planner_failed": grid_plan.tried or None,
         "fidelity": scenario.fidelity,
@@ -415,12 +452,20 @@ def validate_plan_or_partial(inst: Instance, grid_plan: GridPlan) -> None:
     validate_plan(partial, grid_plan.plan)
 
 
+def _shield_words(summary: dict) -> str:
+    """' in the pibt shield (3.9 % of actions changed)' for a learned plan that ran in one."""
+    shield = summary.get("shield")
+    if not shield or summary.get("learned_planner_failed") or shield == "none":
+        return ""
+    return f" in the {shield} shield ({100 * summary['shield_changed']:.1f} % of actions changed)"
+
+
 def describe(summary: dict) -> str:
     lines = [f"note               {summary['note']}"] if summary.get("note") else []
     lines += [
         f"success            {summary['success']} (grid plan "
         f"{'solved' if summary['grid_success'] else 'not solved'}, planner "
-        f"{summary['planner']}, {summary['fidelity']} robots)",
+        f"{summary['planner']}{_shield_words(summary)}, {summary['fidelity']} robots)",
         f"makespan           {summary['makespan_steps']} steps (lower bound "
         f"{summary['makespan_lower_bound']}), "
         + (f"{summary['makespan_s']:.2f} s" if summary["makespan_s"] is not None

@@ -14,6 +14,7 @@ from sigma.grid.formats import read_movingai_map
 from sigma.yamlconf import build_strict, read_mapping
 
 PLANNERS = ("sigma", "dhc", "lacam", "pibt")
+SHIELDS = ("pibt", "none")
 FIDELITIES = ("planar", "rollers")
 
 
@@ -32,6 +33,10 @@ class Scenario:
     planner: str = "sigma"
     """sigma | dhc | lacam | pibt; sigma/dhc need a checkpoint (the shipped one by default)."""
     checkpoint: str | None = None
+    shield: str = "pibt"
+    """A learned planner's collision shield (`sigma.planners.Shield`): 'pibt' (PIBT with the
+    policy's preferences: every step conflict-free, head-on standoffs resolved) or 'none'
+    (the policy's greedy actions alone). Classical planners need none."""
     fallback: str = "lacam"
     """What the robots execute when a learned planner's grid rollout does not solve the
     instance: 'lacam' (LaCAM's plan, and the run says so) or 'none' (the rollout as it is)."""
@@ -42,7 +47,8 @@ class Scenario:
     """Rate of the robots' transforms in the log (Foxglove interpolates between them)."""
     state_hz: float = 2.0
     """Rate of the full per-robot state channel (twists, wheel speeds, targets, held cells)."""
-    time_limit_s: float = 120.0
+    time_limit_s: float | None = None
+    """Simulated seconds before the run stops; None: follows the plan (`time_limit_for`)."""
     plan_time_limit_s: float = 10.0
     max_plan_steps: int = 512
     faults: tuple = ()
@@ -58,6 +64,8 @@ class Scenario:
             raise ValueError(f"seed = {self.seed!r}: must be an integer >= 0")
         if self.planner not in PLANNERS:
             raise ValueError(f"planner = {self.planner!r}: allowed {list(PLANNERS)}")
+        if self.shield not in SHIELDS:
+            raise ValueError(f"shield = {self.shield!r}: allowed {list(SHIELDS)}")
         if self.fallback not in ("lacam", "none"):
             raise ValueError(f"fallback = {self.fallback!r}: allowed ['lacam', 'none']")
         if self.fidelity not in FIDELITIES:
@@ -69,12 +77,14 @@ class Scenario:
         for key in ("control_hz", "log_hz", "state_hz", "video_hz", "time_limit_s",
                     "cell_size", "plan_time_limit_s"):
             value = getattr(self, key)
+            if key == "time_limit_s" and value is None:
+                continue
             if not isinstance(value, numbers.Real) or isinstance(value, bool):
                 raise ValueError(f"{key} = {value!r}: must be a number")
         for key in ("map_size", "robots", "control_hz", "log_hz", "state_hz", "video_hz",
                     "time_limit_s", "cell_size",
                     "max_plan_steps", "plan_time_limit_s"):
-            if getattr(self, key) <= 0:
+            if getattr(self, key) is not None and getattr(self, key) <= 0:
                 raise ValueError(f"{key} = {getattr(self, key)}: must be positive")
         if (self.starts is None) != (self.goals is None):
             raise ValueError("starts and goals: give both or neither")

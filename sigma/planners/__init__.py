@@ -14,6 +14,7 @@ from sigma.grid import Instance
 from .lacam import LaCAMPlanner
 from .pibt import PIBT, PIBTPlanner
 from .plan import Plan, PlanResult, PlanViolation, Status, validate_plan
+from .shield import SHIELD_MODES, Shield
 
 
 @runtime_checkable
@@ -40,11 +41,13 @@ def make_planner(name: str, **options) -> Planner:
 __all__ = [
     "PIBT",
     "PLANNERS",
+    "SHIELD_MODES",
     "LaCAMPlanner",
     "PIBTPlanner",
     "Plan",
     "PlanResult",
     "PlanViolation",
+    "Shield",
     "Planner",
     "Status",
     "make_planner",

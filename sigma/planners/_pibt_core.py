@@ -123,31 +123,42 @@ def _closes_cycle(a, b, q_from, q_to, occ_now):
 
 @njit(cache=True)
 def _plan_agent(i, q_from, q_to, occ_now, occ_next, nbrs, dist, seed, cand, degree, goals, swap,
-                rotations):
+                rotations, prefs, swap_agents):
     """PIBT's funcPIBT: give agent i a next vertex, pushing the agent there if needed.
 
+    Candidates are i's own row of `prefs` (vertices in order of preference, -1 after the last)
+    when `prefs` has rows, otherwise its cell and free neighbours by distance to goal. The swap
+    operation applies to i when `swap` and (`swap_agents` is empty or `swap_agents[i]`).
     Returns False when i had to stay put because every option was taken.
     """
     v = q_from[i]
     k = 0
-    for d in range(4):
-        u = nbrs[v, d]
-        if u >= 0:
+    if prefs.shape[0] > 0:
+        for a in range(prefs.shape[1]):
+            u = prefs[i, a]
+            if u < 0:
+                break
             cand[i, k] = u
             k += 1
-    cand[i, k] = v
-    k += 1
-    # Insertion sort of the (at most 5) candidates by distance to goal, ties broken at random.
-    for a in range(1, k):
-        u = cand[i, a]
-        key = dist[i, u] + _tie(seed, u)
-        b = a - 1
-        while b >= 0 and dist[i, cand[i, b]] + _tie(seed, cand[i, b]) > key:
-            cand[i, b + 1] = cand[i, b]
-            b -= 1
-        cand[i, b + 1] = u
+    else:
+        for d in range(4):
+            u = nbrs[v, d]
+            if u >= 0:
+                cand[i, k] = u
+                k += 1
+        cand[i, k] = v
+        k += 1
+        # Insertion sort of the (at most 5) candidates by distance to goal, ties at random.
+        for a in range(1, k):
+            u = cand[i, a]
+            key = dist[i, u] + _tie(seed, u)
+            b = a - 1
+            while b >= 0 and dist[i, cand[i, b]] + _tie(seed, cand[i, b]) > key:
+                cand[i, b + 1] = cand[i, b]
+                b -= 1
+            cand[i, b + 1] = u
     partner = -1
-    if swap:
+    if swap and k > 0 and (swap_agents.shape[0] == 0 or swap_agents[i]):
         partner = _swap_partner(i, v, cand[i, 0], q_to, occ_now, nbrs, degree, goals, dist)
         if partner != -1:  # back away: try the options in reverse
             for a in range(k // 2):
@@ -166,7 +177,7 @@ def _plan_agent(i, q_from, q_to, occ_now, occ_next, nbrs, dist, seed, cand, degr
         q_to[i] = u
         if j != -1 and u != v and q_to[j] == -1 and not _plan_agent(
             j, q_from, q_to, occ_now, occ_next, nbrs, dist, seed, cand, degree, goals, swap,
-            rotations
+            rotations, prefs, swap_agents
         ):
             continue  # j could not make way; try my next option
         if a == 0 and partner != -1 and q_to[partner] == -1 and occ_next[v] == -1:
@@ -180,9 +191,13 @@ def _plan_agent(i, q_from, q_to, occ_now, occ_next, nbrs, dist, seed, cand, degr
 
 @njit(cache=True)
 def configure(q_from, order, fixed_agents, fixed_vertices, nbrs, dist, seed, q_to, occ_now,
-              occ_next, cand, degree, goals, swap, rotations):
+              occ_next, cand, degree, goals, swap, rotations, prefs, swap_agents):
     """Next configuration from q_from: agents in `fixed_agents` go to `fixed_vertices`, the rest
     follow PIBT in `order`. Writes q_to; returns False if no valid configuration results.
+
+    `prefs` (n, 5) int32: each agent's candidate vertices in order of preference (-1 after the
+    last), e.g. a learned policy's; (0, 5): PIBT's own order (distance to goal). `swap_agents`
+    (n,) bool: the agents the swap operation applies to; (0,): all (with `swap`).
 
     occ_now and occ_next must be all -1 on entry and are left so.
     """
@@ -207,7 +222,8 @@ def configure(q_from, order, fixed_agents, fixed_vertices, nbrs, dist, seed, q_t
         for k in range(n):
             i = order[k]
             if q_to[i] == -1 and not _plan_agent(i, q_from, q_to, occ_now, occ_next, nbrs, dist,
-                                                 seed, cand, degree, goals, swap, rotations):
+                                                 seed, cand, degree, goals, swap, rotations,
+                                                 prefs, swap_agents):
                 ok = False  # i was left where a constrained agent goes
                 break
     if ok and not rotations:

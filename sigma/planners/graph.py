@@ -29,6 +29,8 @@ class SearchSpace:
         self._occ_next = np.full(h * w, -1, dtype=np.int32)
         self._cand = np.empty((n, 5), dtype=np.int32)
         self._no_agents = np.empty(0, dtype=np.int32)
+        self._no_prefs = np.empty((0, 5), dtype=np.int32)
+        self._all_swap = np.empty(0, dtype=np.bool_)
 
     def to_vertices(self, cells: np.ndarray) -> np.ndarray:
         cells = np.asarray(cells)
@@ -40,12 +42,20 @@ class SearchSpace:
 
     def step(self, q_from: np.ndarray, order: np.ndarray, seed: int,
              fixed_agents: np.ndarray | None = None,
-             fixed_vertices: np.ndarray | None = None) -> np.ndarray | None:
-        """One PIBT configuration step; None if the constraints make it impossible."""
+             fixed_vertices: np.ndarray | None = None,
+             prefs: np.ndarray | None = None,
+             swap_agents: np.ndarray | None = None) -> np.ndarray | None:
+        """One PIBT configuration step; None if the constraints make it impossible.
+
+        `prefs` (n, 5) int32: each agent's candidate vertices in order of preference (-1 after
+        the last) instead of PIBT's distance order; `swap_agents` (n,) bool: the agents the
+        swap operation applies to (default: all, when the space has `swap`)."""
         q_to = np.empty_like(q_from)
         if fixed_agents is None:
             fixed_agents = fixed_vertices = self._no_agents
         ok = configure(q_from, order, fixed_agents, fixed_vertices, self.neighbours, self.dist,
                        seed, q_to, self._occ_now, self._occ_next, self._cand, self.degree,
-                       self.goals, self.swap, self.rotations)
+                       self.goals, self.swap, self.rotations,
+                       self._no_prefs if prefs is None else prefs,
+                       self._all_swap if swap_agents is None else swap_agents)
         return q_to if ok else None

@@ -4,15 +4,24 @@ dueling Q), its ablation variants, batched inference and checkpoints. Uses `sigm
 
 from .config import PRESETS, VARIANTS, NetworkConfig, preset
 from .network import SigmaNetwork, comm_mask, fov_mask, section_loss, section_loss_per_agent
-from .policy import CheckpointError, SigmaPolicy, load_checkpoint, save_checkpoint
+from .policy import (
+    PRECISIONS,
+    CheckpointError,
+    SigmaPolicy,
+    auto_precision,
+    load_checkpoint,
+    save_checkpoint,
+)
 
 __all__ = [
+    "PRECISIONS",
     "PRESETS",
     "VARIANTS",
     "CheckpointError",
     "NetworkConfig",
     "SigmaNetwork",
     "SigmaPolicy",
+    "auto_precision",
     "comm_mask",
     "fov_mask",
     "load_checkpoint",

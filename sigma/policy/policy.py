@@ -20,10 +20,34 @@ from .packed import PackedEncoder
 
 CHECKPOINT_FORMAT = "sigma-policy/1"
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "sigma.pt"
-Precision = Literal["float32", "bfloat16"]
+Precision = Literal["auto", "float32", "bfloat16"]
+PRECISIONS = ("auto", "float32", "bfloat16")
 ENCODER_ROWS = 256
 """Observations per encoder call: the encoder is arithmetic-bound from about a hundred images a
 call, and per image it got slower past about a thousand (its activations outgrow the cache)."""
+
+
+def auto_precision() -> str:
+    """'bfloat16' where this CPU runs bfloat16 convolutions natively (AMX tiles or AVX-512
+    BF16, with oneDNN in this PyTorch), 'float32' elsewhere (bfloat16 emulated in float32
+    arithmetic is slower than float32 itself). bfloat16 counts as the same decisions: its
+    greedy actions equal float32's on at least 99.9 % of a recorded set of agent-steps
+    (tests/policy/test_precision.py; BENCHMARKS.md)."""
+    cpu = getattr(torch, "cpu", None)
+    native = False
+    for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+        try:
+            native = native or bool(getattr(cpu, probe)())
+        except (AttributeError, RuntimeError):
+            continue
+    return "bfloat16" if native and torch.backends.mkldnn.is_available() else "float32"
+
+
+def resolve_precision(precision: str) -> str:
+    """'auto' -> what `auto_precision` picks here; 'float32' / 'bfloat16' as they are."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    return auto_precision() if precision == "auto" else precision
 
 
 class CheckpointError(ValueError):
@@ -70,6 +94,8 @@ class SigmaPolicy:
 
     `precision="bfloat16"` runs the convolutional encoder in bfloat16 (fast on CPUs with AMX
     or AVX-512 BF16); decisions can then differ from float32 where Q-values nearly tie.
+    `"auto"` (the default of `load`) picks bfloat16 where the CPU has either, float32
+    elsewhere; `precision` holds what was picked.
     The encoder runs with pre-packed oneDNN weights (`packed.PackedEncoder`; in float32 the
     same stalks as the eager encoder) where this PyTorch has oneDNN; `packed=False`, or a build
     without it, runs the eager encoder. Each step encodes only the observations that changed
@@ -79,11 +105,9 @@ class SigmaPolicy:
     def __init__(self, network: SigmaNetwork, precision: Precision = "float32",
                  meta: dict | None = None, packed: bool = True,
                  skip_unchanged: bool = True) -> None:
-        if precision not in ("float32", "bfloat16"):
-            raise ValueError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
         self.network = network.eval()
         self.config = network.config
-        self.precision = precision
+        self.precision = resolve_precision(precision)
         self.meta = dict(meta or {})
         self.hidden: torch.Tensor | None = None
         self.last_q: np.ndarray | None = None
@@ -100,8 +124,9 @@ class SigmaPolicy:
         return cls(SigmaNetwork(preset(name, variant)), precision)
 
     @classmethod
-    def load(cls, path: str | Path | None = None, precision: Precision = "float32") -> SigmaPolicy:
-        """A checkpoint; with no path, the trained policy shipped with the package."""
+    def load(cls, path: str | Path | None = None, precision: Precision = "auto") -> SigmaPolicy:
+        """A checkpoint; with no path, the trained policy shipped with the package. Decisions
+        in bfloat16 where this CPU runs it natively (`auto_precision`), else in float32."""
         if path is None:
             path = SHIPPED_CHECKPOINT
             if not path.is_file():

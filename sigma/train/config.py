@@ -111,6 +111,10 @@ class TrainConfig:
     """'room' (SIGMA trains on room maps) or 'random' (DHC)."""
 
     # --- run ---
+    init_policy: str = ""
+    """A SigmaPolicy checkpoint whose weights start a new run (learner and target network;
+    the optimizer, replay and curriculum start fresh); its network config must be the
+    recipe's. Ignored on --resume. Empty: random initial weights."""
     total_updates: int = 100_000
     seed: int = 0
     log_every_s: float = 10.0

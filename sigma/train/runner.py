@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from sigma.grid.metrics import EpisodeResult, summarize
-from sigma.policy import save_checkpoint
+from sigma.policy import CheckpointError, load_checkpoint, save_checkpoint
 
 from .actor import Actor, Curriculum, actor_roles
 from .config import TrainConfig
@@ -130,6 +130,22 @@ def load_training(out_dir: Path, cfg: TrainConfig, learner: Learner,
     return dict(state["counters"])
 
 
+def init_from_policy(cfg: TrainConfig, learner: Learner) -> None:
+    """Warm start: the learner's and target network's weights from `cfg.init_policy`."""
+    try:
+        network, _ = load_checkpoint(cfg.init_policy)
+    except CheckpointError as exc:
+        raise ValueError(f"init_policy: {exc}") from None
+    if network.config != learner.net.config:
+        theirs, ours = network.config.to_dict(), learner.net.config.to_dict()
+        diff = ", ".join(f"{k} = {theirs[k]!r} (recipe: {ours[k]!r})"
+                         for k in ours if theirs[k] != ours[k])
+        raise ValueError(f"init_policy {cfg.init_policy}: its network differs from the "
+                         f"recipe's: {diff}")
+    learner.net.load_state_dict(network.state_dict())
+    learner.target.load_state_dict(network.state_dict())
+
+
 def _setup(cfg: TrainConfig, out_dir: Path, resume: bool):
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
@@ -139,6 +155,8 @@ def _setup(cfg: TrainConfig, out_dir: Path, resume: bool):
     counters = {"env_steps": 0, "episodes": 0}
     if resume:
         counters.update(load_training(out_dir, cfg, learner, curriculum))
+    elif cfg.init_policy:
+        init_from_policy(cfg, learner)
     (out_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
     return learner, curriculum, counters
 

@@ -52,7 +52,7 @@ def test_load_suite_short_names_suite_and_limit():
 def test_learned_episodes_match_a_direct_rollout(checkpoints):
     cases = load_suite(["room-20-4"], limit=2)
     report = evaluate(prepare_planner("sigma", checkpoints["sigma"]), cases, max_steps=64)
-    policy = SigmaPolicy.load(checkpoints["sigma"])
+    policy = SigmaPolicy.load(checkpoints["sigma"], precision="float32")
     expected = []
     for inst in load_testset(20, 4)[:2]:
         env = GridEnv(inst, obs_radius=policy.config.obs_radius, max_steps=64)

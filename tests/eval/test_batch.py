@@ -27,7 +27,7 @@ def small_random(tmp_path_factory):
 
 def direct_rollouts(checkpoint, instances, max_steps):
     """EpisodeResults and per-step actions of one-episode rollouts through `act`."""
-    policy = SigmaPolicy.load(checkpoint)
+    policy = SigmaPolicy.load(checkpoint, precision="float32")
     results, actions = [], []
     for inst in instances:
         env = GridEnv(inst, obs_radius=policy.config.obs_radius, max_steps=max_steps)

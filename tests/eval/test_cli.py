@@ -15,7 +15,7 @@ from sigma.grid.metrics import EpisodeResult, summarize
 EPISODE_KEYS = {"testset", "index", "instance", "group", "maps", "height", "width", "n_agents",
                 "success", "steps", "episode_length", "arrived", "arrival_rate", "max_steps",
                 "makespan_lower_bound", "status", "makespan", "arrived_known", "message",
-                "wall_s"}
+                "shield_changed", "wall_s"}
 SETTING_KEYS = ("maps", "height", "width", "n_agents")
 
 

@@ -1,0 +1,183 @@
+"""A collision shield around a learned policy: the policy proposes, PIBT disposes.
+
+Each env step the policy's Q-values become one candidate order per agent, and one step of the
+compiled PIBT core (priority inheritance with backtracking, Okumura et al. AIJ 2022) turns the
+orders into a joint move that breaks none of the grid's rules. This is CS-PIBT of Veerapaneni
+et al., "Improving Learnt Local MAPF Policies with Heuristic Search" (ICAPS 2024), with the
+policy's greedy action first and the rest by distance to goal, and a stuck rule:
+
+- an agent tries its greedy action first, then the cells around it by distance to its goal
+  (ties by the policy's Q-values), then staying put; PIBT pushes lower-priority agents out of
+  the way and backtracks where they cannot move, so a head-on standoff always resolves;
+- priority: steps since the agent was last on its goal (PIBT's rule, which lets the agent that
+  has waited longest go first), ties broken by the initial distance to goal;
+- the swap operation of "Engineering LaCAM*" (Okumura, AAMAS 2024): an agent that would push
+  another along a corridor which the other must come back through backs away with it instead,
+  so that the two pass at the next branch;
+- stuck rule: an agent that has not moved for `stuck_after` steps off its goal drops the
+  policy's greedy action and tries the cells by distance only, until it moves again.
+
+An agent keeps its greedy action unless PIBT has to change it: another agent of higher
+priority takes the cell, pushes it, or the swap operation foresees a corridor standoff (without
+that look-ahead, keeping every greedy action that breaks no rule this step, the shielded SIGMA
+solved 8 of 10 40 x 40 instances with 32 agents instead of 10 of 10). `rotations=False` plans
+no rotations (a cycle of agents each entering the next one's cell), as a fleet of robots that
+can be late needs.
+
+    shield = Shield(SigmaPolicy.load(), instance)    # mode="pibt"
+    shield.reset()                                  # every episode
+    actions = shield.act(obs, pos)                  # GridEnv.observe() arrays in
+    shield.changed                                  # share of actions overridden this episode
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from sigma.grid import Instance
+
+from .graph import SearchSpace
+
+SHIELD_MODES = ("none", "pibt")
+"""`none`: the policy's greedy actions as they are (the paper's protocol); `pibt`: this shield."""
+STUCK_AFTER = 3
+"""Steps off goal without moving after which an agent follows PIBT's own order."""
+
+
+class QPolicy(Protocol):
+    """What the shield needs of a policy: greedy actions, and the Q-values behind them."""
+
+    last_q: np.ndarray | None
+
+    def act(self, obs: np.ndarray, pos: np.ndarray) -> np.ndarray: ...
+
+    def reset(self) -> None: ...
+
+
+class Shield:
+    """PIBT with the policy's preferences, over one instance (see the module docstring)."""
+
+    def __init__(self, policy: QPolicy | None, instance: Instance, mode: str = "pibt",
+                 rotations: bool = True, stuck_after: int = STUCK_AFTER, seed: int = 0,
+                 progress: bool = False, lead: bool = False, unswap: int = 0) -> None:
+        self.unswap = unswap
+        self.progress = progress
+        self.lead = lead
+        if mode not in SHIELD_MODES:
+            raise ValueError(f"shield mode {mode!r}: allowed {list(SHIELD_MODES)}")
+        if stuck_after < 1:
+            raise ValueError(f"stuck_after = {stuck_after}: must be >= 1")
+        if not isinstance(instance, Instance):
+            raise TypeError(f"Shield needs a sigma.grid.Instance, got {type(instance).__name__}")
+        self.policy = policy
+        self.instance = instance
+        self.mode = mode
+        self.rotations = bool(rotations)
+        self.stuck_after = int(stuck_after)
+        self.seed = int(seed)
+        self.space = SearchSpace(instance, swap=True, rotations=self.rotations)
+        n = instance.n_agents
+        self._rows = np.arange(n)
+        start = self.space.dist[self._rows, self.space.starts].astype(np.float64)
+        self._eps = start / (start.max() + 1.0) if n else start
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the episode: priorities, stuck counters, counts (and the policy's memory)."""
+        n = self.instance.n_agents
+        self.priorities = self._eps.copy()
+        self.stuck = np.zeros(n, dtype=np.int64)
+        self._last: np.ndarray | None = None
+        self._rng = np.random.default_rng(self.seed)
+        self.decisions = 0
+        self.overridden = 0
+        if self.policy is not None:
+            self.policy.reset()
+
+    @property
+    def changed(self) -> float:
+        """Share of the policy's greedy actions this episode that the shield replaced."""
+        return self.overridden / self.decisions if self.decisions else 0.0
+
+    def act(self, obs: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """`GridEnv.observe()` arrays -> (n,) actions that break no rule of the grid."""
+        if self.policy is None:
+            raise ValueError("this shield has no policy: call correct(q, pos) with Q-values")
+        greedy = self.policy.act(obs, pos)
+        if self.mode == "none":
+            self.decisions += len(greedy)
+            return greedy
+        return self.correct(self.policy.last_q, pos)
+
+    def correct(self, q: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """The policy's Q-values (n, 5) at positions (n, 2) -> (n,) safe actions; advances the
+        episode's priorities and stuck counters by one step."""
+        n = self.instance.n_agents
+        q = np.asarray(q, dtype=np.float64)
+        pos = np.asarray(pos, dtype=np.int64)
+        if q.shape != (n, 5) or pos.shape != (n, 2):
+            raise ValueError(f"expected Q-values ({n}, 5) and positions ({n}, 2), got "
+                             f"{q.shape} and {pos.shape}")
+        greedy = q.argmax(1)
+        self.decisions += n
+        if self.mode == "none":
+            return greedy
+        space = self.space
+        v = space.to_vertices(pos)
+        goal = v == space.goals
+        d = space.dist[self._rows, v]
+        if self._last is not None:
+            if self.progress:
+                better = d < self._best
+                self._best = np.where(goal, 0, np.minimum(self._best, d))
+                self.stuck = np.where(goal | better, 0, self.stuck + 1)
+            else:
+                self.stuck = np.where(goal | (v != self._last), 0, self.stuck + 1)
+        else:
+            self._best = d.copy()
+        self._last = v
+        self.priorities = np.where(goal, self._eps, self.priorities + 1.0)
+        prefs = self.candidates(q, v)
+        seed = int(self._rng.integers(2**62))
+        order = np.argsort(-self.priorities, kind="stable").astype(np.int32)
+        swap_agents = None
+        if self.unswap:
+            swap_agents = self.stuck < self.unswap
+        nxt = space.step(v, order, seed, prefs=prefs, swap_agents=swap_agents)
+        if nxt is None:  # impossible without fixed agents: a broken invariant, not bad input
+            raise RuntimeError("the shield's PIBT step found no configuration")
+        actions = vertex_actions(space, v, nxt)
+        self.overridden += int((actions != greedy).sum())
+        return actions
+
+    def candidates(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Each agent's candidate vertices in order, (n, 5) int32 with -1 after the last: the
+        greedy action first (unless the agent is stuck), then by distance to goal."""
+        space = self.space
+        targets = np.empty((len(v), 5), dtype=np.int32)  # by action: stay, up, down, left, right
+        targets[:, 0] = v
+        targets[:, 1:] = space.neighbours[v]
+        valid = targets >= 0
+        dist = space.dist[self._rows[:, None], np.where(valid, targets, 0)].astype(np.float64)
+        q = np.where(valid, q, -np.inf)
+        q_rank = np.argsort(np.argsort(-q, axis=1, kind="stable"), axis=1)  # 0: the best
+        key = np.where(valid, dist + 0.1 * q_rank, np.inf)  # distance first, Q breaks ties
+        stuck = self.stuck >= self.stuck_after
+        if self.lead and len(v):
+            stuck = stuck.copy()
+            stuck[np.argmax(self.priorities)] = True  # the one that waited longest
+        greedy = q.argmax(1)
+        key[self._rows, greedy] = np.where(stuck, key[self._rows, greedy], -1.0)
+        order = np.argsort(key, axis=1, kind="stable")
+        prefs = np.take_along_axis(np.where(valid, targets, -1), order, axis=1)
+        return np.ascontiguousarray(prefs, dtype=np.int32)
+
+
+def vertex_actions(space: SearchSpace, v: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+    """Action ids (0 stay, 1 up, 2 down, 3 left, 4 right) that move vertices v to nxt."""
+    delta = nxt.astype(np.int64) - v.astype(np.int64)
+    w = space.width
+    return np.select([delta == -w, delta == w, delta == -1, delta == 1], [1, 2, 3, 4],
+                     default=0)
