@@ -65,7 +65,7 @@ def time_limit_for(makespan: int, cell_size: float, params: RobotParams) -> floa
     driven at the tracker's top speed (robots accelerate, wait for each other at cells the plan
     shares, and the slowest one sets the end), plus a fixed slack for the start."""
     step_s = cell_size / params.controller.max_linear_speed
-    return TIME_MARGIN * makespan * step_s + TIME_SLACK_S
+    return round(TIME_MARGIN * makespan * step_s + TIME_SLACK_S, 1)
 
 
 def rotations(paths: np.ndarray) -> list[tuple[int, list[int]]]:
@@ -492,4 +492,4 @@ def describe(summary: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["GridPlan", "describe", "plan_grid", "rotations", "run_fleet"]
+__all__ = ["GridPlan", "describe", "plan_grid", "rotations", "run_fleet", "time_limit_for"]

@@ -4,7 +4,7 @@ Each env step the policy's Q-values become one candidate order per agent, and on
 compiled PIBT core (priority inheritance with backtracking, Okumura et al. AIJ 2022) turns the
 orders into a joint move that breaks none of the grid's rules. This is CS-PIBT of Veerapaneni
 et al., "Improving Learnt Local MAPF Policies with Heuristic Search" (ICAPS 2024), with the
-policy's greedy action first and the rest by distance to goal, and a stuck rule:
+policy's greedy action first and the rest by distance to goal:
 
 - an agent tries its greedy action first, then the cells around it by distance to its goal
   (ties by the policy's Q-values), then staying put; PIBT pushes lower-priority agents out of
@@ -14,8 +14,13 @@ policy's greedy action first and the rest by distance to goal, and a stuck rule:
 - the swap operation of "Engineering LaCAM*" (Okumura, AAMAS 2024): an agent that would push
   another along a corridor which the other must come back through backs away with it instead,
   so that the two pass at the next branch;
-- stuck rule: an agent that has not moved for `stuck_after` steps off its goal drops the
-  policy's greedy action and tries the cells by distance only, until it moves again.
+- stuck rule: an agent that has come no closer to its goal for `stuck_after` steps drops the
+  policy's greedy action and tries the cells by distance only, until it gets closer than
+  ever (a policy that oscillates, or wanders, moves without progress: counting steps without
+  a move does not catch it);
+- livelock breaking: the swap operation can make two agents trade places back and forth
+  forever in a door; an agent stuck for `swap_drop_after` steps does without it, at random,
+  with probability `swap_drop_p` a step, which breaks such cycles.
 
 An agent keeps its greedy action unless PIBT has to change it: another agent of higher
 priority takes the cell, pushes it, or the swap operation foresees a corridor standoff (without
@@ -42,8 +47,12 @@ from .graph import SearchSpace
 
 SHIELD_MODES = ("none", "pibt")
 """`none`: the policy's greedy actions as they are (the paper's protocol); `pibt`: this shield."""
+STUCK_RULES = ("progress", "still")
+"""When an agent counts as stuck: 'progress', no new closest approach to its goal (since it was
+last on it) for `stuck_after` steps; 'still', no move for `stuck_after` steps."""
 STUCK_AFTER = 3
-"""Steps off goal without moving after which an agent follows PIBT's own order."""
+SWAP_DROP_AFTER = 5
+SWAP_DROP_P = 0.3
 
 
 class QPolicy(Protocol):
@@ -57,18 +66,24 @@ class QPolicy(Protocol):
 
 
 class Shield:
-    """PIBT with the policy's preferences, over one instance (see the module docstring)."""
+    """PIBT with the policy's preferences, over one instance (see the module docstring).
+
+    The defaults were chosen on the shipped SIGMA, 40 x 40 rooms (BENCHMARKS.md, "Collision
+    shield"); `seed` seeds the livelock breaker."""
 
     def __init__(self, policy: QPolicy | None, instance: Instance, mode: str = "pibt",
-                 rotations: bool = True, stuck_after: int = STUCK_AFTER, seed: int = 0,
-                 progress: bool = False, lead: bool = False, unswap: int = 0) -> None:
-        self.unswap = unswap
-        self.progress = progress
-        self.lead = lead
+                 rotations: bool = True, stuck_after: int = STUCK_AFTER,
+                 stuck_rule: str = "progress", swap_drop_after: int = SWAP_DROP_AFTER,
+                 swap_drop_p: float = SWAP_DROP_P, seed: int = 0) -> None:
         if mode not in SHIELD_MODES:
             raise ValueError(f"shield mode {mode!r}: allowed {list(SHIELD_MODES)}")
-        if stuck_after < 1:
-            raise ValueError(f"stuck_after = {stuck_after}: must be >= 1")
+        if stuck_rule not in STUCK_RULES:
+            raise ValueError(f"stuck_rule {stuck_rule!r}: allowed {list(STUCK_RULES)}")
+        if stuck_after < 1 or swap_drop_after < 1:
+            raise ValueError(f"stuck_after = {stuck_after}, swap_drop_after = "
+                             f"{swap_drop_after}: both must be >= 1")
+        if not 0 <= swap_drop_p <= 1:
+            raise ValueError(f"swap_drop_p = {swap_drop_p}: must be in [0, 1]")
         if not isinstance(instance, Instance):
             raise TypeError(f"Shield needs a sigma.grid.Instance, got {type(instance).__name__}")
         self.policy = policy
@@ -76,6 +91,9 @@ class Shield:
         self.mode = mode
         self.rotations = bool(rotations)
         self.stuck_after = int(stuck_after)
+        self.stuck_rule = stuck_rule
+        self.swap_drop_after = int(swap_drop_after)
+        self.swap_drop_p = float(swap_drop_p)
         self.seed = int(seed)
         self.space = SearchSpace(instance, swap=True, rotations=self.rotations)
         n = instance.n_agents
@@ -90,6 +108,7 @@ class Shield:
         self.priorities = self._eps.copy()
         self.stuck = np.zeros(n, dtype=np.int64)
         self._last: np.ndarray | None = None
+        self._best: np.ndarray | None = None
         self._rng = np.random.default_rng(self.seed)
         self.decisions = 0
         self.overridden = 0
@@ -126,25 +145,13 @@ class Shield:
             return greedy
         space = self.space
         v = space.to_vertices(pos)
-        goal = v == space.goals
-        d = space.dist[self._rows, v]
-        if self._last is not None:
-            if self.progress:
-                better = d < self._best
-                self._best = np.where(goal, 0, np.minimum(self._best, d))
-                self.stuck = np.where(goal | better, 0, self.stuck + 1)
-            else:
-                self.stuck = np.where(goal | (v != self._last), 0, self.stuck + 1)
-        else:
-            self._best = d.copy()
-        self._last = v
-        self.priorities = np.where(goal, self._eps, self.priorities + 1.0)
+        self._count_stuck(v)
         prefs = self.candidates(q, v)
+        # Both draws every step, so that the random stream does not depend on the state.
         seed = int(self._rng.integers(2**62))
+        drop = self._rng.random(n) < self.swap_drop_p
+        swap_agents = ~(drop & (self.stuck >= self.swap_drop_after))
         order = np.argsort(-self.priorities, kind="stable").astype(np.int32)
-        swap_agents = None
-        if self.unswap:
-            swap_agents = self.stuck < self.unswap
         nxt = space.step(v, order, seed, prefs=prefs, swap_agents=swap_agents)
         if nxt is None:  # impossible without fixed agents: a broken invariant, not bad input
             raise RuntimeError("the shield's PIBT step found no configuration")
@@ -152,9 +159,26 @@ class Shield:
         self.overridden += int((actions != greedy).sum())
         return actions
 
+    def _count_stuck(self, v: np.ndarray) -> None:
+        """Advance priorities (steps since last on goal) and stuck counters to state v."""
+        space = self.space
+        goal = v == space.goals
+        self.priorities = np.where(goal, self._eps, self.priorities + 1.0)
+        d = space.dist[self._rows, v]
+        if self._last is None:
+            self._best = d.copy()
+        elif self.stuck_rule == "progress":
+            closer = d < self._best
+            self._best = np.where(goal, 0, np.minimum(self._best, d))
+            self.stuck = np.where(goal | closer, 0, self.stuck + 1)
+        else:
+            self.stuck = np.where(goal | (v != self._last), 0, self.stuck + 1)
+        self._last = v
+
     def candidates(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Each agent's candidate vertices in order, (n, 5) int32 with -1 after the last: the
-        greedy action first (unless the agent is stuck), then by distance to goal."""
+        greedy action first (unless the agent is stuck), then by distance to goal, ties by
+        Q-value. A greedy move into a wall or off the map gives way to the best legal one."""
         space = self.space
         targets = np.empty((len(v), 5), dtype=np.int32)  # by action: stay, up, down, left, right
         targets[:, 0] = v
@@ -165,9 +189,6 @@ class Shield:
         q_rank = np.argsort(np.argsort(-q, axis=1, kind="stable"), axis=1)  # 0: the best
         key = np.where(valid, dist + 0.1 * q_rank, np.inf)  # distance first, Q breaks ties
         stuck = self.stuck >= self.stuck_after
-        if self.lead and len(v):
-            stuck = stuck.copy()
-            stuck[np.argmax(self.priorities)] = True  # the one that waited longest
         greedy = q.argmax(1)
         key[self._rows, greedy] = np.where(stuck, key[self._rows, greedy], -1.0)
         order = np.argsort(key, axis=1, kind="stable")

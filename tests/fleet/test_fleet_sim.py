@@ -12,7 +12,8 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from sigma.fleet import Scenario, run_fleet
+from robots.mecanum.params import RobotParams
+from sigma.fleet import Scenario, describe, run_fleet
 from sigma.fleet.review import exclusivity_violations, read_log, summarize_log
 from sigma.fleet.schemas import validate
 
@@ -139,6 +140,8 @@ def test_ctrl_c_leaves_a_finished_log(tmp_path):
     ("seed: x\n", "seed = 'x': must be an integer >= 0"),
     ("seed: -3\n", "seed = -3: must be an integer >= 0"),
     ("robots: four\n", "robots = 'four': "),
+    ("shield: always\n", r"shield = 'always': allowed \['pibt', 'none'\]"),
+    ("time_limit_s: soon\n", "time_limit_s = 'soon': must be a number"),
 ])
 def test_bad_scenarios_are_rejected_naming_the_key(tmp_path, text, message):
     (tmp_path / "s.yaml").write_text(text)
@@ -274,7 +277,7 @@ def test_a_failed_learned_rollout_falls_back_to_lacam_and_says_so(tmp_path):
     ckpt = tmp_path / "untrained.pt"
     SigmaPolicy.from_preset("tiny", seed=0).save(ckpt)  # random weights: fails on the grid
     scenario = Scenario(robots=4, seed=2, map_size=12, planner="sigma", checkpoint=str(ckpt),
-                        max_plan_steps=64)
+                        max_plan_steps=64, shield="none")
     lines: list[str] = []
     summary = run_fleet(scenario, tmp_path / "a", emit=lines.append, progress=False)
     assert summary["planner"] == "lacam" and summary["learned_planner_failed"] == "sigma"
@@ -331,3 +334,41 @@ def test_no_shipped_checkpoint_plans_with_lacam_and_a_wrong_variant_is_refused(t
                        checkpoint=str(tmp_path / "nope.pt"))
     with pytest.raises(RuntimeError, match="nope.pt"):
         plan_grid(missing, missing.instance(), lines.append)
+
+
+def test_the_shield_keeps_a_crowd_moving_and_the_run_says_so(tmp_path):
+    """14 robots in a 12 x 12 room: the hand-set agent alone pushes into its neighbours and
+    never finishes; in the PIBT shield its rollout solves, and that is what the robots drive."""
+    from sigma.fleet.run import time_limit_for
+    from tests.heuristic import heuristic_policy
+
+    ckpt = tmp_path / "heuristic.pt"
+    heuristic_policy("sigma").save(ckpt)
+    crowd = dict(robots=14, seed=1, map_size=12, planner="sigma", checkpoint=str(ckpt),
+                 fallback="none", max_plan_steps=96)
+    alone = run_fleet(Scenario(**crowd, shield="none"), tmp_path / "none",
+                      emit=lambda line: None, progress=False)
+    assert not alone["grid_success"] and alone["shield"] == "none"
+    lines: list[str] = []
+    summary = run_fleet(Scenario(**crowd), tmp_path / "pibt", emit=lines.append, progress=False)
+    assert summary["planner"] == "sigma" and summary["shield"] == "pibt"
+    assert summary["grid_success"] and summary["success"]
+    assert summary["robot_robot_contacts"] == 0
+    assert 0 < summary["shield_changed"] < 0.5
+    assert any(line.startswith("sigma planned in the pibt shield, which changed") for line in lines)
+    # the default time limit follows the plan
+    assert summary["time_limit_s"] == time_limit_for(summary["makespan_steps"], 0.3,
+                                                     RobotParams.load())
+    assert summary["makespan_s"] < summary["time_limit_s"]
+    meta = read_log(tmp_path / "pibt" / "run.mcap").metadata["planner"]
+    assert meta["shield"] == "pibt" and float(meta["shield_changed"]) == pytest.approx(
+        summary["shield_changed"], abs=1e-6)
+    assert "in the pibt shield (" in describe(summary)
+
+
+def test_an_explicit_time_limit_is_kept(tmp_path):
+    summary = run_fleet(Scenario(robots=3, seed=4, map_size=12, planner="lacam",
+                                 time_limit_s=2.0), tmp_path, emit=lambda line: None,
+                        progress=False)
+    assert summary["time_limit_s"] == 2.0 and not summary["success"]
+    assert summary["sim_s"] == pytest.approx(2.0, abs=0.05) and summary["shield"] is None

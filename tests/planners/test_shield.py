@@ -38,9 +38,10 @@ def q_preferring(actions, n=None) -> np.ndarray:
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), size=st.integers(4, 12), density=st.floats(0.0, 0.35),
        crowd=st.floats(0.05, 0.9), rotations=st.booleans(), stuck_after=st.integers(1, 4),
-       progress=st.booleans(), steps=st.integers(1, 25))
+       rule=st.sampled_from(["progress", "still"]), drop=st.floats(0, 1),
+       steps=st.integers(1, 25))
 def test_never_a_conflict_under_the_grid_rules(seed, size, density, crowd, rotations,
-                                               stuck_after, progress, steps):
+                                               stuck_after, rule, drop, steps):
     rng = np.random.default_rng(seed)
     grid = random_map(size, density, seed=rng)
     free = int((grid == 0).sum())
@@ -49,12 +50,13 @@ def test_never_a_conflict_under_the_grid_rules(seed, size, density, crowd, rotat
         inst = sample_instance(grid, n, seed=rng)
     except ValueError:
         assume(False)
-    shield = Shield(None, inst, rotations=rotations, stuck_after=stuck_after, progress=progress,
-                    seed=seed)
+    shield = Shield(None, inst, rotations=rotations, stuck_after=stuck_after, stuck_rule=rule,
+                    swap_drop_after=stuck_after, swap_drop_p=drop, seed=seed)
     pos = inst.starts.copy()
+    q = rng.normal(size=(n, 5))
     for t in range(steps):
-        # Random preferences, often the same for a while (so that agents get stuck).
-        q = rng.normal(size=(n, 5)) if t % 3 == 0 or t == 0 else q
+        if t % 3 == 0:  # random preferences, kept for a while (so that agents get stuck)
+            q = rng.normal(size=(n, 5))
         actions = shield.correct(q, pos)
         nxt, collided = resolve_moves(inst.map, pos, actions, rotations)
         assert not collided.any(), f"step {t}: the rules cancel agents {np.flatnonzero(collided)}"
@@ -89,12 +91,12 @@ def test_a_lone_agent_keeps_every_greedy_move_that_stays_on_the_map():
     assert 0 < shield.changed < 1  # the wall moves, and only those
 
 
-@pytest.mark.parametrize("progress", [False, True])
-def test_the_stuck_rule_moves_an_agent_whose_policy_never_does(progress):
+@pytest.mark.parametrize("rule", ["progress", "still"])
+def test_the_stuck_rule_moves_an_agent_whose_policy_never_does(rule):
     inst = Instance(np.zeros((1, 8), dtype=np.uint8), [(0, 0)], [(0, 7)])
     env = GridEnv(inst, max_steps=40)
     policy = FixedQ(q_preferring([0]))  # always "stay"
-    shield = Shield(policy, inst, stuck_after=3, progress=progress)
+    shield = Shield(policy, inst, stuck_after=3, stuck_rule=rule)
     obs, pos = env.observe()
     done = False
     while not done:
@@ -170,6 +172,10 @@ def test_bad_input_is_refused_with_what_is_wrong():
         Shield(None, inst, mode="lacam")
     with pytest.raises(ValueError, match="stuck_after = 0"):
         Shield(None, inst, stuck_after=0)
+    with pytest.raises(ValueError, match="stuck_rule 'never'"):
+        Shield(None, inst, stuck_rule="never")
+    with pytest.raises(ValueError, match="swap_drop_p = 2"):
+        Shield(None, inst, swap_drop_p=2)
     with pytest.raises(TypeError, match="sigma.grid.Instance"):
         Shield(None, "room-40-128")
     shield = Shield(None, inst)
@@ -177,3 +183,30 @@ def test_bad_input_is_refused_with_what_is_wrong():
         shield.correct(np.zeros((2, 5)), np.zeros((1, 2)))
     with pytest.raises(ValueError, match="no policy"):
         shield.act(np.zeros((1, 6, 9, 9), dtype=bool), np.zeros((1, 2), dtype=np.int64))
+
+
+def test_the_progress_rule_catches_an_oscillating_policy_and_the_still_rule_does_not():
+    """A policy that steps back and forth between two cells moves every step, so only the
+    progress rule (no new closest approach to the goal) hands the agent to PIBT's order."""
+    inst = Instance(np.zeros((1, 8), dtype=np.uint8), [(0, 3)], [(0, 7)])
+
+    class Oscillating:
+        last_q = None
+
+        def act(self, obs, pos):
+            self.last_q = q_preferring([3 if pos[0, 1] == 3 else 4])  # left at 3, else right
+            return self.last_q.argmax(1)
+
+        def reset(self):
+            pass
+
+    results = {}
+    for rule in ("progress", "still"):
+        env = GridEnv(inst, max_steps=60)
+        shield = Shield(Oscillating(), inst, stuck_rule=rule)
+        obs, pos = env.observe()
+        done = False
+        while not done:
+            (obs, pos), _, done, info = env.step(shield.act(obs, pos))
+        results[rule] = info.success
+    assert results == {"progress": True, "still": False}
