@@ -6,7 +6,8 @@ against the first checkpoint given (exact McNemar test on the instances only one
         sigma=sigma/policy/weights/sigma.pt
 
 The fleet executes LaCAM's plan where the learned rollout does not solve the instance (the
-`fallback` scenario key), so this is the share of default-like runs that the policy itself plans.
+`fallback` scenario key), so this is the share of default-like runs that the policy itself plans
+(`--shield pibt`: in the collision shield, as the fleet plans by default; none: alone).
 """
 
 from __future__ import annotations
@@ -29,6 +30,9 @@ def main() -> None:
                    help=f"room size (default {Scenario.map_size}, the embedded default's)")
     p.add_argument("--robots", type=int, default=Scenario.robots,
                    help=f"robots (default {Scenario.robots})")
+    p.add_argument("--shield", choices=("none", "pibt"), default="none",
+                   help="the learned planners' collision shield (default none: the policy "
+                        "alone; the fleet's default is pibt)")
     args = p.parse_args()
     base = Scenario(map_size=args.map_size, robots=args.robots)
     cases = [Case(Scenario(map_size=args.map_size, robots=args.robots, seed=s).instance(),
@@ -39,7 +43,8 @@ def main() -> None:
         name, sep, path = spec.partition("=")
         if not sep:
             p.error(f"{spec!r}: expected PLANNER=FILE")
-        report = evaluate(prepare_planner(name, path), {key: cases}, workers=args.workers)
+        report = evaluate(prepare_planner(name, path, shield=args.shield), {key: cases},
+                          workers=args.workers)
         by_seed = {e.index: e.success for e in report.episodes}
         solved[spec] = [by_seed[s] for s in range(args.seeds)]
         m = report.summary()[key]

@@ -18,6 +18,9 @@ policy's greedy action first and the rest by distance to goal:
   policy's greedy action and tries the cells by distance only, until it gets closer than
   ever (a policy that oscillates, or wanders, moves without progress: counting steps without
   a move does not catch it);
+- PIBT takes over around a jam: every agent within `spread_radius` cells (Chebyshev) of an
+  agent stuck for `spread_after` steps follows the distance order too, so that the jam is
+  untangled by PIBT alone, which solves these rooms; the policy keeps the rest of the map;
 - livelock breaking: the swap operation can make two agents trade places back and forth
   forever in a door; an agent stuck for `swap_drop_after` steps does without it, at random,
   with probability `swap_drop_p` a step, which breaks such cycles.
@@ -53,6 +56,8 @@ last on it) for `stuck_after` steps; 'still', no move for `stuck_after` steps.""
 STUCK_AFTER = 3
 SWAP_DROP_AFTER = 5
 SWAP_DROP_P = 0.3
+SPREAD_AFTER = 10
+SPREAD_RADIUS = 3
 
 
 class QPolicy(Protocol):
@@ -74,14 +79,16 @@ class Shield:
     def __init__(self, policy: QPolicy | None, instance: Instance, mode: str = "pibt",
                  rotations: bool = True, stuck_after: int = STUCK_AFTER,
                  stuck_rule: str = "progress", swap_drop_after: int = SWAP_DROP_AFTER,
-                 swap_drop_p: float = SWAP_DROP_P, seed: int = 0) -> None:
+                 swap_drop_p: float = SWAP_DROP_P, spread_after: int = SPREAD_AFTER,
+                 spread_radius: int = SPREAD_RADIUS, seed: int = 0) -> None:
         if mode not in SHIELD_MODES:
             raise ValueError(f"shield mode {mode!r}: allowed {list(SHIELD_MODES)}")
         if stuck_rule not in STUCK_RULES:
             raise ValueError(f"stuck_rule {stuck_rule!r}: allowed {list(STUCK_RULES)}")
-        if stuck_after < 1 or swap_drop_after < 1:
+        if stuck_after < 1 or swap_drop_after < 1 or spread_after < 0 or spread_radius < 0:
             raise ValueError(f"stuck_after = {stuck_after}, swap_drop_after = "
-                             f"{swap_drop_after}: both must be >= 1")
+                             f"{swap_drop_after}: must be >= 1; spread_after = {spread_after}, "
+                             f"spread_radius = {spread_radius}: must be >= 0")
         if not 0 <= swap_drop_p <= 1:
             raise ValueError(f"swap_drop_p = {swap_drop_p}: must be in [0, 1]")
         if not isinstance(instance, Instance):
@@ -94,6 +101,8 @@ class Shield:
         self.stuck_rule = stuck_rule
         self.swap_drop_after = int(swap_drop_after)
         self.swap_drop_p = float(swap_drop_p)
+        self.spread_after = int(spread_after)
+        self.spread_radius = int(spread_radius)
         self.seed = int(seed)
         self.space = SearchSpace(instance, swap=True, rotations=self.rotations)
         n = instance.n_agents
@@ -177,8 +186,9 @@ class Shield:
 
     def candidates(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Each agent's candidate vertices in order, (n, 5) int32 with -1 after the last: the
-        greedy action first (unless the agent is stuck), then by distance to goal, ties by
-        Q-value. A greedy move into a wall or off the map gives way to the best legal one."""
+        greedy action first (unless the agent is stuck or near a jam), then by distance to
+        goal, ties by Q-value. A greedy move into a wall or off the map gives way to the best
+        legal one."""
         space = self.space
         targets = np.empty((len(v), 5), dtype=np.int32)  # by action: stay, up, down, left, right
         targets[:, 0] = v
@@ -188,9 +198,14 @@ class Shield:
         q = np.where(valid, q, -np.inf)
         q_rank = np.argsort(np.argsort(-q, axis=1, kind="stable"), axis=1)  # 0: the best
         key = np.where(valid, dist + 0.1 * q_rank, np.inf)  # distance first, Q breaks ties
-        stuck = self.stuck >= self.stuck_after
+        first = self.stuck < self.stuck_after
+        jammed = self.stuck >= self.spread_after if self.spread_after else None
+        if jammed is not None and jammed.any():  # (n, jammed) Chebyshev distances
+            cells = space.to_cells(v)
+            near = np.abs(cells[:, None, :] - cells[None, jammed, :]).max(-1)
+            first &= ~(near <= self.spread_radius).any(1)
         greedy = q.argmax(1)
-        key[self._rows, greedy] = np.where(stuck, key[self._rows, greedy], -1.0)
+        key[self._rows, greedy] = np.where(first, -1.0, key[self._rows, greedy])
         order = np.argsort(key, axis=1, kind="stable")
         prefs = np.take_along_axis(np.where(valid, targets, -1), order, axis=1)
         return np.ascontiguousarray(prefs, dtype=np.int32)

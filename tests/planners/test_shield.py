@@ -39,9 +39,9 @@ def q_preferring(actions, n=None) -> np.ndarray:
 @given(seed=st.integers(0, 2**31 - 1), size=st.integers(4, 12), density=st.floats(0.0, 0.35),
        crowd=st.floats(0.05, 0.9), rotations=st.booleans(), stuck_after=st.integers(1, 4),
        rule=st.sampled_from(["progress", "still"]), drop=st.floats(0, 1),
-       steps=st.integers(1, 25))
+       spread=st.integers(0, 6), steps=st.integers(1, 25))
 def test_never_a_conflict_under_the_grid_rules(seed, size, density, crowd, rotations,
-                                               stuck_after, rule, drop, steps):
+                                               stuck_after, rule, drop, spread, steps):
     rng = np.random.default_rng(seed)
     grid = random_map(size, density, seed=rng)
     free = int((grid == 0).sum())
@@ -51,7 +51,8 @@ def test_never_a_conflict_under_the_grid_rules(seed, size, density, crowd, rotat
     except ValueError:
         assume(False)
     shield = Shield(None, inst, rotations=rotations, stuck_after=stuck_after, stuck_rule=rule,
-                    swap_drop_after=stuck_after, swap_drop_p=drop, seed=seed)
+                    swap_drop_after=stuck_after, swap_drop_p=drop, spread_after=spread,
+                    seed=seed)
     pos = inst.starts.copy()
     q = rng.normal(size=(n, 5))
     for t in range(steps):
@@ -70,7 +71,7 @@ def test_a_lone_agent_keeps_every_greedy_move_that_stays_on_the_map():
     grid = np.zeros((5, 5), dtype=np.uint8)
     grid[2, 1:4] = 1
     inst = Instance(grid, [(0, 0)], [(4, 4)])
-    shield = Shield(None, inst, stuck_after=100)
+    shield = Shield(None, inst, stuck_after=100, spread_after=0)
     rng = np.random.default_rng(0)
     pos = inst.starts.copy()
     for _ in range(200):
@@ -176,6 +177,8 @@ def test_bad_input_is_refused_with_what_is_wrong():
         Shield(None, inst, stuck_rule="never")
     with pytest.raises(ValueError, match="swap_drop_p = 2"):
         Shield(None, inst, swap_drop_p=2)
+    with pytest.raises(ValueError, match="spread_after = -1"):
+        Shield(None, inst, spread_after=-1)
     with pytest.raises(TypeError, match="sigma.grid.Instance"):
         Shield(None, "room-40-128")
     shield = Shield(None, inst)
@@ -210,3 +213,21 @@ def test_the_progress_rule_catches_an_oscillating_policy_and_the_still_rule_does
             (obs, pos), _, done, info = env.step(shield.act(obs, pos))
         results[rule] = info.success
     assert results == {"progress": True, "still": False}
+
+
+def test_agents_near_a_jam_follow_the_distance_order():
+    """Agent 0 has been stuck long: agent 1 beside it stops getting its greedy action first,
+    agent 2 far away keeps it."""
+    grid = np.zeros((3, 12), dtype=np.uint8)
+    inst = Instance(grid, [(1, 1), (1, 2), (1, 10)], [(1, 0), (0, 2), (2, 10)])
+    shield = Shield(None, inst, spread_after=10, spread_radius=3)
+    v = shield.space.to_vertices(inst.starts)
+    q = q_preferring([0, 4, 1])  # agent 1 greedy: right (away from its goal), agent 2: up
+    shield.stuck = np.array([0, 0, 0])
+    free = shield.candidates(q, v)
+    assert free[1, 0] == v[1] + 1 and free[2, 0] == v[2] - 12
+    shield.stuck = np.array([10, 0, 0])
+    jam = shield.candidates(q, v)
+    assert jam[1, 0] == v[1] - 12  # up: its goal
+    assert jam[2, 0] == v[2] - 12  # greedy kept far from the jam
+    assert jam[0, 0] == v[0] - 1  # the stuck one itself: distance order
