@@ -55,15 +55,18 @@ class GridPlan:
     """Share of the policy's greedy actions the shield replaced in the rollout."""
 
 
-TIME_MARGIN = 3.0
-"""The default time limit allows this many times the plan's makespan at the tracker's speed."""
+TIME_MARGIN = 8.0
+"""The default time limit allows this many times the plan's makespan at the tracker's top
+speed. Measured pace: 0.94 s a step for the 6-robot default (1.25x the top-speed step time),
+3.5 s a step for 128 robots on 40 x 40 (4.7x: robots wait at every cell the plan shares)."""
 TIME_SLACK_S = 20.0
 
 
 def time_limit_for(makespan: int, cell_size: float, params: RobotParams) -> float:
     """Simulated seconds a run of a plan may take by default: a margin over the plan's makespan
     driven at the tracker's top speed (robots accelerate, wait for each other at cells the plan
-    shares, and the slowest one sets the end), plus a fixed slack for the start."""
+    shares, and the slowest one sets the end), plus a fixed slack for the start. A limit, not
+    an estimate: a run ends as soon as every robot has arrived."""
     step_s = cell_size / params.controller.max_linear_speed
     return round(TIME_MARGIN * makespan * step_s + TIME_SLACK_S, 1)
 
