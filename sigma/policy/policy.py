@@ -23,6 +23,10 @@ SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "sigma.pt"
 Precision = Literal["auto", "float32", "bfloat16"]
 PRECISIONS = ("auto", "float32", "bfloat16")
 ENCODER_ROWS = 256
+TIE_MARGIN = 0.05
+"""A bfloat16 policy's agents whose best two Q-values are closer than this are re-checked in
+float32 (`SigmaPolicy.act`): bfloat16 stalks moved the shipped policy's Q-values by at most
+0.064 over 40544 agent-steps, and every decision that differed had a gap under 0.015."""
 """Observations per encoder call: the encoder is arithmetic-bound from about a hundred images a
 call, and per image it got slower past about a thousand (its activations outgrow the cache)."""
 
@@ -115,6 +119,10 @@ class SigmaPolicy:
         self.packed = packed
         self.skip_unchanged = skip_unchanged
         self._encoder: PackedEncoder | torch.nn.Module | None = None
+        self._encoder_f32: PackedEncoder | torch.nn.Module | None = None
+        self.tie_margin = TIE_MARGIN if self.precision == "bfloat16" else 0.0
+        self.rechecked = 0
+        """Agent-decisions a bfloat16 policy re-checked in float32 (since construction)."""
 
     @classmethod
     def from_preset(cls, name: str = "paper", variant: Variant = "sigma", seed: int = 0,
@@ -142,6 +150,7 @@ class SigmaPolicy:
         """Call after loading new weights into `network` (drops the encoder's packed copy and
         the last step's stalks)."""
         self._encoder = None
+        self._encoder_f32 = None
         self._previous = None
 
     def _inference_encoder(self) -> PackedEncoder | torch.nn.Module:
@@ -185,9 +194,18 @@ class SigmaPolicy:
             stalk[changed] = self._encode_rows(flat[changed])
         return stalk.view(b, n, -1)
 
-    def _encode_rows(self, images: torch.Tensor) -> torch.Tensor:
+    def _float32_encoder(self) -> PackedEncoder | torch.nn.Module:
+        """The float32 encoder a bfloat16 policy re-checks near ties with."""
+        if self._encoder_f32 is None:
+            packed = (PackedEncoder.build(self.network.encoder, torch.float32, self.config.fov)
+                      if self.packed else None)
+            self._encoder_f32 = packed if packed is not None else self.network.encoder
+        return self._encoder_f32
+
+    def _encode_rows(self, images: torch.Tensor,
+                     encoder: PackedEncoder | torch.nn.Module | None = None) -> torch.Tensor:
         """(M, 6, k, k) -> (M, stalk_dim) float32, in calls of at most ENCODER_ROWS images."""
-        encoder = self._inference_encoder()
+        encoder = encoder if encoder is not None else self._inference_encoder()
         parts = []
         for x in images.split(ENCODER_ROWS):
             if not isinstance(encoder, PackedEncoder):
@@ -219,8 +237,20 @@ class SigmaPolicy:
         obs_t = torch.tensor(obs, dtype=torch.float32)[None]
         pos_t = torch.from_numpy(np.ascontiguousarray(pos)).to(torch.int64)[None]
         stalk = self.encode(obs_t, self._previous)
+        q, hidden, _, _ = self.network.step(obs_t, pos_t, self.hidden, stalk=stalk)
+        if self.tie_margin > 0:
+            # bfloat16 stalks move Q-values by up to a few hundredths: where the best two
+            # actions are closer than that, the agent's stalk is encoded again in float32 and
+            # the step rerun, so that near ties are decided as float32 decides them.
+            top = q[0].topk(2, dim=-1).values
+            close = ((top[:, 0] - top[:, 1]) < self.tie_margin).nonzero()[:, 0]
+            if close.numel():
+                stalk = stalk.clone()
+                stalk[0, close] = self._encode_rows(obs_t[0, close], self._float32_encoder())
+                q, hidden, _, _ = self.network.step(obs_t, pos_t, self.hidden, stalk=stalk)
+                self.rechecked += int(close.numel())
         if self.skip_unchanged:
             self._previous = (obs_t, stalk)
-        q, self.hidden, _, _ = self.network.step(obs_t, pos_t, self.hidden, stalk=stalk)
+        self.hidden = hidden
         self.last_q = q[0].numpy()
         return q[0].argmax(-1).numpy()

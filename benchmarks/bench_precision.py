@@ -1,0 +1,95 @@
+"""Decisions in the default precision (`precision="auto"`): what it picks on this CPU, whether
+bfloat16 makes the same decisions as float32 (the project's rule: equal greedy actions on at
+least 99.9 % of a recorded set of agent-steps), and what a 128-agent decision step costs.
+
+    python benchmarks/bench_precision.py [--instances 5] [--repeats 20] [--rounds 5]
+
+Agreement: shielded rollouts of the shipped SIGMA (float32) on the first instances of the
+40 x 40 room sets with 16, 32, 64 and 128 agents (at most 150 steps each) are recorded; float32
+and bfloat16 policies then decide on the same states, each with its own memory. Speed: one
+`SigmaPolicy.act` on the first 128-agent 40 x 40 instance, one thread, after `reset()` (every
+observation encoded), for the paper preset (random weights) and the shipped small policy, in
+float32 and in the default precision; each cell the median over `rounds` interleaved rounds of
+each round's median over `repeats` calls.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+import torch
+
+from sigma.grid import GridEnv
+from sigma.grid.testsets import load_testset
+from sigma.planners import Shield
+from sigma.policy import SigmaPolicy, auto_precision
+
+
+def agreement(instances: int) -> tuple[int, int]:
+    f32 = SigmaPolicy.load(precision="float32")
+    bf16 = SigmaPolicy.load(precision="bfloat16")
+    same = total = 0
+    for n in (16, 32, 64, 128):
+        for inst in load_testset(40, n)[:instances]:
+            env = GridEnv(inst, max_steps=150)
+            shield = Shield(f32, inst)
+            bf16.reset()
+            obs, pos = env.observe()
+            done = False
+            while not done:
+                a = shield.act(obs, pos)  # f32 decides the trajectory
+                b = bf16.act(obs, pos)
+                same += int((f32.last_q.argmax(1) == b).sum())
+                total += b.size
+                (obs, pos), _, done, _ = env.step(a)
+    return same, total
+
+
+def step_ms(policy: SigmaPolicy, obs: np.ndarray, pos: np.ndarray, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        policy.reset()
+        t = time.perf_counter()
+        policy.act(obs, pos)
+        times.append(time.perf_counter() - t)
+    return 1e3 * float(np.median(times))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--instances", type=int, default=5)
+    p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--rounds", type=int, default=5)
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    print(f"# bench_precision: {os.cpu_count()} cores, 1 thread, torch {torch.__version__}, "
+          f"auto -> {auto_precision()}, {time.strftime('%Y-%m-%d %H:%M')}")
+    same, total = agreement(args.instances)
+    print(f"bfloat16 greedy actions equal float32's on {100 * same / total:.3f} % of {total} "
+          f"agent-steps ({total - same} differ)")
+    obs, pos = GridEnv(load_testset(40, 128)[0]).observe()
+    shipped = SigmaPolicy.load(precision="float32")
+    torch.manual_seed(0)
+    paper = SigmaPolicy.from_preset("paper")
+    print("| policy | float32 (ms) | auto (ms) | float32 / auto |")
+    print("|---|---|---|---|")
+    for name, base in (("paper preset (random weights)", paper), ("shipped small", shipped)):
+        f32 = SigmaPolicy(base.network, precision="float32")
+        auto = SigmaPolicy(base.network, precision="auto")
+        for policy in (f32, auto):
+            step_ms(policy, obs, pos, 3)
+        runs: dict[str, list[float]] = {"f32": [], "auto": []}
+        for _ in range(args.rounds):
+            runs["f32"].append(step_ms(f32, obs, pos, args.repeats))
+            runs["auto"].append(step_ms(auto, obs, pos, args.repeats))
+        ratio = np.median(np.array(runs["f32"]) / np.array(runs["auto"]))
+        print(f"| {name}, 128 agents | {np.median(runs['f32']):.2f} | "
+              f"{np.median(runs['auto']):.2f} | {ratio:.2f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
