@@ -19,8 +19,12 @@ policy's greedy action first and the rest by distance to goal:
   ever (a policy that oscillates, or wanders, moves without progress: counting steps without
   a move does not catch it);
 - PIBT takes over around a jam: every agent within `spread_radius` cells (Chebyshev) of an
-  agent stuck for `spread_after` steps follows the distance order too, so that the jam is
-  untangled by PIBT alone, which solves these rooms; the policy keeps the rest of the map;
+  agent stuck for `spread_after` steps follows the distance order too, the region growing by
+  a cell every `spread_grow` steps the jam lasts, so that the jam is untangled by PIBT alone,
+  which solves these rooms; the policy keeps the rest of the map;
+- where PIBT decides (stuck agents and the jam's region), ties between cells equally far from
+  the goal are broken at random, as PIBT's own rule does (`random_ties`): a fixed order can
+  push a goal-sitter the same wrong way along a corridor forever;
 - livelock breaking: the swap operation can make two agents trade places back and forth
   forever in a door; an agent stuck for `swap_drop_after` steps does without it, at random,
   with probability `swap_drop_p` a step, which breaks such cycles.
@@ -58,6 +62,7 @@ SWAP_DROP_AFTER = 5
 SWAP_DROP_P = 0.3
 SPREAD_AFTER = 10
 SPREAD_RADIUS = 3
+SPREAD_GROW = 5
 
 
 class QPolicy(Protocol):
@@ -80,15 +85,18 @@ class Shield:
                  rotations: bool = True, stuck_after: int = STUCK_AFTER,
                  stuck_rule: str = "progress", swap_drop_after: int = SWAP_DROP_AFTER,
                  swap_drop_p: float = SWAP_DROP_P, spread_after: int = SPREAD_AFTER,
-                 spread_radius: int = SPREAD_RADIUS, seed: int = 0) -> None:
+                 spread_radius: int = SPREAD_RADIUS, spread_grow: int = SPREAD_GROW,
+                 random_ties: bool = True, seed: int = 0) -> None:
         if mode not in SHIELD_MODES:
             raise ValueError(f"shield mode {mode!r}: allowed {list(SHIELD_MODES)}")
         if stuck_rule not in STUCK_RULES:
             raise ValueError(f"stuck_rule {stuck_rule!r}: allowed {list(STUCK_RULES)}")
-        if stuck_after < 1 or swap_drop_after < 1 or spread_after < 0 or spread_radius < 0:
+        if stuck_after < 1 or swap_drop_after < 1 or min(spread_after, spread_radius,
+                                                         spread_grow) < 0:
             raise ValueError(f"stuck_after = {stuck_after}, swap_drop_after = "
                              f"{swap_drop_after}: must be >= 1; spread_after = {spread_after}, "
-                             f"spread_radius = {spread_radius}: must be >= 0")
+                             f"spread_radius = {spread_radius}, spread_grow = {spread_grow}: "
+                             f"must be >= 0")
         if not 0 <= swap_drop_p <= 1:
             raise ValueError(f"swap_drop_p = {swap_drop_p}: must be in [0, 1]")
         if not isinstance(instance, Instance):
@@ -103,6 +111,8 @@ class Shield:
         self.swap_drop_p = float(swap_drop_p)
         self.spread_after = int(spread_after)
         self.spread_radius = int(spread_radius)
+        self.spread_grow = int(spread_grow)
+        self.random_ties = bool(random_ties)
         self.seed = int(seed)
         self.space = SearchSpace(instance, swap=True, rotations=self.rotations)
         n = instance.n_agents
@@ -197,13 +207,21 @@ class Shield:
         dist = space.dist[self._rows[:, None], np.where(valid, targets, 0)].astype(np.float64)
         q = np.where(valid, q, -np.inf)
         q_rank = np.argsort(np.argsort(-q, axis=1, kind="stable"), axis=1)  # 0: the best
-        key = np.where(valid, dist + 0.1 * q_rank, np.inf)  # distance first, Q breaks ties
         first = self.stuck < self.stuck_after
         jammed = self.stuck >= self.spread_after if self.spread_after else None
         if jammed is not None and jammed.any():  # (n, jammed) Chebyshev distances
             cells = space.to_cells(v)
             near = np.abs(cells[:, None, :] - cells[None, jammed, :]).max(-1)
-            first &= ~(near <= self.spread_radius).any(1)
+            radius = self.spread_radius
+            if self.spread_grow:  # a jam that lasts hands a wider region to PIBT
+                radius = radius + (self.stuck[jammed] - self.spread_after) // self.spread_grow
+            first &= ~(near <= radius).any(1)
+        # Distance first; ties by the policy's Q-values, or at random where PIBT decides
+        # (PIBT's own rule: a fixed order could push a goal-sitter the same wrong way forever).
+        tie = 0.1 * q_rank
+        if self.random_ties:
+            tie = np.where(first[:, None], tie, 0.5 * self._rng.random(q.shape))
+        key = np.where(valid, dist + tie, np.inf)
         greedy = q.argmax(1)
         key[self._rows, greedy] = np.where(first, -1.0, key[self._rows, greedy])
         order = np.argsort(key, axis=1, kind="stable")

@@ -39,9 +39,9 @@ def q_preferring(actions, n=None) -> np.ndarray:
 @given(seed=st.integers(0, 2**31 - 1), size=st.integers(4, 12), density=st.floats(0.0, 0.35),
        crowd=st.floats(0.05, 0.9), rotations=st.booleans(), stuck_after=st.integers(1, 4),
        rule=st.sampled_from(["progress", "still"]), drop=st.floats(0, 1),
-       spread=st.integers(0, 6), steps=st.integers(1, 25))
+       spread=st.integers(0, 6), ties=st.booleans(), steps=st.integers(1, 25))
 def test_never_a_conflict_under_the_grid_rules(seed, size, density, crowd, rotations,
-                                               stuck_after, rule, drop, spread, steps):
+                                               stuck_after, rule, drop, spread, ties, steps):
     rng = np.random.default_rng(seed)
     grid = random_map(size, density, seed=rng)
     free = int((grid == 0).sum())
@@ -52,7 +52,7 @@ def test_never_a_conflict_under_the_grid_rules(seed, size, density, crowd, rotat
         assume(False)
     shield = Shield(None, inst, rotations=rotations, stuck_after=stuck_after, stuck_rule=rule,
                     swap_drop_after=stuck_after, swap_drop_p=drop, spread_after=spread,
-                    seed=seed)
+                    random_ties=ties, seed=seed)
     pos = inst.starts.copy()
     q = rng.normal(size=(n, 5))
     for t in range(steps):
