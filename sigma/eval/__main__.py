@@ -80,8 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, default=10.0,
                    help="seconds per instance for classical planners (default 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of the planners and of torch")
-    p.add_argument("--precision", choices=("float32", "bfloat16"), default="float32",
-                   help="learned policies' encoder precision (default float32)")
+    p.add_argument("--precision", choices=("float32", "bfloat16", "auto"), default="float32",
+                   help="learned policies' encoder precision (default float32, in which batched "
+                        "episodes equal one-by-one ones; auto: bfloat16 where the CPU runs it "
+                        "natively, as the fleet decides)")
     p.add_argument("--shield", choices=SHIELD_MODES, default="none",
                    help="learned planners' collision shield: none (default, the paper's "
                         "protocol) or pibt (PIBT with the policy's preferences; "

@@ -192,3 +192,15 @@ def test_bad_input_exits_2_with_one_line(case, tmp_path, checkpoints, capsys):
     assert err.startswith("error: ") and err.count("\n") == 1, err
     assert message in err
     assert "Traceback" not in err
+
+
+def test_precision_auto_is_resolved_in_the_report(checkpoints, tmp_path, capsys):
+    from sigma.policy import auto_precision
+
+    rc, out, err = run(capsys, "--planner", "sigma", "--checkpoint", checkpoints["sigma"],
+                       "--testset", "room-20-4", "--limit", 1, "--max-steps", 32,
+                       "--precision", "auto", "--json", tmp_path / "a.json", "--quiet")
+    assert rc == 0, err
+    data = json.loads((tmp_path / "a.json").read_text())
+    assert data["config"]["precision"] == "auto"
+    assert data["reports"][0]["precision"] == auto_precision() in ("float32", "bfloat16")
