@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 import torch
+from bench_policy import step_ms  # this folder: one timing of a decision step for both
 
 from sigma.grid import GridEnv
 from sigma.grid.testsets import load_testset
@@ -46,16 +47,6 @@ def agreement(instances: int) -> tuple[int, int]:
                 total += b.size
                 (obs, pos), _, done, _ = env.step(a)
     return same, total
-
-
-def step_ms(policy: SigmaPolicy, obs: np.ndarray, pos: np.ndarray, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        policy.reset()
-        t = time.perf_counter()
-        policy.act(obs, pos)
-        times.append(time.perf_counter() - t)
-    return 1e3 * float(np.median(times))
 
 
 def main() -> None:
