@@ -31,8 +31,8 @@ None did in the episodes checked (the tests, and the action sequences of 390 epi
 maps with 4, 8 and 16 agents, 1.3 million decisions of a partly trained and a random small
 network); it is a property of the BLAS, not a guarantee of this code. Both paths encode through
 `SigmaPolicy.encode` (the packed oneDNN encoder where available). In bfloat16 the batch runs the
-bfloat16 encoder `act` uses and the same float32 rest; its episodes are not promised (nor
-tested) to equal one-episode bfloat16 rollouts.
+bfloat16 encoder `act` uses and the same float32 rest, without `act`'s float32 re-check of near
+ties; its episodes are not promised (nor tested) to equal one-episode bfloat16 rollouts.
 
 Workers are spawned processes with one torch thread each, each loading the policy once; each
 runs batches over its share of the cases (slices of a setting, at least `batch` cases each).
