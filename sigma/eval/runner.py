@@ -31,8 +31,9 @@ None did in the episodes checked (the tests, and the action sequences of 390 epi
 maps with 4, 8 and 16 agents, 1.3 million decisions of a partly trained and a random small
 network); it is a property of the BLAS, not a guarantee of this code. Both paths encode through
 `SigmaPolicy.encode` (the packed oneDNN encoder where available). In bfloat16 the batch runs the
-bfloat16 encoder `act` uses and the same float32 rest, without `act`'s float32 re-check of near
-ties; its episodes are not promised (nor tested) to equal one-episode bfloat16 rollouts.
+bfloat16 encoder `act` uses, the same float32 rest and the same float32 re-check of near ties
+(`SigmaPolicy.decide`); its episodes are not promised (nor tested) to equal one-episode
+bfloat16 rollouts.
 
 Workers are spawned processes with one torch thread each, each loading the policy once; each
 runs batches over its share of the cases (slices of a setting, at least `batch` cases each).
@@ -304,12 +305,12 @@ class EpisodeRunner:
         for each episode as it finishes, in order of finishing.
 
         Each step stacks the running episodes' observations into (B, n, 6, k, k) and positions
-        into (B, n, 2) and runs one `SigmaNetwork.step` for all of them (stalks from
-        `SigmaPolicy.encode`, as `act` computes them); every env then takes its row's argmax
-        actions. A finished episode's rows leave the recurrent state and the next instance
-        joins with a zero state, as `act` starts one after `reset()`. The wall share is the
-        episode's env set-up time plus, for every step it was in, the step's wall time over
-        the number of episodes in that step.
+        into (B, n, 2) and runs one `SigmaPolicy.decide` for all of them (as `act` does); every
+        env then takes its row's argmax actions (or its shield's correction of them). A
+        finished episode's rows leave the recurrent state and the next instance joins with a
+        zero state, as `act` starts one after `reset()`. The wall share is the episode's env
+        set-up time plus, for every step it was in, the step's wall time over the number of
+        episodes in that step.
         """
         if not self.spec.learned:
             raise EvalError(f"planner {self.spec.name!r} is not a learned policy")
@@ -318,7 +319,7 @@ class EpisodeRunner:
         counts = {inst.n_agents for inst in instances}
         if len(counts) > 1:
             raise EvalError(f"a batch needs one agent count, got {sorted(counts)}")
-        policy, network = self.policy, self.policy.network
+        policy = self.policy
         radius = policy.config.obs_radius
         torch.manual_seed(self.seed)  # as `_rollout` (the network draws no random numbers)
         pending = iter(enumerate(instances))
@@ -356,10 +357,9 @@ class EpisodeRunner:
                                     (joined, *prev_stalk.shape[1:])))))
                 obs_t = torch.from_numpy(np.stack([e.obs for e in running])).to(torch.float32)
                 pos_t = torch.from_numpy(np.stack([e.pos for e in running])).to(torch.int64)
-                stalk = policy.encode(obs_t, previous)
+                q, hidden, stalk = policy.decide(obs_t, pos_t, hidden, previous)
                 if policy.skip_unchanged:
                     previous = (obs_t, stalk)
-                q, hidden, _, _ = network.step(obs_t, pos_t, hidden, stalk=stalk)
                 q = q.numpy()
             keep, finished = [], []
             for row, episode in enumerate(running):  # over episodes; each is vectorized

@@ -236,21 +236,29 @@ class SigmaPolicy:
         # A copy: GridEnv reuses its observation buffers, and the next call compares with it.
         obs_t = torch.tensor(obs, dtype=torch.float32)[None]
         pos_t = torch.from_numpy(np.ascontiguousarray(pos)).to(torch.int64)[None]
-        stalk = self.encode(obs_t, self._previous)
-        q, hidden, _, _ = self.network.step(obs_t, pos_t, self.hidden, stalk=stalk)
-        if self.tie_margin > 0:
-            # bfloat16 stalks move Q-values by up to a few hundredths: where the best two
-            # actions are closer than that, the agent's stalk is encoded again in float32 and
-            # the step rerun, so that near ties are decided as float32 decides them.
-            top = q[0].topk(2, dim=-1).values
-            close = ((top[:, 0] - top[:, 1]) < self.tie_margin).nonzero()[:, 0]
-            if close.numel():
-                stalk = stalk.clone()
-                stalk[0, close] = self._encode_rows(obs_t[0, close], self._float32_encoder())
-                q, hidden, _, _ = self.network.step(obs_t, pos_t, self.hidden, stalk=stalk)
-                self.rechecked += int(close.numel())
+        q, self.hidden, stalk = self.decide(obs_t, pos_t, self.hidden, self._previous)
         if self.skip_unchanged:
             self._previous = (obs_t, stalk)
-        self.hidden = hidden
         self.last_q = q[0].numpy()
         return q[0].argmax(-1).numpy()
+
+    def decide(self, obs: torch.Tensor, pos: torch.Tensor, hidden: torch.Tensor | None,
+               previous: tuple[torch.Tensor, torch.Tensor] | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One decision step for (B, n, ...) float observations and positions: (Q-values
+        (B, n, 5), the next recurrent state, the stalks used). `previous`: as for `encode`.
+
+        In bfloat16, the stalks move Q-values by up to a few hundredths: where an agent's best
+        two actions are closer than `tie_margin`, its stalk is encoded again in float32 and the
+        step rerun, so that near ties are decided as float32 decides them."""
+        stalk = self.encode(obs, previous)
+        q, new_hidden, _, _ = self.network.step(obs, pos, hidden, stalk=stalk)
+        if self.tie_margin > 0:
+            top = q.topk(2, dim=-1).values
+            close = (top[..., 0] - top[..., 1]) < self.tie_margin
+            if close.any():
+                stalk = stalk.clone()
+                stalk[close] = self._encode_rows(obs[close], self._float32_encoder())
+                q, new_hidden, _, _ = self.network.step(obs, pos, hidden, stalk=stalk)
+                self.rechecked += int(close.sum())
+        return q, new_hidden, stalk
