@@ -68,8 +68,8 @@ from sigma.planners import (
     make_planner,
     validate_plan,
 )
-from sigma.policy import PRECISIONS, VARIANTS, CheckpointError, SigmaPolicy, auto_precision
-from sigma.policy.policy import SHIPPED_CHECKPOINT
+from sigma.policy import VARIANTS, CheckpointError, SigmaPolicy
+from sigma.policy.policy import SHIPPED_CHECKPOINT, resolve_precision
 
 from .suite import Case, EvalError, SettingKey, display_path
 
@@ -144,9 +144,10 @@ def prepare_planner(name: str, checkpoint: str | Path | None = None,
     classical plan breaks no rule). Raises `EvalError`."""
     if name not in PLANNER_NAMES:
         raise EvalError(f"unknown planner {name!r} (choose from {', '.join(PLANNER_NAMES)})")
-    if precision not in PRECISIONS:
-        raise EvalError(f"precision must be float32, bfloat16 or auto, got {precision!r}")
-    precision = auto_precision() if precision == "auto" else precision
+    try:
+        precision = resolve_precision(precision)
+    except ValueError as exc:
+        raise EvalError(str(exc)) from None
     if shield not in SHIELD_MODES:
         raise EvalError(f"shield must be one of {', '.join(SHIELD_MODES)}, got {shield!r}")
     if name in CLASSICAL:

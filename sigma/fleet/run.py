@@ -58,7 +58,8 @@ class GridPlan:
 TIME_MARGIN = 8.0
 """The default time limit allows this many times the plan's makespan at the tracker's top
 speed. Measured pace: 0.94 s a step for the 6-robot default (1.25x the top-speed step time),
-3.5 s a step for 128 robots on 40 x 40 (4.7x: robots wait at every cell the plan shares)."""
+3.5 and 4.3 s a step for 128 robots on 40 x 40 (4.7x and 5.7x: robots wait at every cell the
+plan shares)."""
 TIME_SLACK_S = 20.0
 
 

@@ -23,12 +23,12 @@ SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "sigma.pt"
 Precision = Literal["auto", "float32", "bfloat16"]
 PRECISIONS = ("auto", "float32", "bfloat16")
 ENCODER_ROWS = 256
-TIE_MARGIN = 0.05
-"""A bfloat16 policy's agents whose best two Q-values are closer than this are re-checked in
-float32 (`SigmaPolicy.act`): bfloat16 stalks moved the shipped policy's Q-values by at most
-0.064 over 40544 agent-steps, and every decision that differed had a gap under 0.015."""
 """Observations per encoder call: the encoder is arithmetic-bound from about a hundred images a
 call, and per image it got slower past about a thousand (its activations outgrow the cache)."""
+TIE_MARGIN = 0.05
+"""A bfloat16 policy's agents whose best two Q-values are closer than this are re-checked in
+float32 (`SigmaPolicy.decide`): bfloat16 stalks moved the shipped policy's Q-values by at most
+0.064 over 40544 agent-steps, and every decision that differed had a gap under 0.015."""
 
 
 def auto_precision() -> str:
