@@ -305,7 +305,7 @@ class EpisodeRunner:
         count; maps may differ), up to `batch` at a time: (index, result fields, wall share)
         for each episode as it finishes, in order of finishing.
 
-        Each step stacks the running episodes' observations into (B, n, 6, k, k) and positions
+        Each step stacks the running episodes' observations into (B, n, C, k, k) and positions
         into (B, n, 2) and runs one `SigmaPolicy.decide` for all of them (as `act` does); every
         env then takes its row's argmax actions (or its shield's correction of them). A
         finished episode's rows leave the recurrent state and the next instance joins with a
@@ -321,7 +321,7 @@ class EpisodeRunner:
         if len(counts) > 1:
             raise EvalError(f"a batch needs one agent count, got {sorted(counts)}")
         policy = self.policy
-        radius = policy.config.obs_radius
+        env_options = policy.env_options()
         torch.manual_seed(self.seed)  # as `_rollout` (the network draws no random numbers)
         pending = iter(enumerate(instances))
         running: list[_Episode] = []
@@ -334,7 +334,7 @@ class EpisodeRunner:
             while len(running) < batch and (item := next(pending, None)) is not None:
                 t0 = time.perf_counter()
                 i, inst = item
-                env = GridEnv(inst, obs_radius=radius, max_steps=self.max_steps)
+                env = GridEnv(inst, max_steps=self.max_steps, **env_options)
                 obs, pos = env.observe()
                 episode = _Episode(i, env, obs, pos, time.perf_counter() - t0,
                                    self._shield(inst))
@@ -384,7 +384,7 @@ class EpisodeRunner:
 
     def _rollout(self, inst: Instance) -> dict:
         torch.manual_seed(self.seed)
-        env = GridEnv(inst, obs_radius=self.policy.config.obs_radius, max_steps=self.max_steps)
+        env = GridEnv(inst, max_steps=self.max_steps, **self.policy.env_options())
         self.policy.reset()
         shield = self._shield(inst)
         obs, pos = env.observe()

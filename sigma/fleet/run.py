@@ -127,8 +127,8 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
         sha = hashlib.sha256(used.read_bytes()).hexdigest()
         # Robots that can be late cannot execute rotations: the rollout's rules cancel them,
         # and the shield plans none.
-        env = GridEnv(inst, obs_radius=policy.config.obs_radius,
-                      max_steps=scenario.max_plan_steps, rotations=False)
+        env = GridEnv(inst, max_steps=scenario.max_plan_steps, rotations=False,
+                      **policy.env_options())
         shield = Shield(policy, inst, mode=scenario.shield, rotations=False,
                         seed=scenario.seed)
         shield.reset()

@@ -3,7 +3,7 @@ environment, observations, metrics and instance files. Uses nothing else of the 
 """
 
 from .distances import UNREACHABLE, distance_tables, heuristic_maps
-from .env import OBS_CHANNELS, GridEnv, StepInfo
+from .env import OBS_CHANNELS, PRIORITY_CHANNEL, GridEnv, StepInfo, priority_tiebreaks
 from .formats import FormatError, load_instances
 from .instance import Instance, InstanceError, sample_instance
 from .maps import MapError, RoomMapConfig, free_components, obstacle_density, random_map, room_map
@@ -16,6 +16,7 @@ __all__ = [
     "EpisodeResult",
     "Metrics",
     "OBS_CHANNELS",
+    "PRIORITY_CHANNEL",
     "UNREACHABLE",
     "FormatError",
     "GridEnv",
@@ -30,6 +31,7 @@ __all__ = [
     "heuristic_maps",
     "load_instances",
     "obstacle_density",
+    "priority_tiebreaks",
     "random_map",
     "resolve_moves",
     "room_map",

@@ -18,7 +18,18 @@ from .rules import RewardConfig, check_actions, resolve_moves, step_rewards
 
 OBS_CHANNELS = 6
 """0 other agents, 1 obstacles (outside the map counts as obstacle), 2-5 heuristic
-up / down / left / right."""
+up / down / left / right: the paper's observation."""
+PRIORITY_CHANNEL = 6
+"""With `priority_channel=True`, a seventh channel: 1 where the cell holds an agent that
+outranks the observer by PIBT's priority rule (`GridEnv.priorities`)."""
+
+
+def priority_tiebreaks(start_distance: np.ndarray) -> np.ndarray:
+    """PIBT's tie-breakers eps_i in [0, 1): each agent's start-goal distance over the largest
+    one plus one, so that of two agents equally long off their goals the one with the longer
+    trip goes first (Okumura et al., AIJ 2022). `sigma.planners.PIBT` and `GridEnv` share it."""
+    d = np.asarray(start_distance, dtype=np.float64)
+    return d / (d.max() + 1.0) if d.size else d
 
 
 @dataclass(frozen=True)
@@ -40,7 +51,8 @@ class StepInfo:
 class GridEnv:
     """DHC-rule grid world over one `Instance`.
 
-    obs from `observe()` is (n, 6, 2r+1, 2r+1) bool, pos is (n, 2) int64 row/col.
+    obs from `observe()` is (n, 6, 2r+1, 2r+1) bool (n, 7, ... with `priority_channel`), pos
+    is (n, 2) int64 row/col.
     """
 
     def __init__(
@@ -50,9 +62,12 @@ class GridEnv:
         max_steps: int = 512,
         rewards: RewardConfig | None = None,
         rotations: bool = True,
+        priority_channel: bool = False,
     ) -> None:
         """`rotations=False` cancels rotations of agents (see `resolve_moves`): what a fleet
-        of robots, which can be late, needs from a plan."""
+        of robots, which can be late, needs from a plan. `priority_channel=True` adds the
+        seventh observation channel (`PRIORITY_CHANNEL`): which agents in view outrank this
+        one, a symmetry breaker beside the paper's six channels."""
         if not isinstance(instance, Instance):
             raise TypeError(f"GridEnv needs a sigma.grid.Instance, got {type(instance).__name__}")
         if obs_radius < 0:
@@ -69,7 +84,9 @@ class GridEnv:
         n = instance.n_agents
         h, w = instance.shape
 
-        heuristic, _ = heuristic_maps(instance.map, instance.goals)
+        self.priority_channel = bool(priority_channel)
+        heuristic, start_distance = heuristic_maps(instance.map, instance.goals, instance.starts)
+        self._tiebreak = priority_tiebreaks(start_distance)
         heuristic_padded = np.zeros((n, 4, h + 2 * r, w + 2 * r), dtype=bool)
         heuristic_padded[:, :, r : r + h, r : r + w] = heuristic
         obstacles_padded = np.ones((h + 2 * r, w + 2 * r), dtype=bool)
@@ -80,7 +97,10 @@ class GridEnv:
         self._obstacle_fov = sliding_window_view(obstacles_padded, (k, k))
         self._agent_fov = sliding_window_view(self._agents_padded, (k, k))
         self._agent_ids = np.arange(n)
-        self._obs = np.empty((n, OBS_CHANNELS, k, k), dtype=bool)
+        # Each agent's rank in PIBT's order (0 first) at its cell, n where no agent stands.
+        self._rank_padded = np.full((h + 2 * r, w + 2 * r), n, dtype=np.int64)
+        self._rank_fov = sliding_window_view(self._rank_padded, (k, k))
+        self._obs = np.empty((n, OBS_CHANNELS + self.priority_channel, k, k), dtype=bool)
         self.reset()
 
     @property
@@ -105,15 +125,38 @@ class GridEnv:
     def done(self) -> bool:
         return self._done
 
+    @property
+    def obs_channels(self) -> int:
+        return OBS_CHANNELS + self.priority_channel
+
+    @property
+    def priorities(self) -> np.ndarray:
+        """(n,) PIBT's priorities in the current state, as `sigma.planners.PIBT` computes them
+        for its next step from here: eps_i (`priority_tiebreaks`) plus the number of steps,
+        this one included, since agent i last stood on its goal (eps_i alone on the goal).
+        Higher goes first; equal priorities go by agent index. What a robot knows of itself
+        (how long it has been on its way), and what the priority channel shows of others."""
+        return self._tiebreak + self._since_goal
+
+    @property
+    def ranks(self) -> np.ndarray:
+        """(n,) each agent's place in PIBT's order by `priorities` (0 goes first)."""
+        order = np.argsort(-self.priorities, kind="stable")
+        ranks = np.empty_like(order)
+        ranks[order] = np.arange(order.size)
+        return ranks
+
     def reset(self) -> tuple[np.ndarray, np.ndarray]:
         """Put every agent back on its start; returns `observe()`."""
         self._positions = self.instance.starts.copy()
         self.steps = 0
         self._done = False
+        self._since_goal = (~self.on_goal).astype(np.int64)
         return self.observe()
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
-        """(obs, pos): obs (n, 6, 2r+1, 2r+1) bool, pos (n, 2) int64 (copies)."""
+        """(obs, pos): obs (n, 6, 2r+1, 2r+1) bool (7 channels with the priority channel),
+        pos (n, 2) int64 (copies)."""
         r = self.obs_radius
         rows, cols = self._positions[:, 0], self._positions[:, 1]
         self._agents_padded[rows + r, cols + r] = True
@@ -121,8 +164,13 @@ class GridEnv:
         obs[:, 0] = self._agent_fov[rows, cols]
         obs[:, 0, r, r] = False  # the agent itself is not an "other agent"
         obs[:, 1] = self._obstacle_fov[rows, cols]
-        obs[:, 2:] = self._heuristic_fov[self._agent_ids, :, rows, cols]
+        obs[:, 2:OBS_CHANNELS] = self._heuristic_fov[self._agent_ids, :, rows, cols]
         self._agents_padded[rows + r, cols + r] = False
+        if self.priority_channel:
+            ranks = self.ranks
+            self._rank_padded[rows + r, cols + r] = ranks
+            obs[:, PRIORITY_CHANNEL] = self._rank_fov[rows, cols] < ranks[:, None, None]
+            self._rank_padded[rows + r, cols + r] = self.n_agents
         return obs.copy(), self._positions.copy()
 
     def step(
@@ -137,6 +185,7 @@ class GridEnv:
                                                  self.rotations)
         self.steps += 1
         on_goal = self.on_goal
+        self._since_goal = np.where(on_goal, 0, self._since_goal + 1)
         success = bool(on_goal.all())
         timeout = not success and self.steps >= self.max_steps
         self._done = success or timeout

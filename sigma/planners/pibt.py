@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from sigma.grid import Instance
+from sigma.grid import Instance, priority_tiebreaks
 
 from .graph import SearchSpace
 from .plan import Plan, PlanResult
@@ -23,6 +23,8 @@ class PIBT:
 
     Priority of agent i: its tie-breaker eps_i (from its initial distance to goal, in [0, 1))
     plus the number of steps since it was last on its goal; on the goal it drops back to eps_i.
+    `GridEnv.priorities` follows the same rule, so that a policy shown them (the env's priority
+    channel) sees what this expert decides by.
     """
 
     def __init__(self, instance: Instance, seed: int = 0, rotations: bool = True) -> None:
@@ -30,12 +32,12 @@ class PIBT:
         self.space = SearchSpace(instance, rotations=rotations)
         self.seed = seed
         n = instance.n_agents
-        start_dist = self.space.dist[np.arange(n), self.space.starts].astype(np.float64)
-        self._eps = start_dist / (start_dist.max() + 1.0)
+        self._eps = priority_tiebreaks(self.space.dist[np.arange(n), self.space.starts])
         self.reset()
 
     def reset(self) -> None:
         self.priorities = self._eps.copy()
+        self._since_goal = np.zeros(self._eps.size, dtype=np.int64)
         self._rng = np.random.default_rng(self.seed)
 
     def next_positions(self, positions: np.ndarray) -> np.ndarray:
@@ -59,7 +61,8 @@ class PIBT:
 
     def _update_priorities(self, q: np.ndarray) -> None:
         on_goal = q == self.space.goals
-        self.priorities = np.where(on_goal, self._eps, self.priorities + 1.0)
+        self._since_goal = np.where(on_goal, 0, self._since_goal + 1)
+        self.priorities = self._eps + self._since_goal
 
 
 class PIBTPlanner:

@@ -48,7 +48,7 @@ from typing import Protocol
 
 import numpy as np
 
-from sigma.grid import Instance
+from sigma.grid import Instance, priority_tiebreaks
 
 from .graph import SearchSpace
 
@@ -117,14 +117,14 @@ class Shield:
         self.space = SearchSpace(instance, swap=True, rotations=self.rotations)
         n = instance.n_agents
         self._rows = np.arange(n)
-        start = self.space.dist[self._rows, self.space.starts].astype(np.float64)
-        self._eps = start / (start.max() + 1.0) if n else start
+        self._eps = priority_tiebreaks(self.space.dist[self._rows, self.space.starts])
         self.reset()
 
     def reset(self) -> None:
         """Forget the episode: priorities, stuck counters, counts (and the policy's memory)."""
         n = self.instance.n_agents
         self.priorities = self._eps.copy()
+        self._since_goal = np.zeros(n, dtype=np.int64)
         self.stuck = np.zeros(n, dtype=np.int64)
         self._last: np.ndarray | None = None
         self._best: np.ndarray | None = None
@@ -182,7 +182,8 @@ class Shield:
         """Advance priorities (steps since last on goal) and stuck counters to state v."""
         space = self.space
         goal = v == space.goals
-        self.priorities = np.where(goal, self._eps, self.priorities + 1.0)
+        self._since_goal = np.where(goal, 0, self._since_goal + 1)
+        self.priorities = self._eps + self._since_goal
         d = space.dist[self._rows, v]
         if self._last is None:
             self._best = d.copy()

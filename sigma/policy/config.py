@@ -28,6 +28,10 @@ class NetworkConfig:
     variant: Variant = "sigma"
     obs_radius: int = 4
     """Field of view radius r: observations are (6, 2r+1, 2r+1)."""
+    priority_channel: bool = False
+    """A seventh observation channel: which agents in view outrank this one by PIBT's priority
+    rule (`sigma.grid.GridEnv(priority_channel=True)`). A symmetry breaker beside the paper's
+    six channels, not the paper's network."""
     cnn_channels: int = 128
     res_blocks: int = 3
     stalk_channels: int = 16
@@ -60,6 +64,11 @@ class NetworkConfig:
     @property
     def fov(self) -> int:
         return 2 * self.obs_radius + 1
+
+    @property
+    def obs_channels(self) -> int:
+        """Channels of the observations this network reads: 6, or 7 with the priority one."""
+        return 7 if self.priority_channel else 6
 
     @property
     def stalk_dim(self) -> int:

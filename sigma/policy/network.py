@@ -115,7 +115,7 @@ class SigmaNetwork(nn.Module):
         self.config = config
         c = config
         self.encoder = nn.Sequential(
-            nn.Conv2d(6, c.cnn_channels, 3),
+            nn.Conv2d(c.obs_channels, c.cnn_channels, 3),
             nn.ReLU(),
             *[ResBlock(c.cnn_channels) for _ in range(c.res_blocks)],
             nn.Conv2d(c.cnn_channels, c.stalk_channels, 1),
@@ -145,11 +145,11 @@ class SigmaNetwork(nn.Module):
         self.encoder.to(memory_format=torch.channels_last)
 
     def encode_images(self, images: torch.Tensor) -> torch.Tensor:
-        """(M, 6, k, k) observations -> (M, stalk_dim) stalks."""
+        """(M, C, k, k) observations (C = config.obs_channels) -> (M, stalk_dim) stalks."""
         return self.encoder(images.contiguous(memory_format=torch.channels_last))
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        """(B, n, 6, k, k) -> stalks (B, n, stalk_dim)."""
+        """(B, n, C, k, k) -> stalks (B, n, stalk_dim)."""
         b, n = obs.shape[:2]
         return self.encode_images(obs.reshape(b * n, *obs.shape[2:])).view(b, n, -1)
 
@@ -158,7 +158,7 @@ class SigmaNetwork(nn.Module):
              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step for every agent.
 
-        obs (B, n, 6, k, k) float, pos (B, n, 2), hidden (B, n, H) or None (zeros), valid
+        obs (B, n, C, k, k) float (C = config.obs_channels), pos (B, n, 2), hidden (B, n, H) or None (zeros), valid
         (B, n) bool for padded batches; `stalk` skips the encoder when given.
         Returns q (B, n, 5), hidden (B, n, H), restriction M(s) (B, n, R), comm mask (B, n, n).
         """

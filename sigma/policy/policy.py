@@ -143,6 +143,11 @@ class SigmaPolicy:
         network, meta = load_checkpoint(path)
         return cls(network, precision, meta)
 
+    def env_options(self) -> dict:
+        """The `GridEnv` keyword arguments whose observations this policy reads."""
+        return {"obs_radius": self.config.obs_radius,
+                "priority_channel": self.config.priority_channel}
+
     def save(self, path: str | Path) -> None:
         save_checkpoint(path, self.network, self.meta)
 
@@ -170,7 +175,7 @@ class SigmaPolicy:
 
     def encode(self, obs: torch.Tensor,
                previous: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
-        """(B, n, 6, k, k) observations -> (B, n, stalk_dim) float32 stalks, in this policy's
+        """(B, n, C, k, k) observations -> (B, n, stalk_dim) float32 stalks, in this policy's
         precision: the encoder part of `act`, for callers that batch episodes themselves.
 
         `previous` = (observations, stalks) of the step before, of the same shapes (NaN
@@ -204,7 +209,7 @@ class SigmaPolicy:
 
     def _encode_rows(self, images: torch.Tensor,
                      encoder: PackedEncoder | torch.nn.Module | None = None) -> torch.Tensor:
-        """(M, 6, k, k) -> (M, stalk_dim) float32, in calls of at most ENCODER_ROWS images."""
+        """(M, C, k, k) -> (M, stalk_dim) float32, in calls of at most ENCODER_ROWS images."""
         encoder = encoder if encoder is not None else self._inference_encoder()
         parts = []
         for x in images.split(ENCODER_ROWS):
@@ -222,12 +227,14 @@ class SigmaPolicy:
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        """obs (n, 6, 2r+1, 2r+1) and pos (n, 2) as `GridEnv.observe()` gives them -> (n,)
-        greedy actions (0 stay, 1 up, 2 down, 3 left, 4 right)."""
-        k = self.config.fov
-        if obs.ndim != 4 or obs.shape[1:] != (6, k, k):
-            raise ValueError(f"observations must be (n, 6, {k}, {k}) for this policy (obs "
-                             f"radius {self.config.obs_radius}), got {obs.shape}")
+        """obs (n, C, 2r+1, 2r+1) and pos (n, 2) as `GridEnv.observe()` gives them (C = 6, or
+        7 for a network with the priority channel: see `env_options`) -> (n,) greedy actions
+        (0 stay, 1 up, 2 down, 3 left, 4 right)."""
+        k, c = self.config.fov, self.config.obs_channels
+        if obs.ndim != 4 or obs.shape[1:] != (c, k, k):
+            extra = ", with the priority channel" if self.config.priority_channel else ""
+            raise ValueError(f"observations must be (n, {c}, {k}, {k}) for this policy (obs "
+                             f"radius {self.config.obs_radius}{extra}), got {obs.shape}")
         if pos.shape != (obs.shape[0], 2):
             raise ValueError(f"positions must be ({obs.shape[0]}, 2), got {pos.shape}")
         if self.hidden is not None and self.hidden.shape[1] != obs.shape[0]:

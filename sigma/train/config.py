@@ -22,6 +22,15 @@ class TrainConfig:
     """Lambda in L = L_Q + Lambda * l_sec (authors: lambdas = 0.001)."""
     section_in_q: bool = False
     """The authors' code's way: l_sec inside each agent's Q instead of in the loss."""
+    priority_channel: bool = False
+    """The network also reads the env's priority channel (which agents in view outrank this
+    one by PIBT's rule, the rule the expert's labels follow): a symmetry-breaking variant
+    beside the paper's six input channels."""
+    objective: str = "dqn"
+    """'dqn': the paper's double DQN (+ the DQfD margin term on labelled transitions).
+    'imitation': only the expert's labels train the Q-head, as logits of a cross-entropy
+    (behaviour cloning on the expert's episodes, DAgger on the policy's own): no TD term, no
+    target network; replay priorities follow the cross-entropy. The section loss is kept."""
 
     # --- DQN ---
     gamma: float = 0.99
@@ -138,6 +147,7 @@ class TrainConfig:
             (self.map_kind in ("room", "random"), "map_kind", ["room", "random"]),
             (self.train_precision in ("float32", "bfloat16"), "train_precision",
              ["bfloat16", "float32"]),
+            (self.objective in ("dqn", "imitation"), "objective", ["dqn", "imitation"]),
         ]
         for ok, key, allowed in checks:
             if not ok:
@@ -163,6 +173,10 @@ class TrainConfig:
                                  f"with 1 <= agents <= max_agents ({self.max_agents}), size >= 4")
         if self.pretrain_updates < 0 or self.pretrain_episodes < 1:
             raise ValueError("pretrain_updates must be >= 0 and pretrain_episodes >= 1")
+        if self.objective == "imitation" and self.num_actors and not (
+                self.demo_actors or self.dagger_actors):
+            raise ValueError("objective 'imitation' learns from expert labels only: it needs "
+                             "demo_actors or dagger_actors")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma = {self.gamma}: must be in (0, 1]")
 

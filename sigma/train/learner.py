@@ -7,6 +7,9 @@ l_sec global-section loss over every agent of the sequence's last trained step
 L_E   max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E), on transitions with an expert label
       (the expert's own episodes, and the states DAgger actors visited)
 
+With `objective: imitation` the update is `Learner.imitate` instead: cross-entropy of the
+Q-head (as logits) against the expert's labels, plus Lambda * l_sec; no TD term.
+
 The trained transitions are each sample's focus agent (the authors' way) or, with
 `train_all_agents`, every real agent at the sample's trained step.
 """
@@ -34,7 +37,8 @@ def _tensor(a: np.ndarray) -> torch.Tensor:
 def build_network(cfg: TrainConfig) -> SigmaNetwork:
     return SigmaNetwork(preset(cfg.preset, cfg.variant, obs_radius=cfg.obs_radius,
                                section_weight=cfg.section_weight,
-                               section_in_q=cfg.section_in_q))
+                               section_in_q=cfg.section_in_q,
+                               priority_channel=cfg.priority_channel))
 
 
 def unroll(net: SigmaNetwork, obs: torch.Tensor, pos: torch.Tensor, valid: torch.Tensor,
@@ -82,6 +86,8 @@ class Learner:
 
     def update(self, batch: Batch) -> tuple[np.ndarray, dict]:
         """One gradient step. Returns (|TD errors| for the priorities, stats)."""
+        if self.cfg.objective == "imitation":
+            return self.imitate(batch)
         cfg = self.cfg
         obs, pos, valid = _tensor(batch.obs), _tensor(batch.pos), _tensor(batch.valid)
         rows = torch.arange(obs.shape[0])
@@ -141,6 +147,43 @@ class Learner:
                  "loss_demo": loss_e.item(), "q": q_taken[trained].mean().item(),
                  "grad_norm": float(grad_norm)}
         return td[:, 0].detach().abs().numpy(), stats  # priorities: the sampled transition
+
+    def imitate(self, batch: Batch) -> tuple[np.ndarray, dict]:
+        """One supervised step on the expert's labels: every labelled agent at each sample's
+        trained step (or only the focus agent without `train_all_agents`). Returns (each
+        sample's focus-agent cross-entropy, for the priorities; stats)."""
+        cfg = self.cfg
+        obs, pos, valid = _tensor(batch.obs), _tensor(batch.pos), _tensor(batch.valid)
+        rows = torch.arange(obs.shape[0])
+        t_idx = _tensor(batch.t_index)
+        q_seq, m_seq = unroll(self.net, obs, pos, valid, t_idx,
+                              t_idx if cfg.burn_in_no_grad else None,
+                              cfg.train_precision == "bfloat16")
+        q = q_seq[rows, t_idx]  # (B, N, 5)
+        labelled = valid & _tensor(batch.demo)[:, None]
+        if not cfg.train_all_agents:
+            labelled = labelled & (torch.arange(valid.shape[1]) == 0)[None]
+        label = _tensor(batch.labels)
+        ce = F.cross_entropy(q.reshape(-1, 5), label.reshape(-1),
+                             reduction="none").view(label.shape)
+        loss_e = ce[labelled].mean() if labelled.any() else q.sum() * 0.0
+        neighbours = fov_mask(pos[rows, t_idx], cfg.obs_radius, valid)
+        l_sec = section_loss(m_seq[rows, t_idx], neighbours, valid)
+        loss = loss_e
+        if self.net.config.uses_section_loss and not cfg.section_in_q:
+            loss = loss + cfg.section_weight * l_sec
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = nn.utils.clip_grad_norm_(self.net.parameters(), cfg.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        self.updates += 1
+        with torch.no_grad():
+            agree = (q.argmax(-1) == label)[labelled].float().mean() if labelled.any() \
+                else torch.zeros(())
+        stats = {"loss": loss.item(), "loss_demo": loss_e.item(), "l_sec": l_sec.item(),
+                 "agree": agree.item(), "grad_norm": float(grad_norm)}
+        return ce[:, 0].detach().numpy(), stats
 
     def state_dict(self) -> dict:
         return {"net": self.net.state_dict(), "target": self.target.state_dict(),

@@ -18,7 +18,8 @@ class Episode:
     """One episode as an actor played it. T steps, n agents."""
 
     obs: np.ndarray
-    """(T+1, n, 6, k, k) bool, observations before each step and after the last."""
+    """(T+1, n, C, k, k) bool, observations before each step and after the last (C = 6, or 7
+    with the priority channel)."""
     pos: np.ndarray
     """(T+1, n, 2) int16 positions."""
     actions: np.ndarray
@@ -62,7 +63,7 @@ class Episode:
 @dataclass
 class Batch:
     obs: np.ndarray
-    """(B, L, N, 6, k, k) bool: L = seq_len + n_step steps, N agents (padded). The learner
+    """(B, L, N, C, k, k) bool: L = seq_len + n_step steps, N agents (padded). The learner
     converts only the real agents' steps to float: padding is most of a curriculum batch."""
     pos: np.ndarray
     """(B, L, N, 2) int64."""
@@ -161,6 +162,10 @@ class SequenceReplay:
         m = ep.steps * ep.n_agents
         if m == 0:
             return
+        shape = ep.obs.shape[2:]
+        if self.episodes and shape != next(iter(self.episodes.values()))[0].obs.shape[2:]:
+            held = next(iter(self.episodes.values()))[0].obs.shape[2:]
+            raise ValueError(f"episode observations {shape} do not match the replay's {held}")
         if m > self.capacity:
             raise ValueError(f"episode of {m} agent-transitions exceeds replay capacity "
                              f"{self.capacity}")
@@ -171,7 +176,7 @@ class SequenceReplay:
         self._evict(slots)
         eid = self.next_id
         self.next_id += 1
-        packed = np.packbits(ep.obs, axis=-1)  # (T+1, n, 6, k, ceil(k/8))
+        packed = np.packbits(ep.obs, axis=-1)  # (T+1, n, C, k, ceil(k/8))
         self.episodes[eid] = (ep, packed, slots)
         steps, agents = np.divmod(np.arange(m), ep.n_agents)
         s = np.arange(slots.start, slots.stop)
@@ -215,8 +220,8 @@ class SequenceReplay:
         weights = (p * self.transitions) ** -self.beta
         weights = weights / weights.max()
         length = self.seq_len + self.n_step
-        k = next(iter(self.episodes.values()))[0].obs.shape[-1]
-        obs = np.zeros((batch_size, length, max_agents, 6, k, k), dtype=bool)
+        channels, k = next(iter(self.episodes.values()))[0].obs.shape[-3:-1]
+        obs = np.zeros((batch_size, length, max_agents, channels, k, k), dtype=bool)
         pos = np.zeros((batch_size, length, max_agents, 2), dtype=np.int64)
         valid = np.zeros((batch_size, max_agents), dtype=bool)
         t_index = np.zeros(batch_size, dtype=np.int64)

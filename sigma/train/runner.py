@@ -11,6 +11,7 @@ that stops loses at most `checkpoint_every` updates and resumes with `resume=Tru
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import queue
@@ -22,7 +23,7 @@ import numpy as np
 import torch
 
 from sigma.grid.metrics import EpisodeResult, summarize
-from sigma.policy import CheckpointError, load_checkpoint, save_checkpoint
+from sigma.policy import CheckpointError, SigmaNetwork, load_checkpoint, save_checkpoint
 
 from .actor import Actor, Curriculum, actor_roles
 from .config import TrainConfig
@@ -64,8 +65,9 @@ class Progress:
             if self.stats else {}
         line = (f"[{now - self.t0:7.0f}s] updates {updates}/{self.cfg.total_updates} "
                 f"({ups:.1f}/s, ETA {eta / 60:.0f} min) env steps {env_steps} ({sps:.0f}/s) "
-                + (f"loss {mean['loss']:.4f} l_sec {mean['l_sec']:.5f} q {mean['q']:.2f} "
-                   if mean else "")
+                + (f"loss {mean['loss']:.4f} l_sec {mean['l_sec']:.5f} " if mean else "")
+                + (f"q {mean['q']:.2f} " if "q" in mean else "")
+                + (f"agree {mean['agree']:.3f} " if "agree" in mean else "")
                 + f"curriculum {curriculum}" + (f" {extra}" if extra else ""))
         self.emit(line)
         self.log.write(line + "\n")
@@ -121,8 +123,8 @@ def load_training(out_dir: Path, cfg: TrainConfig, learner: Learner,
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not a training checkpoint")
     saved = json.loads(state["config"])
-    for key in ("preset", "variant", "obs_radius"):
-        if saved.get(key) != getattr(cfg, key):
+    for key in ("preset", "variant", "obs_radius", "priority_channel"):
+        if saved.get(key, False if key == "priority_channel" else None) != getattr(cfg, key):
             raise ValueError(f"{path}: was trained with {key} = {saved.get(key)!r}, the config "
                              f"says {getattr(cfg, key)!r}")
     learner.load_state_dict(state["learner"])
@@ -130,14 +132,33 @@ def load_training(out_dir: Path, cfg: TrainConfig, learner: Learner,
     return dict(state["counters"])
 
 
+def widen_to_priority_channel(network: SigmaNetwork) -> SigmaNetwork:
+    """The same network reading the priority channel too: the first convolution gets a
+    seventh input channel with zero weights, so that it decides as before until trained."""
+    config = dataclasses.replace(network.config, priority_channel=True)
+    wide = SigmaNetwork(config)
+    state = network.state_dict()
+    first = "encoder.0.weight"
+    weight = state[first]
+    state[first] = torch.cat((weight, weight.new_zeros(weight.shape[0], 1, *weight.shape[2:])), 1)
+    wide.load_state_dict(state)
+    return wide.eval()
+
+
 def init_from_policy(cfg: TrainConfig, learner: Learner) -> None:
-    """Warm start: the learner's and target network's weights from `cfg.init_policy`."""
+    """Warm start: the learner's and target network's weights from `cfg.init_policy`. A
+    recipe with the priority channel may start from a policy without it (`widen_...`)."""
     try:
         network, _ = load_checkpoint(cfg.init_policy)
     except CheckpointError as exc:
         raise ValueError(f"init_policy: {exc}") from None
-    if network.config != learner.net.config:
-        theirs, ours = network.config.to_dict(), learner.net.config.to_dict()
+    ours_cfg = learner.net.config
+    widen = (not network.config.priority_channel and ours_cfg.priority_channel
+             and dataclasses.replace(network.config, priority_channel=True) == ours_cfg)
+    if widen:
+        network = widen_to_priority_channel(network)
+    if network.config != ours_cfg:
+        theirs, ours = network.config.to_dict(), ours_cfg.to_dict()
         diff = ", ".join(f"{k} = {theirs[k]!r} (recipe: {ours[k]!r})"
                          for k in ours if theirs[k] != ours[k])
         raise ValueError(f"init_policy {cfg.init_policy}: its network differs from the "

@@ -146,3 +146,39 @@ def test_env_rejects_bad_arguments():
     env = GridEnv(inst)
     with pytest.raises(ValueError, match="expected 3 actions"):
         env.step([0, 0])
+
+
+def test_priorities_follow_pibts_rule_and_the_priority_channel_shows_who_outranks_whom():
+    from sigma.planners import PIBT
+
+    inst = sample_instance(room_map(20, seed=3), 30, seed=3)
+    env = GridEnv(inst, priority_channel=True)
+    plain = GridEnv(inst)
+    expert = PIBT(inst, seed=1)
+    rng = np.random.default_rng(0)
+    (obs, pos), r = env.observe(), env.obs_radius
+    assert obs.shape == (30, 7, 9, 9) and env.obs_channels == 7 and plain.obs_channels == 6
+    seen_outranked = 0
+    for t in range(120):
+        actions = expert.next_actions(pos)  # advances the expert's priorities to this state
+        np.testing.assert_array_equal(env.priorities, expert.priorities, err_msg=f"step {t}")
+        np.testing.assert_array_equal(obs[:, :6], plain.observe()[0])
+        # Naive: agent j in i's view outranks i where it comes first in PIBT's order.
+        order = list(np.argsort(-env.priorities, kind="stable"))
+        expected = np.zeros((30, 9, 9), dtype=bool)
+        for i in range(30):
+            for j in range(30):
+                d = pos[j] - pos[i]
+                if j != i and np.abs(d).max() <= r:
+                    expected[i, r + d[0], r + d[1]] = order.index(j) < order.index(i)
+        np.testing.assert_array_equal(obs[:, 6], expected, err_msg=f"step {t}")
+        seen_outranked += int(expected.sum())
+        if rng.random() < 0.5:  # off the expert's path too: the rule is the state's, not PIBT's
+            actions = rng.integers(0, 5, 30)
+        (obs, pos), _, done, _ = env.step(actions)
+        plain.step(actions)
+        if done:
+            break
+    assert seen_outranked > 100
+    on_goal = env.on_goal
+    np.testing.assert_array_less(env.priorities[on_goal], 1.0)  # eps alone on the goal

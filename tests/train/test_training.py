@@ -486,3 +486,67 @@ def test_every_shipped_recipe_is_a_valid_config():
     crowd = TrainConfig.from_yaml(recipes[0].parent / "sigma-small-crowd.yaml")
     assert crowd.max_agents == 32 and [32, 40] in map(list, crowd.demo_settings)
     assert crowd.total_updates == 22000
+
+
+def test_imitation_objective_is_cross_entropy_on_the_labels_and_learns_them():
+    import dataclasses
+
+    import torch.nn.functional as F
+
+    from sigma.train.learner import unroll
+
+    cfg = TrainConfig(**{**SMOKE, "objective": "imitation", "train_all_agents": True,
+                         "lr": 3e-3})
+    batch = _batch(cfg, demo=True)
+    torch.manual_seed(0)
+    learner = Learner(cfg)
+    with torch.no_grad():
+        q_seq, _ = unroll(learner.net, torch.from_numpy(batch.obs), torch.from_numpy(batch.pos),
+                          torch.from_numpy(batch.valid), torch.from_numpy(batch.t_index))
+    q = q_seq[torch.arange(len(batch.t_index)), torch.from_numpy(batch.t_index)]
+    mask = torch.from_numpy(batch.valid)
+    expected = F.cross_entropy(q[mask], torch.from_numpy(batch.labels)[mask])
+    priorities, first = learner.update(batch)
+    assert first["loss_demo"] == pytest.approx(float(expected), rel=1e-4)
+    assert set(first) >= {"loss", "loss_demo", "l_sec", "agree"} and "loss_q" not in first
+    assert priorities.shape == (cfg.batch_size,) and (priorities > 0).all()
+    for _ in range(60):
+        _, stats = learner.update(batch)
+    assert stats["loss_demo"] < 0.5 * first["loss_demo"] and stats["agree"] > first["agree"]
+    # Unlabelled samples (exploring actors' episodes) teach nothing under imitation.
+    unlabelled = dataclasses.replace(batch, demo=np.zeros_like(batch.demo))
+    assert Learner(cfg).update(unlabelled)[1]["loss_demo"] == 0.0
+    with pytest.raises(ValueError, match="objective"):
+        TrainConfig(**{**SMOKE, "objective": "bc"})
+    with pytest.raises(ValueError, match="needs demo_actors or dagger_actors"):
+        TrainConfig(**{**SMOKE, "objective": "imitation", "demo_actors": 0})
+
+
+def test_priority_channel_recipe_widens_a_six_channel_policy_and_trains_on_seven(tmp_path):
+    from sigma.grid import room_map, sample_instance
+    from sigma.policy import load_checkpoint
+
+    six = SigmaPolicy.from_preset("tiny", seed=3)
+    six.save(tmp_path / "six.pt")
+    cfg = TrainConfig(**{**SMOKE, "priority_channel": True, "objective": "imitation",
+                         "num_actors": 0, "dagger_actors": 1, "demo_settings": ((3, 10),),
+                         "init_policy": str(tmp_path / "six.pt"), "learning_starts": 50,
+                         "total_updates": 3, "checkpoint_every": 10**9, "eval_every": 10**9})
+    learner = Learner(cfg)
+    from sigma.train.runner import init_from_policy
+    init_from_policy(cfg, learner)
+    # Zero weights on the new channel: the widened network decides as the six-channel one.
+    inst = sample_instance(room_map(12, seed=1), 5, seed=1)
+    obs7, pos = GridEnv(inst, priority_channel=True).observe()
+    wide = SigmaPolicy(learner.net)
+    np.testing.assert_array_equal(wide.act(obs7, pos), six.act(obs7[:, :6], pos))
+    np.testing.assert_allclose(wide.last_q, six.last_q, atol=1e-5)
+    assert wide.env_options() == {"obs_radius": 4, "priority_channel": True}
+    result = train_inline(cfg, tmp_path / "run", emit=lambda line: None)
+    assert result["updates"] == 3
+    network, _ = load_checkpoint(tmp_path / "run" / "policy.pt")
+    assert network.config.priority_channel and network.encoder[0].in_channels == 7
+    # A resumed run must keep the input it was trained on.
+    with pytest.raises(ValueError, match="priority_channel"):
+        train_inline(TrainConfig(**{**SMOKE, "total_updates": 4}), tmp_path / "run",
+                     resume=True, emit=lambda line: None)
