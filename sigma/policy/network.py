@@ -158,8 +158,9 @@ class SigmaNetwork(nn.Module):
              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step for every agent.
 
-        obs (B, n, C, k, k) float (C = config.obs_channels), pos (B, n, 2), hidden (B, n, H) or None (zeros), valid
-        (B, n) bool for padded batches; `stalk` skips the encoder when given.
+        obs (B, n, C, k, k) float (C = config.obs_channels), pos (B, n, 2), hidden (B, n, H)
+        or None (zeros), valid (B, n) bool for padded batches; `stalk` skips the encoder when
+        given.
         Returns q (B, n, 5), hidden (B, n, H), restriction M(s) (B, n, R), comm mask (B, n, n).
         """
         c = self.config
