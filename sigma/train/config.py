@@ -31,6 +31,10 @@ class TrainConfig:
     'imitation': only the expert's labels train the Q-head, as logits of a cross-entropy
     (behaviour cloning on the expert's episodes, DAgger on the policy's own): no TD term, no
     target network; replay priorities follow the cross-entropy. The section loss is kept."""
+    imitation_burn_in: int = 4
+    """Imitation trains every labelled step of a replayed sequence up to its sampled step,
+    except the first this many of a sequence that does not begin at the episode's start (they
+    only warm up the GRU): several labelled steps per encoded sequence instead of one."""
 
     # --- DQN ---
     gamma: float = 0.99
@@ -173,6 +177,8 @@ class TrainConfig:
                                  f"with 1 <= agents <= max_agents ({self.max_agents}), size >= 4")
         if self.pretrain_updates < 0 or self.pretrain_episodes < 1:
             raise ValueError("pretrain_updates must be >= 0 and pretrain_episodes >= 1")
+        if self.imitation_burn_in < 0:
+            raise ValueError(f"imitation_burn_in = {self.imitation_burn_in}: must be >= 0")
         if self.objective == "imitation" and self.num_actors and not (
                 self.demo_actors or self.dagger_actors):
             raise ValueError("objective 'imitation' learns from expert labels only: it needs "

@@ -149,24 +149,30 @@ class Learner:
         return td[:, 0].detach().abs().numpy(), stats  # priorities: the sampled transition
 
     def imitate(self, batch: Batch) -> tuple[np.ndarray, dict]:
-        """One supervised step on the expert's labels: every labelled agent at each sample's
-        trained step (or only the focus agent without `train_all_agents`). Returns (each
-        sample's focus-agent cross-entropy, for the priorities; stats)."""
+        """One supervised step on the expert's labels at every trained step of each sequence
+        (its steps up to the sampled one, less `imitation_burn_in` warm-up steps where it does
+        not start at the episode's start): every labelled agent there, or only the focus agent
+        without `train_all_agents`. Returns (each sample's focus-agent cross-entropy at its
+        sampled step, for the priorities; stats)."""
         cfg = self.cfg
         obs, pos, valid = _tensor(batch.obs), _tensor(batch.pos), _tensor(batch.valid)
         rows = torch.arange(obs.shape[0])
         t_idx = _tensor(batch.t_index)
+        first = torch.where(_tensor(batch.seq_start) == 0, 0,
+                            torch.clamp(torch.full_like(t_idx, cfg.imitation_burn_in), max=t_idx))
         q_seq, m_seq = unroll(self.net, obs, pos, valid, t_idx,
-                              t_idx if cfg.burn_in_no_grad else None,
+                              first if cfg.burn_in_no_grad else None,
                               cfg.train_precision == "bfloat16")
-        q = q_seq[rows, t_idx]  # (B, N, 5)
-        labelled = valid & _tensor(batch.demo)[:, None]
+        length = q_seq.shape[1]
+        label = _tensor(batch.step_labels)[:, :length]  # (B, L', N)
+        steps = torch.arange(length)[None, :, None]
+        trained = (label >= 0) & (steps >= first[:, None, None]) & (steps <= t_idx[:, None, None])
+        trained &= valid[:, None, :]
         if not cfg.train_all_agents:
-            labelled = labelled & (torch.arange(valid.shape[1]) == 0)[None]
-        label = _tensor(batch.labels)
-        ce = F.cross_entropy(q.reshape(-1, 5), label.reshape(-1),
+            trained &= (torch.arange(valid.shape[1]) == 0)[None, None]
+        ce = F.cross_entropy(q_seq.reshape(-1, 5), label.clamp(min=0).reshape(-1),
                              reduction="none").view(label.shape)
-        loss_e = ce[labelled].mean() if labelled.any() else q.sum() * 0.0
+        loss_e = ce[trained].mean() if trained.any() else q_seq.sum() * 0.0
         neighbours = fov_mask(pos[rows, t_idx], cfg.obs_radius, valid)
         l_sec = section_loss(m_seq[rows, t_idx], neighbours, valid)
         loss = loss_e
@@ -179,11 +185,12 @@ class Learner:
         self.scheduler.step()
         self.updates += 1
         with torch.no_grad():
-            agree = (q.argmax(-1) == label)[labelled].float().mean() if labelled.any() \
+            agree = (q_seq.argmax(-1) == label)[trained].float().mean() if trained.any() \
                 else torch.zeros(())
         stats = {"loss": loss.item(), "loss_demo": loss_e.item(), "l_sec": l_sec.item(),
-                 "agree": agree.item(), "grad_norm": float(grad_norm)}
-        return ce[:, 0].detach().numpy(), stats
+                 "agree": agree.item(), "labels": int(trained.sum()),
+                 "grad_norm": float(grad_norm)}
+        return ce[rows, t_idx, 0].detach().numpy(), stats
 
     def state_dict(self) -> dict:
         return {"net": self.net.state_dict(), "target": self.target.state_dict(),

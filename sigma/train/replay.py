@@ -92,6 +92,11 @@ class Batch:
     """(B, N) every agent's discounted n'-step return."""
     slots: np.ndarray
     """(B,) replay slots, to update priorities."""
+    step_labels: np.ndarray | None = None
+    """(B, L, N) the expert's action at every step of the sequence for every agent, -1 where
+    there is none (unlabelled episodes, padding, steps past the episode's end)."""
+    seq_start: np.ndarray | None = None
+    """(B,) the episode step at sequence index 0 (0: the GRU's zero start is the episode's)."""
 
 
 class SumTree:
@@ -233,6 +238,8 @@ class SequenceReplay:
         actions = np.zeros((batch_size, max_agents), dtype=np.int64)
         returns = np.zeros((batch_size, max_agents), dtype=np.float32)
         labels = np.zeros((batch_size, max_agents), dtype=np.int64)
+        step_labels = np.full((batch_size, length, max_agents), -1, dtype=np.int64)
+        seq_start = np.zeros(batch_size, dtype=np.int64)
         for b, slot in enumerate(slots):  # one small copy per sequence, not per agent
             ep, packed, _ = self.episodes[int(self.slot_episode[slot])]
             t, a = int(self.slot_step[slot]), int(self.slot_agent[slot])
@@ -257,11 +264,16 @@ class SequenceReplay:
             terminal = ep.success and t + ahead == ep.steps
             discount[b] = 0.0 if terminal else self.gamma**ahead
             demo[b] = ep.labelled
+            seq_start[b] = start
             if ep.labelled:
-                labels[b, :n] = (ep.actions if ep.expert is None else ep.expert)[t, order]
+                expert = ep.actions if ep.expert is None else ep.expert
+                labels[b, :n] = expert[t, order]
+                acted = min(stop, ep.steps)  # the last observation has no action
+                step_labels[b, : acted - start, :n] = expert[start:acted][:, order]
         return Batch(obs=obs, pos=pos, valid=valid, t_index=t_index, n_index=n_index,
                      action=action, ret=ret, discount=discount, demo=demo, weights=weights,
-                     labels=labels, actions=actions, returns=returns, slots=slots)
+                     labels=labels, actions=actions, returns=returns, slots=slots,
+                     step_labels=step_labels, seq_start=seq_start)
 
     def update_priorities(self, slots: np.ndarray, td_errors: np.ndarray) -> None:
         slots = np.asarray(slots)

@@ -123,6 +123,18 @@ def test_expert_labels_travel_with_their_samples_in_the_focus_agents_order():
         n = ep.n_agents
         order = np.concatenate(([a], np.delete(np.arange(n), a)))
         assert batch.demo[b] == ep.labelled
+        start = t - batch.t_index[b]
+        assert batch.seq_start[b] == start
+        # Every step of the sequence carries its labels (imitation trains them all).
+        steps = np.arange(start, min(t + 3, ep.steps))
+        source = {id(dagger): dagger.expert, id(expert): ep.actions}.get(id(ep))
+        if source is None:
+            assert (batch.step_labels[b] == -1).all()
+        else:
+            np.testing.assert_array_equal(batch.step_labels[b, : steps.size, :n],
+                                          source[steps][:, order])
+            assert (batch.step_labels[b, steps.size :] == -1).all()
+            assert (batch.step_labels[b, :, n:] == -1).all()
         if ep is dagger:
             np.testing.assert_array_equal(batch.labels[b, :n], dagger.expert[t, order])
             assert (batch.labels[b, :n] != batch.actions[b, :n]).all()

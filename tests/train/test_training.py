@@ -496,25 +496,41 @@ def test_imitation_objective_is_cross_entropy_on_the_labels_and_learns_them():
     from sigma.train.learner import unroll
 
     cfg = TrainConfig(**{**SMOKE, "objective": "imitation", "train_all_agents": True,
-                         "lr": 3e-3})
+                         "lr": 3e-3, "seq_len": 6, "imitation_burn_in": 2})
     batch = _batch(cfg, demo=True)
+    # Expert episodes: each step's label is the action taken there.
+    for b in range(cfg.batch_size):
+        n = int(batch.valid[b].sum())
+        assert (batch.step_labels[b, batch.t_index[b], :n] == batch.actions[b, :n]).all()
+        assert (batch.step_labels[b, :, n:] == -1).all()
+    assert (batch.seq_start == 0).any() and (batch.seq_start > 0).any()
     torch.manual_seed(0)
     learner = Learner(cfg)
     with torch.no_grad():
         q_seq, _ = unroll(learner.net, torch.from_numpy(batch.obs), torch.from_numpy(batch.pos),
                           torch.from_numpy(batch.valid), torch.from_numpy(batch.t_index))
-    q = q_seq[torch.arange(len(batch.t_index)), torch.from_numpy(batch.t_index)]
-    mask = torch.from_numpy(batch.valid)
-    expected = F.cross_entropy(q[mask], torch.from_numpy(batch.labels)[mask])
-    priorities, first = learner.update(batch)
-    assert first["loss_demo"] == pytest.approx(float(expected), rel=1e-4)
-    assert set(first) >= {"loss", "loss_demo", "l_sec", "agree"} and "loss_q" not in first
+    # Naive: every labelled agent-step from the first trained step to the sampled one; a
+    # sequence cut from inside an episode spends its first 2 steps warming up the GRU.
+    terms = []
+    for b in range(cfg.batch_size):
+        first = 0 if batch.seq_start[b] == 0 else min(2, int(batch.t_index[b]))
+        for s in range(first, int(batch.t_index[b]) + 1):
+            for a in np.flatnonzero(batch.valid[b]):
+                if batch.step_labels[b, s, a] >= 0:
+                    terms.append(F.cross_entropy(q_seq[b, s, a][None],
+                                                 torch.tensor([batch.step_labels[b, s, a]])))
+    priorities, first_stats = learner.update(batch)
+    assert first_stats["labels"] == len(terms) > 2 * int(batch.valid.sum())
+    assert first_stats["loss_demo"] == pytest.approx(float(torch.stack(terms).mean()), rel=1e-4)
+    assert set(first_stats) >= {"loss", "loss_demo", "l_sec", "agree"}
+    assert "loss_q" not in first_stats
     assert priorities.shape == (cfg.batch_size,) and (priorities > 0).all()
     for _ in range(60):
         _, stats = learner.update(batch)
-    assert stats["loss_demo"] < 0.5 * first["loss_demo"] and stats["agree"] > first["agree"]
+    assert stats["loss_demo"] < 0.5 * first_stats["loss_demo"]
+    assert stats["agree"] > first_stats["agree"]
     # Unlabelled samples (exploring actors' episodes) teach nothing under imitation.
-    unlabelled = dataclasses.replace(batch, demo=np.zeros_like(batch.demo))
+    unlabelled = dataclasses.replace(batch, step_labels=np.full_like(batch.step_labels, -1))
     assert Learner(cfg).update(unlabelled)[1]["loss_demo"] == 0.0
     with pytest.raises(ValueError, match="objective"):
         TrainConfig(**{**SMOKE, "objective": "bc"})
