@@ -19,7 +19,7 @@ import numpy as np
 
 from robots.mecanum import kinematics
 from robots.mecanum.params import RobotParams
-from sigma.fleet.backend import PoseReading
+from sigma.fleet.backend import BackendFactory, Contact, PoseReading
 
 from .client import NatNetClient, Received
 from .command_link import CommandSender
@@ -39,6 +39,11 @@ class WallClock:
 
 
 class HardwareBackend:
+    """`sigma.fleet.Backend` on real robots: poses from NatNet, twists on the command link."""
+
+    name = "hardware"
+    fidelity = None  # real robots
+
     def __init__(self, config: BridgeConfig, n_robots: int, params: RobotParams | None = None,
                  client: NatNetClient | None = None,
                  sender: CommandSender | None = None) -> None:
@@ -49,6 +54,8 @@ class HardwareBackend:
         self.n_robots = n_robots
         self.params = params or RobotParams.load()
         self.clock = WallClock()
+        self.safety_limits = config.safety
+        self.geofence_margin = config.geofence_margin
         links = config.robots[:n_robots]
         nat = config.natnet
         self.client = client or NatNetClient(
@@ -68,7 +75,7 @@ class HardwareBackend:
         self._next_tick: float | None = None
         self._traffic: list[tuple[float, str, str]] = []
         self._near: set[tuple[int, int]] = set()
-        self.contact_events: list[tuple[float, str, int, int]] = []
+        self._contacts: list[Contact] = []
         self.robot_robot_contacts = 0
         self.robot_wall_contacts = None  # not measurable from poses
         self.frames_received = 0
@@ -79,7 +86,22 @@ class HardwareBackend:
         self._guard_stop = threading.Event()
         self._guard: threading.Thread | None = None
 
+    @classmethod
+    def factory(cls, config: BridgeConfig) -> BackendFactory:
+        """The `BackendFactory` `run_fleet` takes: real robots as `config` describes them."""
+        def build(inst, scenario, params: RobotParams) -> HardwareBackend:
+            return cls(config, inst.n_agents, params)
+
+        return build
+
     # -- start-up ----------------------------------------------------------------------------
+
+    def start(self, starts_xy: np.ndarray) -> str:
+        """Connect to Motive, wait until every robot is tracked, and check that each stands on
+        its start cell; the line says what it connected to."""
+        connected = self.connect()
+        self.check_starts(starts_xy)
+        return f"connected to {connected}"
 
     def connect(self) -> str:
         info = self.client.connect(self.config.connect_timeout_s)
@@ -169,7 +191,7 @@ class HardwareBackend:
         pairs = {(int(a), int(b)) for a, b in zip(*np.nonzero(np.triu(close, 1)), strict=True)}
         for a, b in sorted(pairs - self._near):
             self.robot_robot_contacts += 1
-            self.contact_events.append((now, "robot-robot (poses)", a, b))
+            self._contacts.append(Contact(now, "robot-robot (poses)", a, b))
         self._near = pairs
 
     def command(self, twists: np.ndarray) -> None:
@@ -235,6 +257,20 @@ class HardwareBackend:
         """Zero twist to every robot, a few times (UDP may drop one)."""
         for _ in range(3):
             self.command(np.zeros((self.n_robots, 3)))
+
+    def take_contacts(self) -> list[Contact]:
+        with self._lock:
+            out, self._contacts = self._contacts, []
+        return out
+
+    def scene(self) -> None:
+        return None  # real robots: re-render a run from its log instead
+
+    def metadata(self) -> dict[str, str]:
+        return {"kind": self.name, "bridge": json.dumps(self.config.to_dict())}
+
+    def stats(self) -> dict:
+        return {"link": self.link_stats()}
 
     def link_stats(self) -> dict:
         return {"frames_received": self.frames_received, "commands_sent": self.commands_sent,

@@ -21,10 +21,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from sigma.fleet.safety import SafetyLimits
 from sigma.yamlconf import build_strict, read_mapping
 
 from .mocap import Calibration
-from .safety import SafetyLimits
 
 
 @dataclass(frozen=True)

@@ -460,8 +460,8 @@ def main(argv: list[str] | None = None) -> int:
                                   lose=tuple(args.lose), blackout=tuple(args.blackout),
                                   seed=args.seed)
         scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario(
-            map_size=args.map_size, robots=args.robots, seed=args.seed, planner="lacam",
-            time_limit_s=90.0, control_hz=50.0)
+            map_size=args.map_size, robots=args.robots, seed=args.seed,
+            time_limit_s=90.0, control_hz=50.0)  # planned by the shielded SIGMA, as simulated
         if args.demo:
             options.check_robots(scenario.instance().n_agents)
             return run_demo(args.out, scenario, options)

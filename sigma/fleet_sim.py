@@ -21,6 +21,7 @@ import threading
 import time
 from pathlib import Path
 
+from sigma.fleet.backend import BackendFactory, MujocoBackend
 from sigma.fleet.run import describe, run_fleet
 from sigma.fleet.scenario import FIDELITIES, PLANNERS, SHIELDS, Scenario
 from sigma.paths import check_output_file
@@ -52,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--headless", action="store_true", default=None,
                    help="no viewer window (the default: runs render offscreen only)")
     p.add_argument("--summary-json", type=Path, help="write the summary as one JSON object")
-    p.add_argument("--backend", choices=("mujoco", "hardware"), default="mujoco",
+    p.add_argument("--backend", choices=BACKENDS, default="mujoco",
                    help="simulated robots (default) or real ones through the hardware bridge")
     p.add_argument("--config", type=Path, help="bridge.yaml for --backend hardware")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -67,17 +68,10 @@ def main(argv: list[str] | None = None) -> int:
                                        **{k: v for k, v in overrides.items() if v is not None}},
                                       where="command line")
         out = args.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
-        bridge, estop = None, None
-        if args.backend == "hardware":
-            from hw_bridge.config import BridgeConfig
-
-            if args.config is None:
-                raise ValueError("--backend hardware needs --config bridge.yaml")
-            bridge = BridgeConfig.from_yaml(args.config)
-            estop = _estop_on_enter()
-        elif args.config is not None:
-            raise ValueError("--config is the hardware bridge's; add --backend hardware")
-        summary = run_fleet(scenario, out, progress=not args.quiet, bridge=bridge, estop=estop)
+        factory = make_backend(args.backend, args.config)
+        estop = _estop_on_enter() if args.backend == "hardware" else None
+        summary = run_fleet(scenario, out, progress=not args.quiet, backend=factory,
+                            estop=estop)
     except (ValueError, RuntimeError, FileNotFoundError, TimeoutError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -89,6 +83,26 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: cannot write {exc.filename}: {exc.strerror}", file=sys.stderr)
             return 2
     return 0 if summary["success"] else 1
+
+
+BACKENDS = ("mujoco", "hardware")
+
+
+def make_backend(name: str, config: Path | None) -> BackendFactory:
+    """The backend `run_fleet` drives, by name: 'mujoco' (simulated robots in the scenario's
+    room) or 'hardware' (real robots, through the hardware bridge as `config` describes)."""
+    if name == "mujoco":
+        if config is not None:
+            raise ValueError("--config is the hardware bridge's; add --backend hardware")
+        return MujocoBackend.for_scenario
+    if name == "hardware":
+        if config is None:
+            raise ValueError("--backend hardware needs --config bridge.yaml")
+        from hw_bridge.backend import HardwareBackend
+        from hw_bridge.config import BridgeConfig
+
+        return HardwareBackend.factory(BridgeConfig.from_yaml(config))
+    raise ValueError(f"unknown backend {name!r} (choose from {', '.join(BACKENDS)})")
 
 
 def _estop_on_enter() -> threading.Event:

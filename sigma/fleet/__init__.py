@@ -1,20 +1,29 @@
-"""The fleet: a grid plan executed by robots. Backend protocol and its MuJoCo side, the action
-dependency graph executor, cell tracking, fault injection, the MCAP recorder, video, review.
+"""The fleet: a grid plan executed by robots. The Backend protocol and its MuJoCo side, the
+safety layer every run goes through, the action dependency graph executor, cell tracking,
+fault injection, the MCAP recorder, video, review. The hardware bridge (`hw_bridge`) sits above
+this package and implements its Backend protocol.
 """
 
-from .backend import Backend, MujocoBackend, PoseReading
+from .backend import Backend, BackendFactory, Contact, MujocoBackend, PoseReading
+from .events import FleetEvent
 from .executor import ActionDependencyGraph, Executor
 from .recorder import Recorder
 from .run import describe, plan_grid, rotations, run_fleet
+from .safety import Safety, SafetyLimits
 from .scenario import Scenario
 
 __all__ = [
     "ActionDependencyGraph",
     "Backend",
+    "BackendFactory",
+    "Contact",
     "Executor",
+    "FleetEvent",
     "MujocoBackend",
     "PoseReading",
     "Recorder",
+    "Safety",
+    "SafetyLimits",
     "Scenario",
     "describe",
     "plan_grid",

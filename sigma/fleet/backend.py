@@ -1,18 +1,29 @@
-"""The one contract between the fleet code and the robots (the Robotarium pattern): a clock,
-`poses()` and `command(twists)`. `MujocoBackend` is the simulated side; the hardware bridge
-implements the same protocol. The fleet code never knows which one it drives.
+"""The one contract between the fleet code and the robots (the Robotarium pattern, with the
+Crazyswarm2 way of picking a backend by name): a clock, `poses()`, `command(twists)` and what
+the loop logs and summarizes. `MujocoBackend` is the simulated side; the hardware bridge
+(`hw_bridge.backend.HardwareBackend`, a layer above this package) implements the same
+protocol. The fleet code never knows which one it drives.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import mujoco
 import numpy as np
 
 from robots.mecanum.fleet import MecanumFleet
 from robots.mecanum.params import RobotParams
+from scenes import build_room_scene
+
+from .safety import SafetyLimits
+
+if TYPE_CHECKING:
+    from sigma.grid import Instance
+
+    from .scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -27,13 +38,42 @@ class PoseReading:
     """(n,) bool"""
 
 
+class Contact(NamedTuple):
+    """Two robots (or a robot and a wall: `other` -1) that came into contact."""
+
+    t: float
+    kind: str
+    """'robot-robot', 'robot-wall', or how a backend measured it ('robot-robot (poses)')."""
+    robot: int
+    other: int
+
+
 class Clock(Protocol):
     def now(self) -> float: ...
 
 
 class Backend(Protocol):
+    """Everything the fleet loop (`sigma.fleet.run_fleet`) asks of the robots, and nothing it
+    asks elsewhere: the loop never knows which backend it drives. `sigma.fleet_sim` picks one
+    by name (`--backend mujoco | hardware`) and hands `run_fleet` its factory."""
+
+    name: str
+    """'mujoco', 'hardware': the summary's and the log's backend."""
+    fidelity: str | None
+    """The simulated robots' fidelity ('planar', 'wheels'); None for real robots."""
     n_robots: int
     clock: Clock
+    safety_limits: SafetyLimits
+    """The limits the run's safety layer applies; a geofence of None becomes the map's bounds
+    widened by `geofence_margin`."""
+    geofence_margin: float
+    robot_robot_contacts: int
+    robot_wall_contacts: int | None
+    """None where a backend cannot measure it (real robots: poses only)."""
+
+    def start(self, starts_xy: np.ndarray) -> str | None:
+        """Get ready to drive (connect, check every robot stands on its start); a line for the
+        user, or None."""
 
     def poses(self) -> PoseReading: ...
 
@@ -43,7 +83,39 @@ class Backend(Protocol):
     def advance(self, dt: float) -> None:
         """Let `dt` seconds pass (simulate them, or wait for them)."""
 
+    def measured_twists(self) -> np.ndarray:
+        """(n, 3) body-frame twists the robots have."""
+
+    def wheel_speeds(self) -> np.ndarray:
+        """(n, 4) wheel speeds the robots run (rad/s)."""
+
+    def traffic(self) -> list[tuple[float, str, str]]:
+        """Messages exchanged with the robots since the last call, for the log: (t, topic,
+        JSON text)."""
+
+    def take_contacts(self) -> list[Contact]:
+        """Contacts that began since the last call."""
+
+    def stop(self) -> None:
+        """Zero twist to every robot now."""
+
+    def estop(self) -> None:
+        """Stop every robot by the strongest means the backend has."""
+
+    def scene(self) -> tuple[mujoco.MjModel, mujoco.MjData] | None:
+        """The simulation to render video from; None where there is none (real robots)."""
+
+    def metadata(self) -> dict[str, str]:
+        """What the run log's metadata records of the backend."""
+
+    def stats(self) -> dict:
+        """Backend-specific entries of the run's summary (say, link counters)."""
+
     def close(self) -> None: ...
+
+
+BackendFactory = Callable[["Instance", "Scenario", RobotParams], Backend]
+"""Builds a run's backend once the instance is known: (instance, scenario, robot params)."""
 
 
 class SimClock:
@@ -57,13 +129,20 @@ class SimClock:
 class MujocoBackend:
     """Robots of a compiled room scene (`scenes.build_room_scene`), simulated by MuJoCo."""
 
+    name = "mujoco"
+    GEOFENCE_MARGIN = 0.3
+    """Metres around the map a simulated robot may be before the safety layer e-stops it."""
+
     def __init__(self, model: mujoco.MjModel, prefixes: list[str], fidelity: str,
                  params: RobotParams | None = None) -> None:
         self.model = model
         self.data = mujoco.MjData(model)
         self.fleet = MecanumFleet(model, prefixes, fidelity, params)
+        self.fidelity = fidelity
         self.n_robots = len(prefixes)
         self.clock = SimClock()
+        self.safety_limits = SafetyLimits()
+        self.geofence_margin = self.GEOFENCE_MARGIN
         self._twists = np.zeros((self.n_robots, 3))
         # Contacts: which robot each geom belongs to (-1: none), and which geoms are walls.
         names = [model.geom(i).name for i in range(model.ngeom)]
@@ -77,8 +156,32 @@ class MujocoBackend:
         self._touching_walls: set[int] = set()
         self.robot_robot_contacts = 0
         self.robot_wall_contacts = 0
-        self.contact_events: list[tuple[float, str, int, int]] = []
+        self._contacts: list[Contact] = []
         mujoco.mj_forward(model, self.data)
+
+    @classmethod
+    def for_scenario(cls, inst: Instance, scenario: Scenario,
+                     params: RobotParams) -> MujocoBackend:
+        """The `BackendFactory` of simulated runs: the instance's room scene, its robots."""
+        spec, info = build_room_scene(inst.map, inst.starts, inst.goals, scenario.fidelity,
+                                      scenario.cell_size, params)
+        return cls(spec.compile(), info.prefixes, scenario.fidelity, params)
+
+    def start(self, starts_xy: np.ndarray) -> str | None:
+        return None  # the scene puts every robot on its start
+
+    def scene(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        return self.model, self.data
+
+    def metadata(self) -> dict[str, str]:
+        return {"kind": self.name, "fidelity": self.fidelity}
+
+    def stats(self) -> dict:
+        return {}
+
+    def take_contacts(self) -> list[Contact]:
+        out, self._contacts = self._contacts, []
+        return out
 
     def poses(self) -> PoseReading:
         xyyaw = self.fleet.poses(self.data)
@@ -121,10 +224,10 @@ class MujocoBackend:
             pairs, walls = set(), set()
         for a, b in pairs - self._touching_pairs:
             self.robot_robot_contacts += 1
-            self.contact_events.append((self.clock.now(), "robot-robot", a, b))
+            self._contacts.append(Contact(self.clock.now(), "robot-robot", a, b))
         for r in walls - self._touching_walls:
             self.robot_wall_contacts += 1
-            self.contact_events.append((self.clock.now(), "robot-wall", r, -1))
+            self._contacts.append(Contact(self.clock.now(), "robot-wall", r, -1))
         self._touching_pairs, self._touching_walls = pairs, walls
 
     def stop(self) -> None:

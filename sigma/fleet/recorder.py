@@ -18,6 +18,7 @@ from mcap.writer import CompressionType, Writer
 
 from sigma.grid.frames import cell_to_world
 
+from .events import FleetEvent
 from .schemas import SCHEMAS
 
 LOG_LEVEL = {"debug": 1, "info": 2, "warning": 3, "error": 4}
@@ -127,22 +128,21 @@ class Recorder:
                                "message": message, "name": "fleet_sim"})
 
     @_timed
-    def events(self, t: float, events: list[tuple]) -> None:
-        """A control tick's executor events as one message; each event is (t, kind, robot,
-        visit, row, col, other, detail) with -1 / "" where it does not apply."""
+    def events(self, t: float, events: list[FleetEvent]) -> None:
+        """A control tick's events as one message."""
         if not events:
             return
         body = ",".join(
-            f'{{"t":{round(te, 4)},"kind":"{kind}","robot":{int(r)},"visit":{int(k)},'
-            f'"row":{int(row)},"col":{int(col)},"other":{int(o)},'
-            f'"detail":{json.dumps(d) if d else chr(34) * 2}}}'
-            for te, kind, r, k, row, col, o, d in events)
+            f'{{"t":{round(e.t, 4)},"kind":"{e.kind}","robot":{int(e.robot)},'
+            f'"visit":{int(e.visit)},"row":{int(e.cell[0])},"col":{int(e.cell[1])},'
+            f'"other":{int(e.other)},"detail":{json.dumps(e.detail)}}}' for e in events)
         self.write_bytes("/executor/events", t, f'{{"t":{round(t, 4)},"events":[{body}]}}'.encode())
 
     def event(self, t: float, kind: str, robot: int, visit: int = -1, cell=(-1, -1),
               other: int = -1, detail: str = "") -> None:
         """One event on its own (outside the control loop)."""
-        self.events(t, [(t, kind, robot, visit, int(cell[0]), int(cell[1]), other, detail)])
+        self.events(t, [FleetEvent(t, kind, robot, visit, (int(cell[0]), int(cell[1])), other,
+                                   detail)])
 
     # -- the static parts of a run ----------------------------------------------------------
 

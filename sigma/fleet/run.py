@@ -12,7 +12,7 @@ import platform
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -21,22 +21,23 @@ import numpy as np
 from tqdm import tqdm
 
 import sigma
-from hw_bridge.safety import Safety, SafetyLimits
 from robots.mecanum.controller import PoseController
 from robots.mecanum.params import RobotParams
-from scenes import build_room_scene, merge_rectangles, robot_color
+from scenes import merge_rectangles, robot_color
 from scenes.room import WALL_HEIGHT
 from sigma.grid import GridEnv, Instance
 from sigma.grid.frames import cell_to_world
 from sigma.planners import Plan, Shield, make_planner, validate_plan
 
-from .backend import MujocoBackend
+from .backend import Backend, BackendFactory, MujocoBackend
+from .events import FleetEvent
 from .executor import ActionDependencyGraph, Executor
 from .recorder import NullRecorder, Recorder
+from .safety import Safety
 from .scenario import Scenario
 
 if TYPE_CHECKING:
-    from hw_bridge.config import BridgeConfig
+    from .video import VideoWriter
 
 
 @dataclass(frozen=True)
@@ -213,18 +214,86 @@ class Faults:
         return out, changes
 
 
+@dataclass
+class _Run:
+    """Everything one run holds while its control loop runs."""
+
+    scenario: Scenario
+    inst: Instance
+    grid_plan: GridPlan
+    backend: Backend
+    safety: Safety
+    adg: ActionDependencyGraph
+    executor: Executor
+    controller: PoseController
+    faults: Faults
+    recorder: Recorder | NullRecorder
+    video: VideoWriter | None
+    time_limit: float
+    estop: threading.Event | None
+    emit: Callable[[str], None]
+    dt: float = 0.0
+    log_every: int = 1
+    state_every: int = 1
+    video_every: int = 1
+    tick: int = 0
+    arrival: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    track_err_sum: float = 0.0
+    track_err_max: float = 0.0
+    track_samples: int = 0
+    gather_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        hz = self.scenario.control_hz
+        self.dt = 1.0 / hz
+        self.log_every = max(1, round(hz / self.scenario.log_hz))
+        self.state_every = max(1, round(hz / self.scenario.state_hz))
+        self.video_every = max(1, round(hz / self.scenario.video_hz))
+        self.arrival = np.full(self.inst.n_agents, np.nan)
+
+
 def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], None] = print,
               progress: bool = True, params: RobotParams | None = None,
-              record: bool = True, bridge: BridgeConfig | None = None,
+              record: bool = True, backend: BackendFactory | None = None,
               estop: threading.Event | None = None) -> dict:
     """Run a scenario end to end; returns the summary (also written into the MCAP file).
-    `record=False` writes no log (to measure what logging costs). With a `bridge` config the
-    robots are real ones (`hw_bridge.HardwareBackend`) instead of MuJoCo's; setting `estop`
-    (from a key press, say) stops every robot at once and ends the run."""
+
+    `backend` builds the robots once the instance is known (default: MuJoCo's,
+    `MujocoBackend.for_scenario`; `sigma.fleet_sim` picks one by name). `record=False` writes
+    no log (to measure what logging costs). Setting `estop` (from a key press, say) stops every
+    robot at once and ends the run."""
     t_wall = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     params = params or RobotParams.load()
+    run = _prepare(scenario, out_dir, emit, params, record,
+                   backend or MujocoBackend.for_scenario, estop)
+    interrupted = False
+    bar = tqdm(total=run.time_limit, unit="sim s", disable=not progress,
+               bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}<{remaining}]")
+    try:
+        while _tick(run):
+            bar.update(run.dt)
+    except KeyboardInterrupt:
+        interrupted = True
+        emit("interrupted: stopping the robots and closing the log")
+    finally:
+        bar.close()
+        run.backend.stop()  # whatever ended the run, every robot gets zero twist now
+    summary = _summarize(run, time.perf_counter() - t_wall, interrupted,
+                         str(out_dir / "run.mcap") if record else None)
+    run.backend.close()
+    if run.video is not None:
+        run.video.close()
+        summary["video"] = str(out_dir / "video.mp4")
+    run.recorder.close(summary)
+    return summary
+
+
+def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
+             params: RobotParams, record: bool, factory: BackendFactory,
+             estop: threading.Event | None) -> _Run:
+    """Plan, build and start the backend, the safety layer, the executor and the log."""
     inst = scenario.instance()
     h, w = inst.shape
     n = inst.n_agents
@@ -243,43 +312,28 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
          f"{inst.makespan_lower_bound}), grid success {grid_plan.grid_success}")
     time_limit = scenario.time_limit_s or time_limit_for(grid_plan.plan.makespan,
                                                          scenario.cell_size, params)
-
-    if bridge is not None:
-        if scenario.video:
-            raise ValueError("video: real robots cannot be rendered; re-render the run from its "
-                             "log with `python -m sigma.fleet.review RUN.mcap --video OUT.mp4`")
-        from hw_bridge.backend import HardwareBackend
-
-        backend = HardwareBackend(bridge, n, params)
-        try:
-            emit(f"connected to {backend.connect()}")
-            backend.check_starts(cell_to_world(inst.starts, h, scenario.cell_size))
-        except BaseException:
-            backend.close()
-            raise
-        limits = bridge.safety
-        margin = bridge.geofence_margin
-    else:
-        spec, info = build_room_scene(inst.map, inst.starts, inst.goals, scenario.fidelity,
-                                      scenario.cell_size, params)
-        backend = MujocoBackend(spec.compile(), info.prefixes, scenario.fidelity, params)
-        limits, margin = SafetyLimits(), 0.3
+    backend = factory(inst, scenario, params)
+    try:
+        scene = backend.scene()
+        if scenario.video and scene is None:
+            raise ValueError(f"video: the {backend.name} backend has nothing to render; "
+                             f"re-render the run from its log with `python -m "
+                             f"sigma.fleet.review RUN.mcap --video OUT.mp4`")
+        started = backend.start(cell_to_world(inst.starts, h, scenario.cell_size))
+    except BaseException:
+        backend.close()
+        raise
+    if started:
+        emit(started)
+    limits, margin = backend.safety_limits, backend.geofence_margin
     if limits.geofence is None:  # the map's bounds, widened by the margin
         limits = replace(limits, geofence=(-0.5 * scenario.cell_size - margin,
                                            -0.5 * scenario.cell_size - margin,
                                            (w - 0.5) * scenario.cell_size + margin,
                                            (h - 0.5) * scenario.cell_size + margin))
-    safety = Safety(limits, n)
-    adg = ActionDependencyGraph.from_paths(paths)
-    executor = Executor(adg, h, scenario.cell_size)
-    controller = PoseController(params.controller, n)
-    faults = Faults(scenario.faults, n)
-    colors = np.array([robot_color(i) for i in range(n)])
-
     metadata = {
         "scenario": {k: json.dumps(v) for k, v in scenario.to_dict().items()},
-        "backend": {"kind": "hardware" if bridge else "mujoco",
-                    "bridge": json.dumps(bridge.to_dict()) if bridge else ""},
+        "backend": backend.metadata(),
         "versions": {"sigma-fleet": sigma.__version__, "mujoco": mujoco.__version__,
                      "numpy": np.__version__, "python": platform.python_version()},
         "planner": {"name": grid_plan.planner, "note": grid_plan.note, "tried": grid_plan.tried,
@@ -294,116 +348,107 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
     if scenario.video:
         from .video import VideoWriter
 
-        video = VideoWriter(out_dir / "video.mp4", backend.model, backend.data,
-                            fps=scenario.video_hz)
+        video = VideoWriter(out_dir / "video.mp4", *scene, fps=scenario.video_hz)
+    colors = np.array([robot_color(i) for i in range(n)])
     recorder.write_world(0.0, inst.map, scenario.cell_size, merge_rectangles(inst.map),
                          inst.goals, paths, colors, WALL_HEIGHT, grid_plan.planner,
                          grid_plan.grid_success)
     c = params.chassis
     recorder.write_robot_markers(0.0, n, colors, (c.length, c.width, c.height))
-    recorder.log(0.0, f"start: {n} robots, planner {grid_plan.planner}, fidelity "
-                      f"{scenario.fidelity}")
+    recorder.log(0.0, f"start: {n} robots, planner {grid_plan.planner}, backend {backend.name}"
+                      + (f", fidelity {backend.fidelity}" if backend.fidelity else ""))
+    adg = ActionDependencyGraph.from_paths(paths)
+    return _Run(scenario, inst, grid_plan, backend, Safety(limits, n), adg,
+                Executor(adg, h, scenario.cell_size), PoseController(params.controller, n),
+                Faults(scenario.faults, n), recorder, video, time_limit, estop, emit)
 
-    dt = 1.0 / scenario.control_hz
-    log_every = max(1, round(scenario.control_hz / scenario.log_hz))
-    state_every = max(1, round(scenario.control_hz / scenario.state_hz))
-    video_every = max(1, round(scenario.control_hz / scenario.video_hz))
-    arrival = np.full(n, np.nan)
-    track_err_sum, track_err_max, track_samples = 0.0, 0.0, 0
-    contacts_seen = 0
-    gather_s = 0.0
-    interrupted = False
-    tick = 0
-    bar = tqdm(total=time_limit, unit="sim s", disable=not progress,
-               bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}<{remaining}]")
-    try:
-        while True:
-            t = backend.clock.now()
-            reading = backend.poses()
-            xy = reading.xyyaw[:, :2]
-            watch = safety.check(t, reading.xyyaw, reading.stamp, reading.valid)
-            if estop is not None and estop.is_set():
-                safety.estop("e-stop requested")
-                watch.estop = watch.estop or safety.estop_reason
-            events = executor.update(xy, stopped=~reading.valid | safety.hold)
-            tick_events = [(t, "allowed", r, k, *adg.cells[r, k], -1, "")
-                           for r, k in events.allowed]
-            tick_events += [(t, "released", r, k, *adg.cells[r, k], -1, "")
-                            for r, k in events.released]
-            tick_events += [(t, "waiting", r, k, *adg.cells[r, k], other, "")
-                            for r, k, other in events.waiting]
-            if events.waiting:
-                recorder.log(t, "; ".join(f"robot {r} waits for robot {other} to clear cell "
-                                          f"{tuple(adg.cells[r, k].tolist())}"
-                                          for r, k, other in events.waiting), "debug")
-            for r in events.arrived:
-                arrival[r] = t
-                tick_events.append((t, "arrived", r, int(adg.lengths[r] - 1),
-                                    *adg.cells[r, -1], -1, ""))
-                recorder.log(t, f"robot {r} arrived at t = {t:.2f} s")
-            for r in watch.stale:
-                tick_events.append((t, "fault", r, -1, -1, -1, -1, "tracking lost"))
-                recorder.log(t, f"watchdog: robot {r} pose stale or invalid: robot stopped, "
-                                f"fleet held", "warning")
-            for r in watch.recovered:
-                tick_events.append((t, "fault", r, -1, -1, -1, -1, "tracking back"))
-                recorder.log(t, f"watchdog: robot {r} tracked again", "info")
-            if watch.estop:
-                backend.command(np.zeros((n, 3)))
-                backend.estop()
-                tick_events.append((t, "fault", -1, -1, -1, -1, -1, f"e-stop: {watch.estop}"))
-                recorder.log(t, f"E-STOP: {watch.estop}", "error")
-                emit(f"E-STOP: {watch.estop}")
-            if executor.arrived.all() or t >= time_limit or safety.estopped:
-                recorder.events(t, tick_events)
-                break
-            targets = executor.targets()
-            target_poses = np.column_stack((targets, np.zeros(n)))
-            twists = controller(reading.xyyaw, target_poses, dt)
-            twists, changes = faults.apply(t, twists)
-            for r, what in changes:
-                tick_events.append((t, "fault", r, -1, -1, -1, -1, what))
-                recorder.log(t, f"fault: robot {r} {what}", "warning")
-            twists = safety.limit(twists, dt)
-            backend.command(twists)
-            # Cross-track error: distance from the line between the held cells' centres.
-            frm = executor.centres[np.arange(n), executor.released]
-            err = _cross_track(xy, frm, targets)
-            track_err_sum += float(err.sum())
-            track_err_max = max(track_err_max, float(err.max()))
-            track_samples += n
-            if tick % log_every == 0:
-                recorder.write_transforms(t, reading.xyyaw)
-            if video is not None and tick % video_every == 0:
-                video.frame(t, executor)
-            if tick % state_every == 0:
-                t_log = time.perf_counter()
-                state = (backend.measured_twists(), backend.wheel_speeds())
-                gather_s += time.perf_counter() - t_log  # the recorder times its own writes
-                recorder.write_state(t, reading.xyyaw, state[0], state[1], targets,
-                                     executor.released, executor.allowed, executor.arrived)
-            backend.advance(dt)
-            for when, topic, text in backend.traffic():
-                recorder.write_raw(topic, when, text)
-            for when, kind, a, b in backend.contact_events[contacts_seen:]:
-                tick_events.append((when, "contact", a, -1, -1, -1, b, kind))
-                recorder.log(when, f"contact {kind}: robot {a}" +
-                             (f" and robot {b}" if b >= 0 else ""), "warning")
-            contacts_seen = len(backend.contact_events)
-            recorder.events(t, tick_events)
-            tick += 1
-            bar.update(dt)
-    except KeyboardInterrupt:
-        interrupted = True
-        backend.stop()
-        emit("interrupted: stopping the robots and closing the log")
-    finally:
-        bar.close()
-        if bridge is not None:
-            backend.stop()  # whatever ended the run, real robots get zero twist now
+
+def _tick(run: _Run) -> bool:
+    """One control tick: read poses, check safety, advance the executor, command the robots,
+    log. False once the run is over (every robot arrived, the time limit, an e-stop)."""
+    backend, executor, adg, recorder = run.backend, run.executor, run.adg, run.recorder
+    n = run.inst.n_agents
+    t = backend.clock.now()
+    reading = backend.poses()
+    xy = reading.xyyaw[:, :2]
+    watch = run.safety.check(t, reading.xyyaw, reading.stamp, reading.valid)
+    if run.estop is not None and run.estop.is_set():
+        run.safety.estop("e-stop requested")
+        watch.estop = watch.estop or run.safety.estop_reason
+    changes = executor.update(xy, stopped=~reading.valid | run.safety.hold)
+    events = [FleetEvent(t, "allowed", r, k, _cell(adg, r, k)) for r, k in changes.allowed]
+    events += [FleetEvent(t, "released", r, k, _cell(adg, r, k)) for r, k in changes.released]
+    events += [FleetEvent(t, "waiting", r, k, _cell(adg, r, k), other)
+               for r, k, other in changes.waiting]
+    if changes.waiting:
+        recorder.log(t, "; ".join(f"robot {r} waits for robot {other} to clear cell "
+                                  f"{_cell(adg, r, k)}" for r, k, other in changes.waiting),
+                     "debug")
+    for r in changes.arrived:
+        run.arrival[r] = t
+        last = int(adg.lengths[r] - 1)
+        events.append(FleetEvent(t, "arrived", r, last, _cell(adg, r, last)))
+        recorder.log(t, f"robot {r} arrived at t = {t:.2f} s")
+    for r in watch.stale:
+        events.append(FleetEvent(t, "fault", r, detail="tracking lost"))
+        recorder.log(t, f"watchdog: robot {r} pose stale or invalid: robot stopped, fleet held",
+                     "warning")
+    for r in watch.recovered:
+        events.append(FleetEvent(t, "fault", r, detail="tracking back"))
+        recorder.log(t, f"watchdog: robot {r} tracked again", "info")
+    if watch.estop:
+        backend.command(np.zeros((n, 3)))
+        backend.estop()
+        events.append(FleetEvent(t, "fault", detail=f"e-stop: {watch.estop}"))
+        recorder.log(t, f"E-STOP: {watch.estop}", "error")
+        run.emit(f"E-STOP: {watch.estop}")
+    if executor.arrived.all() or t >= run.time_limit or run.safety.estopped:
+        recorder.events(t, events)
+        return False
+    targets = executor.targets()
+    twists = run.controller(reading.xyyaw, np.column_stack((targets, np.zeros(n))), run.dt)
+    twists, faults = run.faults.apply(t, twists)
+    for r, what in faults:
+        events.append(FleetEvent(t, "fault", r, detail=what))
+        recorder.log(t, f"fault: robot {r} {what}", "warning")
+    backend.command(run.safety.limit(twists, run.dt))
+    # Cross-track error: distance from the line between the held cells' centres.
+    err = _cross_track(xy, executor.centres[np.arange(n), executor.released], targets)
+    run.track_err_sum += float(err.sum())
+    run.track_err_max = max(run.track_err_max, float(err.max()))
+    run.track_samples += n
+    if run.tick % run.log_every == 0:
+        recorder.write_transforms(t, reading.xyyaw)
+    if run.video is not None and run.tick % run.video_every == 0:
+        run.video.frame(t, executor)
+    if run.tick % run.state_every == 0:
+        t_log = time.perf_counter()
+        state = (backend.measured_twists(), backend.wheel_speeds())
+        run.gather_s += time.perf_counter() - t_log  # the recorder times its own writes
+        recorder.write_state(t, reading.xyyaw, state[0], state[1], targets, executor.released,
+                             executor.allowed, executor.arrived)
+    backend.advance(run.dt)
+    for when, topic, text in backend.traffic():
+        recorder.write_raw(topic, when, text)
+    for contact in backend.take_contacts():
+        events.append(FleetEvent(contact.t, "contact", contact.robot, other=contact.other,
+                                 detail=contact.kind))
+        recorder.log(contact.t, f"contact {contact.kind}: robot {contact.robot}"
+                     + (f" and robot {contact.other}" if contact.other >= 0 else ""), "warning")
+    recorder.events(t, events)
+    run.tick += 1
+    return True
+
+
+def _cell(adg: ActionDependencyGraph, robot: int, visit: int) -> tuple[int, int]:
+    row, col = adg.cells[robot, visit]
+    return int(row), int(col)
+
+
+def _summarize(run: _Run, wall: float, interrupted: bool, log: str | None) -> dict:
+    backend, grid_plan, safety = run.backend, run.grid_plan, run.safety
     t_end = backend.clock.now()
-    wall = time.perf_counter() - t_wall
-    arrived = executor.arrived.copy()
+    arrived = run.executor.arrived.copy()
     summary = {
         "success": bool(arrived.all() and grid_plan.grid_success and not interrupted
                         and not safety.estopped),
@@ -412,37 +457,31 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
         "planner": grid_plan.planner,
         "shield": grid_plan.shield or None,
         "shield_changed": grid_plan.shield_changed,
-        "time_limit_s": time_limit,
+        "time_limit_s": run.time_limit,
         "note": grid_plan.note or None,
         "learned_planner_failed": grid_plan.tried or None,
-        "fidelity": scenario.fidelity,
-        "robots": n,
+        "fidelity": backend.fidelity,
+        "robots": run.inst.n_agents,
         "makespan_steps": int(grid_plan.plan.makespan),
-        "makespan_lower_bound": int(inst.makespan_lower_bound),
-        "makespan_s": float(np.nanmax(arrival)) if arrived.all() else None,
-        "arrival_s": [None if np.isnan(a) else round(float(a), 3) for a in arrival],
-        "tracking_error_mean_m": track_err_sum / max(track_samples, 1),
-        "tracking_error_max_m": track_err_max,
+        "makespan_lower_bound": int(run.inst.makespan_lower_bound),
+        "makespan_s": float(np.nanmax(run.arrival)) if arrived.all() else None,
+        "arrival_s": [None if np.isnan(a) else round(float(a), 3) for a in run.arrival],
+        "tracking_error_mean_m": run.track_err_sum / max(run.track_samples, 1),
+        "tracking_error_max_m": run.track_err_max,
         "robot_robot_contacts": backend.robot_robot_contacts,
         "robot_wall_contacts": backend.robot_wall_contacts,
         "sim_s": t_end,
         "wall_s": wall,
         "realtime_factor": t_end / wall if wall > 0 else None,
-        "logging_s": gather_s + recorder.seconds,
-        "log": str(out_dir / "run.mcap") if record else None,
-        "backend": "hardware" if bridge is not None else "mujoco",
+        "logging_s": run.gather_s + run.recorder.seconds,
+        "log": log,
+        "backend": backend.name,
         "estop": safety.estop_reason or None,
+        **backend.stats(),
     }
-    if bridge is not None:
-        summary["link"] = backend.link_stats()
-        backend.close()
-    recorder.log(t_end, "stop: " + ("interrupted" if interrupted else
-                                    f"e-stop ({safety.estop_reason})" if safety.estopped else
-                                    "all robots arrived" if arrived.all() else "time limit"))
-    if video is not None:
-        video.close()
-        summary["video"] = str(out_dir / "video.mp4")
-    recorder.close(summary)
+    run.recorder.log(t_end, "stop: " + (
+        "interrupted" if interrupted else f"e-stop ({safety.estop_reason})" if safety.estopped
+        else "all robots arrived" if arrived.all() else "time limit"))
     return summary
 
 
@@ -469,7 +508,9 @@ def describe(summary: dict) -> str:
     lines += [
         f"success            {summary['success']} (grid plan "
         f"{'solved' if summary['grid_success'] else 'not solved'}, planner "
-        f"{summary['planner']}{_shield_words(summary)}, {summary['fidelity']} robots)",
+        f"{summary['planner']}{_shield_words(summary)}, "
+        + (f"{summary['fidelity']} robots in MuJoCo)" if summary.get("fidelity")
+           else "real robots)"),
         f"makespan           {summary['makespan_steps']} steps (lower bound "
         f"{summary['makespan_lower_bound']}), "
         + (f"{summary['makespan_s']:.2f} s" if summary["makespan_s"] is not None
@@ -479,7 +520,8 @@ def describe(summary: dict) -> str:
         f"tracking error     mean {100 * summary['tracking_error_mean_m']:.1f} cm, max "
         f"{100 * summary['tracking_error_max_m']:.1f} cm",
         f"contacts           robot-robot {summary['robot_robot_contacts']}, robot-wall "
-        f"{summary['robot_wall_contacts']}",
+        + (str(summary["robot_wall_contacts"]) if summary["robot_wall_contacts"] is not None
+           else "not measured (poses only)"),
         f"time               {summary['sim_s']:.1f} sim s in {summary['wall_s']:.1f} wall s "
         f"(real-time factor {summary['realtime_factor']:.1f})",
         f"log                {summary['log']}",
@@ -488,9 +530,10 @@ def describe(summary: dict) -> str:
         lines.insert(1, f"E-STOP             {summary['estop']}")
     if "link" in summary:
         link = summary["link"]
+        natnet = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in link["natnet"].items())
         lines.append(f"bridge             {link['frames_received']} mocap frames in, "
-                     f"{link['commands_sent']} commands out, {link['send_errors']} send errors, "
-                     f"NatNet {link['natnet']}")
+                     f"{link['commands_sent']} commands out, {link['send_errors']} send errors"
+                     + (f"; NatNet: {natnet}" if natnet else ""))
     if "video" in summary:
         lines.append(f"video              {summary['video']}")
     return "\n".join(lines)

@@ -21,7 +21,7 @@ from hw_bridge import natnet
 from hw_bridge.backend import HardwareBackend
 from hw_bridge.config import BridgeConfig
 from hw_bridge.emulator import EmulatorOptions, MotiveEmulator, demo_config, free_ports
-from hw_bridge.safety import Safety, SafetyLimits
+from sigma.fleet.safety import Safety, SafetyLimits
 from sigma.fleet.scenario import Scenario
 from sigma.grid.frames import cell_to_world
 
@@ -396,6 +396,11 @@ def test_demo_runs_both_sides_as_processes_survives_a_lost_body_and_logs_like_a_
     assert "success            True" in proc.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["success"] and summary["backend"] == "hardware"
+    # The demo drives the product's planner: the shipped SIGMA in its shield, not LaCAM.
+    assert summary["planner"] == "sigma" and summary["shield"] == "pibt"
+    assert summary["fidelity"] is None and summary["robot_wall_contacts"] is None
+    assert "real robots" in proc.stdout and "robot-wall not measured (poses only)" in proc.stdout
+    assert "{" not in proc.stdout.split("bridge ", 1)[1].splitlines()[0]  # no raw dict
     assert summary["robot_robot_contacts"] == 0 and summary["estop"] is None
     assert summary["link"]["frames_received"] > 100
     with open(out / "run.mcap", "rb") as f:
