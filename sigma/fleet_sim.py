@@ -2,10 +2,11 @@
 plan, the run is logged to MCAP (open it in Foxglove).
 
 With no arguments it runs the embedded default: a generated 16 x 16 room, 6 robots, the shipped
-SIGMA policy in its collision shield (`--shield pibt`: PIBT with the policy's preferences; LaCAM
-while no policy is shipped, and the run says so), planar robots, and writes
-runs/<timestamp>/run.mcap. Flags override the scenario; `--scenario FILE` reads a YAML of
-`sigma.fleet.Scenario` keys (unknown keys are rejected).
+SIGMA policy in its collision shield (`--shield pibt`: PIBT with the policy's preferences),
+planar robots, and writes runs/<timestamp>/run.mcap (and points runs/latest at that folder).
+Flags override the scenario; `--scenario FILE` reads a YAML of `sigma.fleet.Scenario` keys
+(unknown keys are rejected). Where the learned policy does not solve the instance on the grid,
+the robots execute LaCAM's plan (`--fallback lacam`, the default) and the summary says so.
 
 `--backend hardware --config bridge.yaml` drives real robots through the hardware bridge
 (OptiTrack poses over NatNet, twists over the robot command link; see hw_bridge); the same
@@ -50,8 +51,6 @@ def main(argv: list[str] | None = None) -> int:
                         "makespan at the robots' speed)")
     p.add_argument("--out", type=Path, help="output folder (default runs/<timestamp>)")
     p.add_argument("--video", action="store_true", default=None, help="also write video.mp4")
-    p.add_argument("--headless", action="store_true", default=None,
-                   help="no viewer window (the default: runs render offscreen only)")
     p.add_argument("--summary-json", type=Path, help="write the summary as one JSON object")
     p.add_argument("--backend", choices=BACKENDS, default="mujoco",
                    help="simulated robots (default) or real ones through the hardware bridge")
@@ -63,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario()
         overrides = {k: getattr(args, k) for k in (
             "map", "map_size", "instance_index", "seed", "robots", "planner", "checkpoint",
-            "shield", "fallback", "fidelity", "time_limit_s", "video", "headless")}
+            "shield", "fallback", "fidelity", "time_limit_s", "video")}
         scenario = Scenario.from_dict({**scenario.to_dict(),
                                        **{k: v for k, v in overrides.items() if v is not None}},
                                       where="command line")
@@ -72,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
         estop = _estop_on_enter() if args.backend == "hardware" else None
         summary = run_fleet(scenario, out, progress=not args.quiet, backend=factory,
                             estop=estop)
+        if args.out is None:
+            _point_latest(out)
     except (ValueError, RuntimeError, FileNotFoundError, TimeoutError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -103,6 +104,20 @@ def make_backend(name: str, config: Path | None) -> BackendFactory:
 
         return HardwareBackend.factory(BridgeConfig.from_yaml(config))
     raise ValueError(f"unknown backend {name!r} (choose from {', '.join(BACKENDS)})")
+
+
+def _point_latest(out: Path) -> None:
+    """runs/latest -> the run just made (a link it may replace; never a real folder)."""
+    latest = out.parent / "latest"
+    if latest.exists() and not latest.is_symlink():
+        return
+    try:
+        tmp = out.parent / f".latest-{out.name}"
+        tmp.unlink(missing_ok=True)
+        tmp.symlink_to(out.name, target_is_directory=True)
+        tmp.replace(latest)
+    except OSError:  # a file system without links: the printed path still says where
+        pass
 
 
 def _estop_on_enter() -> threading.Event:

@@ -4,6 +4,10 @@ fault injection, the MCAP recorder, video, review. The hardware bridge (`hw_brid
 this package and implements its Backend protocol.
 """
 
+from ._gl import choose_gl_backend
+
+choose_gl_backend()  # before anything below imports mujoco
+
 from .backend import Backend, BackendFactory, Contact, MujocoBackend, PoseReading
 from .events import FleetEvent
 from .executor import ActionDependencyGraph, Executor

@@ -243,7 +243,10 @@ def rerender(log: RunLog, path: Path) -> int:
     model = spec.compile()
     data = mujoco.MjData(model)
     fleet = MecanumFleet(model, info.prefixes, "planar")
-    video = VideoWriter(path, model, data)
+    times = np.array([t for t, _ in log.states])
+    step = float(np.median(np.diff(times))) if times.size > 1 else 1.0
+    fps = 20.0
+    video = VideoWriter(path, model, data, fps=fps, speed=fps * step)  # one frame per state
 
     class _Poses:  # what VideoWriter reads for the robot ids
         last_xy = None

@@ -96,7 +96,8 @@ def rotations(paths: np.ndarray) -> list[tuple[int, list[int]]]:
 
 def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -> GridPlan:
     """Plan with the scenario's planner. With planner sigma/dhc and no checkpoint given, the
-    shipped policy is used; if none is shipped yet, LaCAM plans instead, and the run says so."""
+    shipped policy of that variant is used (a package without it plans with LaCAM, and the
+    summary's note says so)."""
     name = scenario.planner
     if name in ("sigma", "dhc"):
         import torch
@@ -117,8 +118,7 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
         except CheckpointError as exc:
             if scenario.checkpoint is not None:
                 raise RuntimeError(str(exc)) from None
-            note = f"{exc}; planning with LaCAM instead"
-            emit(f"note: {note}")
+            note = f"{exc}; planning with LaCAM instead"  # said once, in the summary
             result = make_planner("lacam", rotations=False).plan(
                 inst, time_limit=scenario.plan_time_limit_s)
             if not result.success:
@@ -155,7 +155,8 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
                     f"agents on their goals after {env.steps} steps, shield "
                     f"{scenario.shield}); the robots execute LaCAM's plan instead (scenario "
                     f"key fallback: none executes {name}'s)")
-            emit(f"note: {note}")
+            emit(f"{name} did not solve the instance on the grid: falling back to LaCAM "
+                 f"(the summary says more)")
             result = make_planner("lacam", rotations=False).plan(
                 inst, time_limit=scenario.plan_time_limit_s)
             if result.success:
@@ -343,12 +344,16 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
                     else f"{grid_plan.shield_changed:.6f}",
                     "time_limit_s": f"{time_limit:g}"},
     }
-    recorder = Recorder(out_dir / "run.mcap", metadata) if record else NullRecorder()
     video = None
-    if scenario.video:
+    if scenario.video:  # before the log: a renderer that cannot start leaves no broken run.mcap
         from .video import VideoWriter
 
-        video = VideoWriter(out_dir / "video.mp4", *scene, fps=scenario.video_hz)
+        try:
+            video = VideoWriter(out_dir / "video.mp4", *scene, fps=scenario.video_hz)
+        except BaseException:
+            backend.close()
+            raise
+    recorder = Recorder(out_dir / "run.mcap", metadata) if record else NullRecorder()
     colors = np.array([robot_color(i) for i in range(n)])
     recorder.write_world(0.0, inst.map, scenario.cell_size, merge_rectangles(inst.map),
                          inst.goals, paths, colors, WALL_HEIGHT, grid_plan.planner,

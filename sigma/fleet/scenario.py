@@ -56,7 +56,6 @@ class Scenario:
     video: bool = False
     video_hz: float = 10.0
     """Frames per second of the video (simulated time)."""
-    headless: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.seed, numbers.Integral) or isinstance(self.seed, bool) \

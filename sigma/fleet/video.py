@@ -4,20 +4,32 @@ imageio-ffmpeg ships (OpenCV's wheels carry no H.264 encoder)."""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import cv2
 import mujoco
 import numpy as np
 
+from ._gl import render_error
+
 
 class VideoWriter:
     def __init__(self, path: str | Path, model: mujoco.MjModel, data: mujoco.MjData,
-                 size: tuple[int, int] = (640, 480), fps: float = 20.0) -> None:
+                 size: tuple[int, int] = (640, 480), fps: float = 20.0,
+                 speed: float = 1.0) -> None:
+        """`speed`: simulated seconds per second of video (1: real time), said in the
+        overlay. Raises RuntimeError, in one line, where MuJoCo cannot render offscreen."""
         self.path = Path(path)
         self.model, self.data = model, data
         self.size = size
-        self.renderer = mujoco.Renderer(model, height=size[1], width=size[0])
+        self.speed = float(speed)
+        try:
+            with warnings.catch_warnings():  # GLFW warns before it fails: one line is enough
+                warnings.simplefilter("ignore")
+                self.renderer = mujoco.Renderer(model, height=size[1], width=size[0])
+        except Exception as exc:  # noqa: BLE001 - MuJoCo's GL failures have several types
+            raise RuntimeError(f"video: {render_error(exc)}") from None
         import imageio_ffmpeg
 
         self._encoder = imageio_ffmpeg.write_frames(
@@ -48,12 +60,14 @@ class VideoWriter:
                         (20, 20, 20), 1, cv2.LINE_AA)
         persp = self._view(self._persp)
         canvas = np.concatenate((top, persp), axis=1)
-        label = f"t = {t:6.2f} s"
+        label = f"t = {t:6.2f} s   " + ("real time" if self.speed == 1 else f"{self.speed:g}x")
         adg = getattr(executor, "adg", None)
         if adg is not None:  # fleet progress: the plan step every robot has got past
+            last = int(adg.plan_step.max())
             rows = np.arange(adg.n_robots)
-            step = int(adg.plan_step[rows, executor.released].min())
-            label += f"   plan step {step}/{int(adg.plan_step.max())}"
+            # A robot that has arrived has done its whole plan (its last step may be early).
+            reached = np.where(executor.arrived, last, adg.plan_step[rows, executor.released])
+            label += f"   plan step {int(reached.min())}/{last}"
         cv2.rectangle(canvas, (4, 4), (12 + 11 * len(label), 30), (255, 255, 255), -1)
         cv2.putText(canvas, label, (10, 23), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (30, 30, 30), 1,
                     cv2.LINE_AA)

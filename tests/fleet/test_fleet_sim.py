@@ -78,6 +78,15 @@ def test_review_recomputes_the_summary_from_the_log(default_run, tmp_path):
     assert "held over the whole run" in proc.stdout and (tmp_path / "plot.png").stat().st_size
 
 
+def test_review_video_without_mujoco_gl_on_a_machine_without_a_display(default_run, tmp_path):
+    out, _ = default_run
+    proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(out / "run.mcap"),
+                           "--video", str(tmp_path / "replay.mp4")], capture_output=True,
+                          text=True, timeout=240, env=_no_display_env())
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "replay.mp4").stat().st_size > 1000
+
+
 def test_review_reads_a_truncated_log_and_says_so(default_run, tmp_path):
     out, _ = default_run
     data = (out / "run.mcap").read_bytes()
@@ -206,6 +215,45 @@ def test_video_is_h264(tmp_path):
     assert sum(1 for _ in reader) > 10
 
 
+def _no_display_env(**extra):
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")}
+    return {**env, **extra}
+
+
+def test_video_without_mujoco_gl_on_a_machine_without_a_display_picks_egl_or_osmesa(tmp_path):
+    """The README's video command, pasted as written on a server: no MUJOCO_GL set."""
+    proc = subprocess.run([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--robots", "2",
+                           "--map-size", "10", "--video", "--out", str(tmp_path / "v")],
+                          capture_output=True, text=True, timeout=240, env=_no_display_env())
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "v" / "video.mp4").stat().st_size > 1000
+    assert "Traceback" not in proc.stderr
+
+
+def test_a_renderer_that_cannot_start_fails_in_one_line_before_the_run(tmp_path):
+    # GLFW needs a display: here there is none.
+    proc = subprocess.run([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--robots", "2",
+                           "--map-size", "10", "--video", "--out", str(tmp_path / "v")],
+                          capture_output=True, text=True, timeout=240,
+                          env=_no_display_env(MUJOCO_GL="glfw"))
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: video: cannot render offscreen with MUJOCO_GL=glfw")
+    assert "MUJOCO_GL=egl" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "v" / "run.mcap").exists()  # no unreadable half log left behind
+
+
+def test_a_run_without_out_goes_to_a_timestamped_folder_and_runs_latest(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--robots", "2",
+                           "--map-size", "10"], capture_output=True, text=True, timeout=240,
+                          cwd=tmp_path, env={**os.environ, "MUJOCO_GL": "egl"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    latest = tmp_path / "runs" / "latest"
+    assert latest.is_symlink() and (latest / "run.mcap").is_file()
+    printed = re.search(r"^log\s+(\S+)$", proc.stdout, re.M).group(1)
+    assert (tmp_path / printed).resolve() == (latest / "run.mcap").resolve()
+
+
 def test_a_killed_run_leaves_a_log_readable_up_to_its_last_second(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--out",
                              str(tmp_path), "--fidelity", "rollers", "--robots", "8",
@@ -282,7 +330,11 @@ def test_a_failed_learned_rollout_falls_back_to_lacam_and_says_so(tmp_path):
     summary = run_fleet(scenario, tmp_path / "a", emit=lines.append, progress=False)
     assert summary["planner"] == "lacam" and summary["learned_planner_failed"] == "sigma"
     assert summary["success"] and "sigma did not solve this instance" in summary["note"]
-    assert any(line.startswith("note: sigma did not solve") for line in lines)
+    # Said once while it runs, and in full once, in the summary (not the same note twice).
+    assert any(line.startswith("sigma did not solve the instance on the grid: falling back")
+               for line in lines)
+    assert not any(summary["note"] in line for line in lines)
+    assert describe(summary).count(summary["note"]) == 1
     log = read_log(tmp_path / "a" / "run.mcap")
     assert log.metadata["planner"]["tried"] == "sigma"
 
