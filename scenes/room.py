@@ -34,7 +34,14 @@ def robot_prefix(i: int) -> str:
 
 
 def robot_color(i: int) -> np.ndarray:
-    return _PALETTE[i % len(_PALETTE)]
+    """RGB in [0, 1]: the palette's eight for the first robots, then hues a golden angle
+    apart in three shades, so that no two robots of a fleet share a colour."""
+    if i < len(_PALETTE):
+        return _PALETTE[i]
+    hue = (0.13 + 0.618034 * i) % 1.0
+    sat, val = ((0.65, 0.90), (0.85, 0.70), (0.45, 0.80))[i % 3]
+    k = (np.array([5.0, 3.0, 1.0]) + hue * 6) % 6
+    return val - val * sat * np.clip(np.minimum(k, 4 - k), 0, 1)
 
 
 def merge_rectangles(grid: np.ndarray) -> list[tuple[int, int, int, int]]:

@@ -188,21 +188,32 @@ def summarize_log(log: RunLog) -> dict:
     }
 
 
-def plot(log: RunLog, path: Path, px: int = 24) -> None:
+def plot(log: RunLog, path: Path, px: int | None = None) -> None:
+    """PNG of the run over its map: each robot's plan (thin) and driven trajectory (thick) in
+    the robot's colour (the video's and the scene's), its start (dot) and its numbered goal
+    (square), a title with the run's outcome and a legend of every robot."""
     import cv2
+
+    from scenes import robot_color
 
     if log.grid is None or log.plan is None:
         raise ValueError("the log has no map or plan to plot")
     h, w = log.grid.shape
     cell = log.plan["cell_size"]
-    img = np.full((h * px, w * px, 3), 245, dtype=np.uint8)
-    img[np.repeat(np.repeat(log.grid, px, 0), px, 1) == 1] = (150, 145, 140)
+    px = px or max(24, 1000 // max(h, w))
+    n = len(log.plan["paths"])
+    title_h, row_h = 34, 18
+    per_column = max(1, (h * px - 10) // row_h)
+    legend_w = 70 * ((n + per_column - 1) // per_column) + 10
+    img = np.full((title_h + h * px, w * px + legend_w, 3), 255, dtype=np.uint8)
+    grid = img[title_h:, : w * px]
+    grid[:] = 245
+    grid[np.repeat(np.repeat(log.grid, px, 0), px, 1) == 1] = (95, 90, 85)
     for k in range(h + 1):
-        img[min(k * px, h * px - 1), :] = (225, 225, 225)
+        grid[min(k * px, h * px - 1), :][log.grid.repeat(px, 1)[min(k, h - 1)] == 0] = (225,) * 3
     for k in range(w + 1):
-        img[:, min(k * px, w * px - 1)] = (225, 225, 225)
-    palette = [(64, 77, 230), (230, 140, 51), (89, 191, 64), (51, 179, 242), (204, 102, 153),
-               (191, 191, 51), (166, 115, 217), (77, 140, 140)]
+        grid[:, min(k * px, w * px - 1)][log.grid.repeat(px, 0)[:, min(k, w - 1)] == 0] = (225,) * 3
+    colors = [tuple(int(255 * c) for c in robot_color(i)[::-1]) for i in range(n)]  # BGR
 
     def to_px(xy: np.ndarray) -> np.ndarray:
         col = xy[..., 0] / cell
@@ -211,18 +222,39 @@ def plot(log: RunLog, path: Path, px: int = 24) -> None:
 
     xy = np.array([[(r["x"], r["y"]) for r in robots] for _, robots in log.states]) \
         if log.states else np.zeros((0, 0, 2))
+    font = min(0.5, px / 48)
+    thick = max(2, px // 10)
     for i, cells in enumerate(log.plan["paths"]):
-        color = palette[i % len(palette)]
+        color = colors[i]
         plan_px = to_px(cell_to_world(np.array(cells), h, cell))
-        cv2.polylines(img, [plan_px], False, tuple(int(c * 0.5 + 120) for c in color), 1)
+        cv2.polylines(grid, [plan_px], False, tuple(int(c * 0.4 + 150) for c in color), 1,
+                      cv2.LINE_AA)
         if xy.size:
-            cv2.polylines(img, [to_px(xy[:, i])], False, color, 2, cv2.LINE_AA)
+            cv2.polylines(grid, [to_px(xy[:, i])], False, color, thick, cv2.LINE_AA)
         start, goal = plan_px[0], plan_px[-1]
-        cv2.circle(img, tuple(int(v) for v in start), px // 4, color, -1)
-        cv2.rectangle(img, tuple(int(v) - px // 4 for v in goal),
-                      tuple(int(v) + px // 4 for v in goal), color, 2)
-        cv2.putText(img, str(i), tuple(int(v) + 3 for v in start), cv2.FONT_HERSHEY_SIMPLEX,
-                    0.35, (20, 20, 20), 1, cv2.LINE_AA)
+        cv2.circle(grid, tuple(int(v) for v in start), max(3, px // 6), color, -1, cv2.LINE_AA)
+        half = int(px * 0.42)
+        cv2.rectangle(grid, tuple(int(v) - half for v in goal), tuple(int(v) + half for v in goal),
+                      (255, 255, 255), -1)
+        cv2.rectangle(grid, tuple(int(v) - half for v in goal), tuple(int(v) + half for v in goal),
+                      color, 2)
+        (tw, th), _ = cv2.getTextSize(str(i), cv2.FONT_HERSHEY_SIMPLEX, font, 1)
+        cv2.putText(grid, str(i), (int(goal[0] - tw / 2), int(goal[1] + th / 2)),
+                    cv2.FONT_HERSHEY_SIMPLEX, font, (20, 20, 20), 1, cv2.LINE_AA)
+    for i, color in enumerate(colors):  # the legend: one swatch per robot, in columns
+        col, row = divmod(i, per_column)
+        x, y = w * px + 10 + 70 * col, title_h + 8 + row * row_h
+        cv2.line(img, (x, y + 6), (x + 22, y + 6), color, 4, cv2.LINE_AA)
+        cv2.putText(img, f"robot {i}", (x + 26, y + 10), cv2.FONT_HERSHEY_SIMPLEX, 0.33,
+                    (40, 40, 40), 1, cv2.LINE_AA)
+    summary = summarize_log(log)
+    made = summary.get("makespan_s")
+    title = (f"{log.plan.get('planner', '?')}: {n} robots on {h} x {w}, "
+             + ("all arrived" if summary.get("success") else "not all arrived")
+             + (f" in {made:.1f} s" if made else "")
+             + "   (thin: plan, thick: driven; dot: start, square: goal)")
+    cv2.putText(img, title, (10, 23), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (30, 30, 30), 1,
+                cv2.LINE_AA)
     cv2.imwrite(str(path), img)
 
 
@@ -231,27 +263,28 @@ def rerender(log: RunLog, path: Path) -> int:
     import mujoco
 
     from robots.mecanum.fleet import MecanumFleet
-    from scenes import build_room_scene
+    from robots.mecanum.params import RobotParams
+    from scenes import build_room_scene, robot_color
 
-    from .video import VideoWriter
+    from .video import VideoWorld, VideoWriter
 
     if log.grid is None or log.plan is None or not log.states:
         raise ValueError("the log has no map, plan or states to render")
-    paths = np.array(log.plan["paths"])
+    paths = np.array(log.plan["paths"])  # (n, T, 2)
     starts, goals = paths[:, 0], paths[:, -1]
-    spec, info = build_room_scene(log.grid, starts, goals, "planar", log.plan["cell_size"])
+    cell_size = log.plan["cell_size"]
+    spec, info = build_room_scene(log.grid, starts, goals, "planar", cell_size)
     model = spec.compile()
     data = mujoco.MjData(model)
     fleet = MecanumFleet(model, info.prefixes, "planar")
+    chassis = RobotParams.load().chassis
+    world = VideoWorld(log.grid, cell_size, paths.transpose(1, 0, 2),
+                       np.array([robot_color(i) for i in range(len(paths))]),
+                       (chassis.length, chassis.width))
     times = np.array([t for t, _ in log.states])
     step = float(np.median(np.diff(times))) if times.size > 1 else 1.0
     fps = 20.0
-    video = VideoWriter(path, model, data, fps=fps, speed=fps * step)  # one frame per state
-
-    class _Poses:  # what VideoWriter reads for the robot ids
-        last_xy = None
-
-    shown = _Poses()
+    video = VideoWriter(path, model, data, world, fps=fps, speed=fps * step)  # a frame a state
     origin = model.body_pos[fleet.base_bodies, :2]
     for t, robots in log.states:
         pose = np.array([(r["x"], r["y"], r["yaw"]) for r in robots])
@@ -259,8 +292,7 @@ def rerender(log: RunLog, path: Path) -> int:
         data.qpos[fleet._qpos[:, 1]] = pose[:, 1] - origin[:, 1]
         data.qpos[fleet._qpos[:, 2]] = pose[:, 2]
         mujoco.mj_forward(model, data)
-        shown.last_xy = pose[:, :2]
-        video.frame(t, shown)
+        video.frame(t, pose)
     video.close()
     return len(log.states)
 

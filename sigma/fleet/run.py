@@ -40,6 +40,12 @@ if TYPE_CHECKING:
     from .video import VideoWriter
 
 
+def plan_progress(executor: Executor) -> tuple[int, int]:
+    from .video import plan_progress as progress  # the video module loads only with --video
+
+    return progress(executor)
+
+
 @dataclass(frozen=True)
 class GridPlan:
     plan: Plan
@@ -346,10 +352,13 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
     }
     video = None
     if scenario.video:  # before the log: a renderer that cannot start leaves no broken run.mcap
-        from .video import VideoWriter
+        from .video import VideoWorld, VideoWriter
 
+        world = VideoWorld(inst.map, scenario.cell_size, paths,
+                           np.array([robot_color(i) for i in range(n)]),
+                           (params.chassis.length, params.chassis.width))
         try:
-            video = VideoWriter(out_dir / "video.mp4", *scene, fps=scenario.video_hz)
+            video = VideoWriter(out_dir / "video.mp4", *scene, world, fps=scenario.video_hz)
         except BaseException:
             backend.close()
             raise
@@ -425,7 +434,7 @@ def _tick(run: _Run) -> bool:
     if run.tick % run.log_every == 0:
         recorder.write_transforms(t, reading.xyyaw)
     if run.video is not None and run.tick % run.video_every == 0:
-        run.video.frame(t, executor)
+        run.video.frame(t, reading.xyyaw, plan_progress(executor))
     if run.tick % run.state_every == 0:
         t_log = time.perf_counter()
         state = (backend.measured_twists(), backend.wheel_speeds())

@@ -374,8 +374,9 @@ def test_no_shipped_checkpoint_plans_with_lacam_and_a_wrong_variant_is_refused(t
     lines: list[str] = []
     plan = plan_grid(scenario, scenario.instance(), lines.append)
     assert plan.planner == "lacam" and plan.grid_success
-    assert lines == [f"note: no shipped dhc checkpoint at {tmp_path / 'weights' / 'dhc.pt'}; "
-                     "planning with LaCAM instead"]
+    # Said once, in the plan's note (the run's summary prints it), not also while planning.
+    assert plan.note == (f"no shipped dhc checkpoint at {tmp_path / 'weights' / 'dhc.pt'}; "
+                         "planning with LaCAM instead") and lines == []
 
     ckpt = tmp_path / "dhc.pt"
     heuristic_policy("dhc").save(ckpt)

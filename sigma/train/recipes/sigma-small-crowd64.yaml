@@ -2,7 +2,7 @@
 # expert actors also on 48 and 64 agents at 40 x 40 (max_agents: 64), where the stage-4 checkpoint
 # finishes no episode. Resume a finished sigma-small-crowd run (22000 updates) with it:
 #   python -m sigma.train --config sigma/train/recipes/sigma-small-crowd64.yaml --out RUN --resume
-# Trained to 24000 updates and not shipped (README, Results; benchmarks/training/sigma-small-crowd64/).
+# Trained to 24000 updates and not shipped (RESULTS.md; benchmarks/training/sigma-small-crowd64/).
 preset: small
 variant: sigma
 seq_len: 8
