@@ -37,7 +37,7 @@ def main() -> None:
         failed = pushing = 0
         instances = load_testset(args.size, n)[:args.limit]
         for inst in instances:
-            env = GridEnv(inst, max_steps=512, obs_radius=policy.config.obs_radius)
+            env = GridEnv(inst, max_steps=512, **policy.env_options())
             obs, pos = env.observe()
             policy.reset()
             cells, moves = [pos.copy()], []

@@ -129,8 +129,9 @@ class Actor:
                 continue
         else:
             raise RuntimeError(f"no {size} x {size} map with room for {agents} agents")
-        return GridEnv(inst, obs_radius=self.cfg.obs_radius, max_steps=self.cfg.max_episode_steps,
-                       priority_channel=self.cfg.priority_channel)
+        net = self.cfg.network_config
+        return GridEnv(inst, obs_radius=net.obs_radius, max_steps=self.cfg.max_episode_steps,
+                       priority_channel=net.priority_channel)
 
     @torch.inference_mode()
     def play(self, setting: Setting, greedy: bool = False) -> Episode:

@@ -7,8 +7,11 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from sigma.policy.config import PRESETS, VARIANTS
+from sigma.policy.config import PRESETS, VARIANTS, NetworkConfig, preset
 from sigma.yamlconf import build_strict, read_mapping
+
+MOVED_TO_NETWORK = ("obs_radius", "section_weight", "section_in_q", "priority_channel")
+"""Keys older recipes had at the top level; they live in `network` now."""
 
 
 @dataclass(frozen=True)
@@ -18,14 +21,13 @@ class TrainConfig:
     """Network size: 'paper' (128 channels, 3 residual blocks, hidden 256) or 'small'."""
     variant: str = "sigma"
     """sigma | dhc | es | wp | fi (the paper's ablations)."""
-    section_weight: float = 0.001
-    """Lambda in L = L_Q + Lambda * l_sec (authors: lambdas = 0.001)."""
-    section_in_q: bool = False
-    """The authors' code's way: l_sec inside each agent's Q instead of in the loss."""
-    priority_channel: bool = False
-    """The network also reads the env's priority channel (which agents in view outrank this
-    one by PIBT's rule, the rule the expert's labels follow): a symmetry-breaking variant
-    beside the paper's six input channels."""
+    network: dict = field(default_factory=dict)
+    """Overrides of the preset's `sigma.policy.NetworkConfig`, which is where the network's
+    sizes and inputs and its loss weight live, once: `obs_radius`, `section_weight` (Lambda in
+    L = L_Q + Lambda * l_sec; authors: 0.001), `section_in_q` (the authors' code's way: l_sec
+    inside each agent's Q), `priority_channel` (the env's channel of which agents in view
+    outrank this one by PIBT's rule: a symmetry-breaking variant beside the paper's inputs),
+    and the sizes. The learner, the actors and the checkpoints read `network_config`."""
     objective: str = "dqn"
     """'dqn': the paper's double DQN (+ the DQfD margin term on labelled transitions).
     'imitation': only the expert's labels train the Q-head, as logits of a cross-entropy
@@ -84,7 +86,6 @@ class TrainConfig:
     """Env steps between an actor's weight refreshes (authors: 400)."""
     max_episode_steps: int = 256
     """Step limit of training episodes."""
-    obs_radius: int = 4
 
     # --- demonstrations (DQfD, off in the paper's recipe) ---
     demo_actors: int = 0
@@ -156,6 +157,13 @@ class TrainConfig:
         for ok, key, allowed in checks:
             if not ok:
                 raise ValueError(f"{key} = {getattr(self, key)!r}: allowed {allowed}")
+        if not isinstance(self.network, dict):
+            raise ValueError(f"network must be a mapping of NetworkConfig fields, got "
+                             f"{self.network!r}")
+        if "variant" in self.network:
+            raise ValueError("network: variant is the recipe's own key (variant: ...), not an "
+                             "override")
+        self.network_config  # noqa: B018 - refuses unknown or bad network keys now
         positive = ("n_step", "seq_len", "batch_size", "target_update_every", "replay_transitions",
                     "max_episode_steps", "start_agents", "start_size", "max_agents", "max_size",
                     "pass_window", "total_updates", "threads_per_process", "size_step",
@@ -186,11 +194,22 @@ class TrainConfig:
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma = {self.gamma}: must be in (0, 1]")
 
+    @property
+    def network_config(self) -> NetworkConfig:
+        """The preset's network with this recipe's `network` overrides."""
+        return NetworkConfig.from_dict({**preset(self.preset, self.variant).to_dict(),
+                                        **self.network}, where="network")
+
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "config") -> TrainConfig:
+        moved = sorted(set(data) & set(MOVED_TO_NETWORK))
+        if moved:
+            raise ValueError(f"{where}: {', '.join(moved)} moved under network: (the network "
+                             f"config holds them, once): write network: "
+                             f"{{{', '.join(f'{k}: {data[k]!r}' for k in moved)}}}")
         def convert(key: str, value):
             default = getattr(cls, key, None)
             if key in ("pretrain_settings", "demo_settings") and isinstance(value, list):

@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sigma.policy import SigmaNetwork, fov_mask, preset, section_loss
+from sigma.policy import SigmaNetwork, fov_mask, section_loss
 
 from .config import TrainConfig
 from .replay import Batch
@@ -35,10 +35,7 @@ def _tensor(a: np.ndarray) -> torch.Tensor:
 
 
 def build_network(cfg: TrainConfig) -> SigmaNetwork:
-    return SigmaNetwork(preset(cfg.preset, cfg.variant, obs_radius=cfg.obs_radius,
-                               section_weight=cfg.section_weight,
-                               section_in_q=cfg.section_in_q,
-                               priority_channel=cfg.priority_channel))
+    return SigmaNetwork(cfg.network_config)
 
 
 def unroll(net: SigmaNetwork, obs: torch.Tensor, pos: torch.Tensor, valid: torch.Tensor,
@@ -117,11 +114,12 @@ class Learner:
         loss_q = (weights * huber)[trained].mean()
 
         m_t = m_seq[rows, t_idx]  # (B, N, R): every agent's M(s) at the trained step
-        neighbours = fov_mask(pos[rows, t_idx], cfg.obs_radius, valid)
+        net_cfg = self.net.config
+        neighbours = fov_mask(pos[rows, t_idx], net_cfg.obs_radius, valid)
         l_sec = section_loss(m_t, neighbours, valid)
         loss = loss_q
-        if self.net.config.uses_section_loss and not cfg.section_in_q:
-            loss = loss + cfg.section_weight * l_sec
+        if net_cfg.uses_section_loss and not net_cfg.section_in_q:
+            loss = loss + net_cfg.section_weight * l_sec
 
         demo = _tensor(batch.demo)[:, None] & trained
         loss_e = torch.zeros(())
@@ -173,11 +171,12 @@ class Learner:
         ce = F.cross_entropy(q_seq.reshape(-1, 5), label.clamp(min=0).reshape(-1),
                              reduction="none").view(label.shape)
         loss_e = ce[trained].mean() if trained.any() else q_seq.sum() * 0.0
-        neighbours = fov_mask(pos[rows, t_idx], cfg.obs_radius, valid)
+        net_cfg = self.net.config
+        neighbours = fov_mask(pos[rows, t_idx], net_cfg.obs_radius, valid)
         l_sec = section_loss(m_seq[rows, t_idx], neighbours, valid)
         loss = loss_e
-        if self.net.config.uses_section_loss and not cfg.section_in_q:
-            loss = loss + cfg.section_weight * l_sec
+        if net_cfg.uses_section_loss and not net_cfg.section_in_q:
+            loss = loss + net_cfg.section_weight * l_sec
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = nn.utils.clip_grad_norm_(self.net.parameters(), cfg.grad_clip)

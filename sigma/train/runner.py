@@ -23,10 +23,16 @@ import numpy as np
 import torch
 
 from sigma.grid.metrics import EpisodeResult, summarize
-from sigma.policy import CheckpointError, SigmaNetwork, load_checkpoint, save_checkpoint
+from sigma.policy import (
+    CheckpointError,
+    SigmaNetwork,
+    load_checkpoint,
+    preset,
+    save_checkpoint,
+)
 
 from .actor import Actor, Curriculum, actor_roles
-from .config import TrainConfig
+from .config import MOVED_TO_NETWORK, TrainConfig
 from .learner import Learner, build_network
 from .replay import SequenceReplay
 
@@ -123,10 +129,19 @@ def load_training(out_dir: Path, cfg: TrainConfig, learner: Learner,
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not a training checkpoint")
     saved = json.loads(state["config"])
-    for key in ("preset", "variant", "obs_radius", "priority_channel"):
-        if saved.get(key, False if key == "priority_channel" else None) != getattr(cfg, key):
+    for key in ("preset", "variant"):
+        if saved.get(key) != getattr(cfg, key):
             raise ValueError(f"{path}: was trained with {key} = {saved.get(key)!r}, the config "
                              f"says {getattr(cfg, key)!r}")
+    # Checkpoints from before the network overrides kept some of them at the top level.
+    saved_network = {**{k: saved[k] for k in MOVED_TO_NETWORK if k in saved},
+                     **saved.get("network", {})}
+    theirs = preset(cfg.preset, cfg.variant, **saved_network).to_dict()
+    ours = cfg.network_config.to_dict()
+    differ = [f"{k} = {theirs[k]!r} (the config says {ours[k]!r})" for k in ours
+              if theirs[k] != ours[k] and k != "section_weight"]  # a weight may change on resume
+    if differ:
+        raise ValueError(f"{path}: was trained with a different network: {', '.join(differ)}")
     learner.load_state_dict(state["learner"])
     curriculum.load_state_dict(state["curriculum"])
     return dict(state["counters"])

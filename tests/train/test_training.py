@@ -33,7 +33,7 @@ def test_defaults_are_the_authors_values():
         (0.99, 2, 16, 2000, 40.0)
     assert (cfg.priority_alpha, cfg.priority_beta, cfg.pass_rate) == (0.6, 0.4, 0.9)
     assert (cfg.start_agents, cfg.start_size, cfg.max_agents, cfg.max_size) == (3, 10, 5, 40)
-    assert cfg.section_weight == 0.001 and cfg.actor_sync_every == 400
+    assert cfg.network_config.section_weight == 0.001 and cfg.actor_sync_every == 400
 
 
 def test_yaml_config_rejects_unknown_keys_and_bad_values(tmp_path):
@@ -127,7 +127,7 @@ def test_sigma_loss_is_double_dqn_huber_plus_section_and_margin_terms(all_agents
     from sigma.policy import fov_mask, section_loss
     from sigma.train.learner import unroll
 
-    cfg = TrainConfig(**{**SMOKE, "section_weight": 0.5, "target_update_every": 2,
+    cfg = TrainConfig(**{**SMOKE, "network": {"section_weight": 0.5}, "target_update_every": 2,
                          "train_all_agents": all_agents})
     torch.manual_seed(0)
     learner = Learner(cfg)
@@ -160,7 +160,7 @@ def test_sigma_loss_is_double_dqn_huber_plus_section_and_margin_terms(all_agents
     huber = torch.where(err < 1.0, 0.5 * err**2, err - 0.5)  # kappa 1
     w = torch.from_numpy(batch.weights)[:, None].expand_as(err)
     loss_q = (w * huber)[trained].mean()
-    l_sec = section_loss(m_on[rows, t], fov_mask(pos[rows, t], cfg.obs_radius, valid), valid)
+    l_sec = section_loss(m_on[rows, t], fov_mask(pos[rows, t], cfg.network_config.obs_radius, valid), valid)
     margin = torch.full_like(q, cfg.demo_margin).scatter(2, label[..., None], 0.0)
     loss_e = ((q + margin).max(-1).values - q.gather(2, label[..., None])[..., 0])[trained].mean()
 
@@ -544,7 +544,7 @@ def test_priority_channel_recipe_widens_a_six_channel_policy_and_trains_on_seven
 
     six = SigmaPolicy.from_preset("tiny", seed=3)
     six.save(tmp_path / "six.pt")
-    cfg = TrainConfig(**{**SMOKE, "priority_channel": True, "objective": "imitation",
+    cfg = TrainConfig(**{**SMOKE, "network": {"priority_channel": True}, "objective": "imitation",
                          "num_actors": 0, "dagger_actors": 1, "demo_settings": ((3, 10),),
                          "init_policy": str(tmp_path / "six.pt"), "learning_starts": 50,
                          "total_updates": 3, "checkpoint_every": 10**9, "eval_every": 10**9})
@@ -563,6 +563,22 @@ def test_priority_channel_recipe_widens_a_six_channel_policy_and_trains_on_seven
     network, _ = load_checkpoint(tmp_path / "run" / "policy.pt")
     assert network.config.priority_channel and network.encoder[0].in_channels == 7
     # A resumed run must keep the input it was trained on.
-    with pytest.raises(ValueError, match="priority_channel"):
+    with pytest.raises(ValueError, match="different network: priority_channel = True"):
         train_inline(TrainConfig(**{**SMOKE, "total_updates": 4}), tmp_path / "run",
                      resume=True, emit=lambda line: None)
+
+
+def test_network_keys_live_in_the_network_config_once(tmp_path):
+    cfg = TrainConfig(**{**SMOKE, "network": {"obs_radius": 3, "section_weight": 0.01}})
+    net = build_network(cfg)
+    assert net.config == cfg.network_config
+    assert (net.config.obs_radius, net.config.section_weight, net.config.cnn_channels) == \
+        (3, 0.01, 16)  # the tiny preset's width, the recipe's overrides
+    env = Actor(cfg, 0, net, role="explore", seed=0).new_env((2, 10))
+    assert env.obs_radius == 3
+    with pytest.raises(ValueError, match="network: unknown keys \\['obs_radious'\\]"):
+        TrainConfig(**{**SMOKE, "network": {"obs_radious": 3}})
+    (tmp_path / "old.yaml").write_text("preset: tiny\nobs_radius: 3\nsection_weight: 0.01\n")
+    with pytest.raises(ValueError, match=r"obs_radius, section_weight moved under network: .*"
+                                         r"network: \{obs_radius: 3, section_weight: 0.01\}"):
+        TrainConfig.from_yaml(tmp_path / "old.yaml")

@@ -9,7 +9,7 @@
 #   python -m sigma.train --config benchmarks/training/experiments/sigma-prio-dagger.yaml --backend inline --out RUN
 preset: small
 variant: sigma
-priority_channel: true
+network: {priority_channel: true}
 objective: imitation
 init_policy: sigma/policy/weights/sigma.pt
 seq_len: 8
