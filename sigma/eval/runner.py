@@ -5,9 +5,9 @@ Learned policies roll out greedily in `GridEnv` under DHC's rules until every ag
 goal or the step limit. A classical planner plans the whole instance in its time limit; its plan
 counts as solved only if its makespan is within the step limit, EL is min(makespan, limit), and
 AR is the fraction of agents on their goals at step min(makespan, limit) of the plan. For an
-unsolved plan there are no paths: AR then takes the arrival count the planner reports (PIBT's
-"k/n agents on goal" at its step limit) or, where it reports none (timeout, unsolvable), counts
-0 agents arrived; such episodes carry `arrived_known = False`.
+unsolved plan there are no paths: AR then takes the arrival count the planner reports in its
+result's stats (PIBT's `arrived` at its step limit) or, where it reports none (timeout,
+unsolvable), counts 0 agents arrived; such episodes carry `arrived_known = False`.
 
 Learned policies roll out in batches (`batch` episodes of one setting at a time, default
 `DEFAULT_BATCH`): one `GridEnv` per episode, their observations stacked into (B, n, ...) and one
@@ -44,10 +44,8 @@ torch thread), except where a classical planner's time limit binds.
 from __future__ import annotations
 
 import functools
-import hashlib
 import math
 import multiprocessing as mp
-import re
 import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -68,8 +66,8 @@ from sigma.planners import (
     make_planner,
     validate_plan,
 )
-from sigma.policy import VARIANTS, CheckpointError, SigmaPolicy
-from sigma.policy.policy import SHIPPED_CHECKPOINT, resolve_precision
+from sigma.policy import VARIANTS, CheckpointError, SigmaPolicy, file_sha256, shipped_checkpoint
+from sigma.policy.policy import resolve_precision
 
 from .suite import Case, EvalError, SettingKey, display_path
 
@@ -77,7 +75,6 @@ LEARNED = tuple(VARIANTS)
 """Learned planners: SIGMA and its ablation variants (each a checkpoint's `config.variant`)."""
 CLASSICAL = tuple(PLANNERS)
 PLANNER_NAMES = LEARNED + CLASSICAL
-_PIBT_ARRIVED = re.compile(r"^(\d+)/(\d+) agents on goal")
 DEFAULT_BATCH = 16
 """Episodes a learned planner rolls out together (`evaluate(batch=...)`, `--batch`)."""
 Progress = Callable[[int, int, float], None]
@@ -118,19 +115,6 @@ class PlannerSpec:
         return self.name in LEARNED
 
 
-def shipped_checkpoint(variant: str) -> Path:
-    """Where the package ships the trained checkpoint of a variant (`weights/<variant>.pt`)."""
-    return SHIPPED_CHECKPOINT.parent / f"{variant}.pt"
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def shielded_label(name: str, shield: str) -> str:
     """How tables name a learned planner in its shield: 'sigma', 'sigma + pibt shield'."""
     return name if shield == "none" else f"{name} + {shield} shield"
@@ -159,7 +143,7 @@ def prepare_planner(name: str, checkpoint: str | Path | None = None,
     shipped = checkpoint is None
     try:
         if shipped and name == "sigma":
-            path = SHIPPED_CHECKPOINT
+            path = shipped_checkpoint("sigma")
             policy = SigmaPolicy.load(None, precision=precision)  # its own message if absent
         else:
             path = shipped_checkpoint(name) if shipped else Path(checkpoint)
@@ -418,9 +402,9 @@ class EpisodeRunner:
             return {"success": ok, "steps": t, "arrived": arrived, "makespan": plan.makespan,
                     "status": "solved" if ok else "step_limit",
                     "message": "" if ok else f"plan makespan {plan.makespan} > {limit} steps"}
-        m = _PIBT_ARRIVED.match(result.message)
-        known = bool(m) and int(m.group(2)) == inst.n_agents
-        return {"success": False, "steps": limit, "arrived": int(m.group(1)) if known else 0,
+        arrived = (result.stats or {}).get("arrived")
+        known = arrived is not None
+        return {"success": False, "steps": limit, "arrived": int(arrived) if known else 0,
                 "status": result.status, "arrived_known": known, "message": result.message}
 
 

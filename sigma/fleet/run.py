@@ -6,7 +6,6 @@ dependency graph with cell tracking on a backend, record everything, and summari
 
 from __future__ import annotations
 
-import hashlib
 import json
 import platform
 import threading
@@ -108,12 +107,9 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
     if name in ("sigma", "dhc"):
         import torch
 
-        from sigma.policy import CheckpointError, SigmaPolicy
-        from sigma.policy.policy import SHIPPED_CHECKPOINT
+        from sigma.policy import CheckpointError, SigmaPolicy, file_sha256, shipped_checkpoint
 
-        # The shipped checkpoint of the variant asked for (weights/sigma.pt, weights/dhc.pt).
-        used = Path(scenario.checkpoint) if scenario.checkpoint else \
-            SHIPPED_CHECKPOINT.parent / f"{name}.pt"
+        used = Path(scenario.checkpoint) if scenario.checkpoint else shipped_checkpoint(name)
         try:
             if not used.is_file():
                 raise CheckpointError(f"no shipped {name} checkpoint at {used}")
@@ -131,7 +127,7 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
                 raise RuntimeError(
                     f"LaCAM found no plan ({result.status}: {result.message})") from None
             return GridPlan(result.plan, "lacam", True, note)
-        sha = hashlib.sha256(used.read_bytes()).hexdigest()
+        sha = file_sha256(used)
         # Robots that can be late cannot execute rotations: the rollout's rules cancel them,
         # and the shield plans none.
         env = GridEnv(inst, max_steps=scenario.max_plan_steps, rotations=False,

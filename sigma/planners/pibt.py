@@ -40,15 +40,19 @@ class PIBT:
         self._since_goal = np.zeros(self._eps.size, dtype=np.int64)
         self._rng = np.random.default_rng(self.seed)
 
-    def next_positions(self, positions: np.ndarray) -> np.ndarray:
-        """(n, 2) cells after one PIBT step from `positions` (distinct free cells)."""
-        q = self.space.to_vertices(positions)
+    def step_vertices(self, q: np.ndarray) -> np.ndarray:
+        """One PIBT step from configuration `q` (vertex ids): priorities advanced to `q`, the
+        agents planned in priority order; the next configuration."""
         self._update_priorities(q)
         order = np.argsort(-self.priorities, kind="stable").astype(np.int32)
         q_next = self.space.step(q, order, int(self._rng.integers(2**62)))
         if q_next is None:  # impossible without constraints; a failed invariant, not input
             raise RuntimeError("PIBT produced no configuration from an unconstrained state")
-        return self.space.to_cells(q_next)
+        return q_next
+
+    def next_positions(self, positions: np.ndarray) -> np.ndarray:
+        """(n, 2) cells after one PIBT step from `positions` (distinct free cells)."""
+        return self.space.to_cells(self.step_vertices(self.space.to_vertices(positions)))
 
     def next_actions(self, positions: np.ndarray) -> np.ndarray:
         """(n,) action ids (0 stay, 1 up, 2 down, 3 left, 4 right) for the grid env."""
@@ -87,16 +91,15 @@ class PIBTPlanner:
                                   f"time limit {time_limit} s reached at step {t}")
             if np.array_equal(q, goals):
                 break
-            pibt._update_priorities(q)
-            order = np.argsort(-pibt.priorities, kind="stable").astype(np.int32)
-            q = pibt.space.step(q, order, int(pibt._rng.integers(2**62)))
+            q = pibt.step_vertices(q)
             configs.append(q)
         elapsed = time.perf_counter() - t0
         if not np.array_equal(configs[-1], goals):
             arrived = int((configs[-1] == goals).sum())
             return PlanResult("failed", None, elapsed, self.name,
                               f"{arrived}/{instance.n_agents} agents on goal after "
-                              f"{self.max_steps} steps", {"steps": self.max_steps})
+                              f"{self.max_steps} steps",
+                              {"steps": self.max_steps, "arrived": arrived})
         paths = pibt.space.to_cells(np.stack(configs))
         return PlanResult("solved", Plan(paths), elapsed, self.name,
                           stats={"steps": len(configs) - 1})

@@ -9,8 +9,10 @@ from .policy import (
     CheckpointError,
     SigmaPolicy,
     auto_precision,
+    file_sha256,
     load_checkpoint,
     save_checkpoint,
+    shipped_checkpoint,
 )
 
 __all__ = [
@@ -23,10 +25,12 @@ __all__ = [
     "SigmaPolicy",
     "auto_precision",
     "comm_mask",
+    "file_sha256",
     "fov_mask",
     "load_checkpoint",
     "preset",
     "save_checkpoint",
     "section_loss",
     "section_loss_per_agent",
+    "shipped_checkpoint",
 ]

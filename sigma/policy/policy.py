@@ -8,6 +8,7 @@ Checkpoints hold the weights and the full network config; they load with
 from __future__ import annotations
 
 import copy
+import hashlib
 from pathlib import Path
 from typing import Literal
 
@@ -29,6 +30,20 @@ TIE_MARGIN = 0.05
 """A bfloat16 policy's agents whose best two Q-values are closer than this are re-checked in
 float32 (`SigmaPolicy.decide`): bfloat16 stalks moved the shipped policy's Q-values by at most
 0.064 over 40544 agent-steps, and every decision that differed had a gap under 0.015."""
+
+
+def shipped_checkpoint(variant: str = "sigma") -> Path:
+    """Where the package ships the trained checkpoint of a variant (`weights/<variant>.pt`)."""
+    return SHIPPED_CHECKPOINT.parent / f"{variant}.pt"
+
+
+def file_sha256(path: str | Path) -> str:
+    """The file's SHA-256 (hex): what logs and results record of the checkpoint they used."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
 
 
 def auto_precision() -> str:

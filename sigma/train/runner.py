@@ -34,7 +34,7 @@ from sigma.policy import (
 from .actor import Actor, Curriculum, actor_roles
 from .config import MOVED_TO_NETWORK, TrainConfig
 from .learner import Learner, build_network
-from .replay import SequenceReplay
+from .replay import Episode, SequenceReplay
 
 CHECKPOINT_FORMAT = "sigma-train/1"
 
@@ -208,8 +208,26 @@ def _make_actor(cfg: TrainConfig, index: int, role: str) -> Actor:
     return Actor(cfg, index, None if role == "expert" else build_network(cfg), role=role)
 
 
-def _sync(actor: Actor, learner: Learner) -> None:
-    actor.network.load_state_dict(learner.net.state_dict())
+class _ActorLoop:
+    """One actor's episodes, one after another, the same in every backend: refresh the
+    network from the learner every `actor_sync_every` of its own env steps, then play a
+    setting drawn from what it may play. Backends differ only in how the weights and the
+    curriculum's settings reach it (`next_episode`'s callables)."""
+
+    def __init__(self, cfg: TrainConfig, index: int, role: str) -> None:
+        self.cfg = cfg
+        self.actor = _make_actor(cfg, index, role)
+        self.rng = np.random.default_rng(cfg.seed * 7919 + index)
+        self.last_sync = -cfg.actor_sync_every
+
+    def next_episode(self, weights: Callable[[], dict],
+                     unlocked: Callable[[], list]) -> Episode:
+        actor, cfg = self.actor, self.cfg
+        if actor.network is not None and actor.env_steps - self.last_sync >= cfg.actor_sync_every:
+            actor.network.load_state_dict(weights())
+            self.last_sync = actor.env_steps
+        settings = _settings_for(actor, cfg, unlocked())
+        return actor.play(tuple(settings[self.rng.integers(len(settings))]))
 
 
 class _Bookkeeping:
@@ -288,21 +306,13 @@ def train_inline(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
     out_dir = Path(out_dir)
     learner, curriculum, counters = _setup(cfg, out_dir, resume)
     replay = _replay(cfg)
-    rng = np.random.default_rng(cfg.seed)
-    actors = [_make_actor(cfg, i, role) for i, role in actor_roles(cfg)]
+    loops = [_ActorLoop(cfg, i, role) for i, role in actor_roles(cfg)]
     book = _Bookkeeping(cfg, out_dir, learner, curriculum, counters, emit)
-    last_sync = {id(a): -cfg.actor_sync_every for a in actors}
     try:
         pretrain(cfg, learner, book)
         while learner.updates < cfg.total_updates and not curriculum.finished:
-            for actor in actors:
-                if actor.network is not None and \
-                        counters["env_steps"] - last_sync[id(actor)] >= cfg.actor_sync_every:
-                    _sync(actor, learner)
-                    last_sync[id(actor)] = counters["env_steps"]
-                settings = _settings_for(actor, cfg, curriculum.settings)
-                setting = settings[rng.integers(len(settings))]
-                ep = actor.play(setting)
+            for loop in loops:
+                ep = loop.next_episode(learner.net.state_dict, lambda: curriculum.settings)
                 replay.add(ep)
                 counters["env_steps"] += ep.steps
                 counters["episodes"] += 1
@@ -330,15 +340,9 @@ def _actor_process(cfg_dict: dict, index: int, role: str, shared_net, settings, 
                    stop) -> None:
     cfg = TrainConfig.from_dict(cfg_dict)
     torch.set_num_threads(1)
-    actor = _make_actor(cfg, index, role)
-    rng = np.random.default_rng(cfg.seed * 7919 + index)
-    last_sync = -cfg.actor_sync_every
+    loop = _ActorLoop(cfg, index, role)
     while not stop.is_set():
-        if actor.network is not None and actor.env_steps - last_sync >= cfg.actor_sync_every:
-            actor.network.load_state_dict(shared_net.state_dict())
-            last_sync = actor.env_steps
-        unlocked = _settings_for(actor, cfg, _read_settings(settings))
-        ep = actor.play(unlocked[rng.integers(len(unlocked))])
+        ep = loop.next_episode(shared_net.state_dict, lambda: _read_settings(settings))
         while not stop.is_set():
             try:
                 episodes.put(ep, timeout=0.5)
@@ -528,22 +532,16 @@ class _ActorService:
         self.ray = ray
         self.cfg = TrainConfig.from_dict(cfg_dict)
         torch.set_num_threads(1)
-        self.actor = _make_actor(self.cfg, index, role)
+        self.loop = _ActorLoop(self.cfg, index, role)
         self.replay, self.weights = replay, weights
-        self.rng = np.random.default_rng(self.cfg.seed * 7919 + index)
 
     def run(self) -> int:
-        ray, cfg, actor = self.ray, self.cfg, self.actor
-        last_sync = -cfg.actor_sync_every
+        ray = self.ray
         while not ray.get(self.weights.is_stopped.remote()):
-            if actor.network is not None and actor.env_steps - last_sync >= cfg.actor_sync_every:
-                _, state = ray.get(self.weights.get.remote())
-                actor.network.load_state_dict(state)
-                last_sync = actor.env_steps
-            settings = _settings_for(actor, cfg, ray.get(self.replay.settings.remote()))
-            ep = actor.play(tuple(settings[self.rng.integers(len(settings))]))
+            ep = self.loop.next_episode(lambda: ray.get(self.weights.get.remote())[1],
+                                        lambda: ray.get(self.replay.settings.remote()))
             ray.get(self.replay.add.remote(ep))  # wait: back-pressure on a busy replay
-        return actor.env_steps
+        return self.loop.actor.env_steps
 
 
 def train_ray(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,

@@ -124,7 +124,6 @@ def test_variant_and_checkpoint_checks(checkpoints, tmp_path):
 def test_shipped_checkpoints(checkpoints, tmp_path, monkeypatch):
     weights = tmp_path / "weights"
     monkeypatch.setattr("sigma.policy.policy.SHIPPED_CHECKPOINT", weights / "sigma.pt")
-    monkeypatch.setattr("sigma.eval.runner.SHIPPED_CHECKPOINT", weights / "sigma.pt")
     with pytest.raises(EvalError, match="no shipped checkpoint"):
         prepare_planner("sigma")
     with pytest.raises(EvalError, match="no shipped dhc checkpoint.*--checkpoint"):

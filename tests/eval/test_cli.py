@@ -136,7 +136,6 @@ def test_suite_agents_and_precision(checkpoints, tmp_path, capsys):
 
 def test_shipped_checkpoint_missing_is_a_clean_error(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr("sigma.policy.policy.SHIPPED_CHECKPOINT", tmp_path / "sigma.pt")
-    monkeypatch.setattr("sigma.eval.runner.SHIPPED_CHECKPOINT", tmp_path / "sigma.pt")
     rc, out, err = run(capsys, "--testset", "room-20-4", "--limit", 1)
     assert rc == 2 and out == ""
     assert err.startswith("error: no shipped checkpoint at") and err.count("\n") == 1
