@@ -26,6 +26,7 @@ from scenes import merge_rectangles, robot_color
 from scenes.room import WALL_HEIGHT
 from sigma.grid import GridEnv, Instance
 from sigma.grid.frames import cell_to_world
+from sigma.grid.rules import rotation_members
 from sigma.planners import Plan, Shield, make_planner, validate_plan
 
 from .backend import Backend, BackendFactory, MujocoBackend
@@ -79,23 +80,29 @@ def time_limit_for(makespan: int, cell_size: float, params: RobotParams) -> floa
 
 
 def rotations(paths: np.ndarray) -> list[tuple[int, list[int]]]:
-    """Steps at which robots move in a cycle (each into the cell the next one leaves): a grid
-    plan may do that, robots that can be late cannot."""
+    """Steps at which robots move in a cycle (each into the cell the next one leaves), with the
+    cycle's robots: a grid plan may do that, robots that can be late cannot. The cycles are
+    the grid rules' (`sigma.grid.rules.rotation_members`)."""
+    paths = np.asarray(paths, dtype=np.int64)
+    if paths.shape[0] < 2 or paths.shape[1] == 0:
+        return []
+    shape = tuple(int(v) + 1 for v in paths.reshape(-1, 2).max(0))
     found = []
-    for t in range(1, paths.shape[0]):
-        prev, cur = paths[t - 1], paths[t]
-        lookup = {tuple(p): i for i, p in enumerate(prev.tolist())}
-        succ = {i: lookup.get(tuple(c)) for i, c in enumerate(cur.tolist())
-                if tuple(c) != tuple(prev[i])}
+    for t in range(1, paths.shape[0]):  # over time; agents are vectorized
+        members = np.flatnonzero(rotation_members(shape, paths[t - 1], paths[t]))
+        if members.size == 0:
+            continue
+        robot_at = {tuple(paths[t - 1, i]): int(i) for i in members}
         seen: set[int] = set()
-        for start in succ:
-            chain, i = [], start
-            while i is not None and i in succ and i not in chain:
-                chain.append(i)
-                i = succ[i]
-            if i == start and len(chain) > 1 and not seen.intersection(chain):
-                found.append((t, sorted(chain)))
-                seen.update(chain)
+        for start in members.tolist():  # split the members into their cycles
+            if start in seen:
+                continue
+            cycle, i = [], start
+            while i not in seen:
+                seen.add(i)
+                cycle.append(i)
+                i = robot_at[tuple(paths[t, i])]
+            found.append((t, sorted(cycle)))
     return found
 
 

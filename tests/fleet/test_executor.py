@@ -70,3 +70,17 @@ def test_cells_stay_exclusive_and_everyone_arrives_under_random_delays(seed):
                 assert c not in owner, f"cell {c} held by robots {owner[c]} and {r}"
                 owner[c] = r
     assert ex.arrived.all(), "deadlock: not everyone arrived"
+
+
+def test_the_fleet_never_imports_the_hardware_bridge():
+    """hw_bridge sits above sigma.fleet (it implements its Backend protocol); only the
+    entry point picks it, by name, and only for --backend hardware."""
+    import subprocess
+    import sys
+
+    code = ("import sys, sigma.fleet, sigma.fleet.run, sigma.fleet.review, sigma.fleet_sim; "
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] == 'hw_bridge'); "
+            "print(bad); sys.exit(1 if bad else 0)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
