@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import threading
 import time
@@ -26,6 +27,19 @@ from sigma.fleet.backend import BackendFactory, MujocoBackend
 from sigma.fleet.run import describe, run_fleet
 from sigma.fleet.scenario import FIDELITIES, PLANNERS, SHIELDS, Scenario
 from sigma.paths import check_output_file
+
+
+def _stop_like_ctrl_c() -> None:
+    """SIGTERM and SIGHUP end a run as Ctrl-C does: zero twist to every robot, the summary and
+    the log finished. (By default they kill the process at once: a hardware run would send no
+    stop, a log would have no summary or index.)"""
+    def interrupt(signum, frame) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    if threading.current_thread() is threading.main_thread():
+        for name in ("SIGTERM", "SIGHUP"):
+            if hasattr(signal, name):
+                signal.signal(getattr(signal, name), interrupt)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--config", type=Path, help="bridge.yaml for --backend hardware")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
+    _stop_like_ctrl_c()
     try:
         check_output_file(args.summary_json, "--summary-json")
         scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario()
@@ -76,6 +91,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, RuntimeError, FileNotFoundError, TimeoutError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # before the control loop began (planning, connecting)
+        print("interrupted before the robots started", file=sys.stderr)
+        return 130
     print(describe(summary))
     if args.summary_json:
         try:

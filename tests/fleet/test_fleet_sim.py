@@ -119,7 +119,9 @@ def test_faults_delay_stop_and_slip_still_complete_without_contacts(tmp_path):
     assert sum(e["kind"] == "fault" for e in log.events) == 6  # begin and end of each
 
 
-def test_ctrl_c_leaves_a_finished_log(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP],
+                         ids=["ctrl-c", "sigterm", "sighup"])
+def test_ctrl_c_sigterm_and_sighup_leave_a_finished_log(tmp_path, signum):
     proc = subprocess.Popen([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--out",
                              str(tmp_path), "--fidelity", "rollers", "--robots", "8",
                              "--map-size", "20"],  # a run of half a minute or more
@@ -134,9 +136,9 @@ def test_ctrl_c_leaves_a_finished_log(tmp_path):
             (not log_file.exists() or log_file.stat().st_size < 8000):
         time.sleep(0.05)
     assert proc.poll() is None, "the run ended before it could be interrupted"
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signum)
     stdout, stderr = proc.communicate(timeout=60)
-    assert "interrupted" in stderr + stdout
+    assert "interrupted" in stderr + stdout and "success            False" in stdout
     log = read_log(tmp_path / "run.mcap")
     assert log.complete and json.loads(log.metadata["summary"]["interrupted"]) is True
 
