@@ -60,7 +60,7 @@ class HardwareBackend:
         nat = config.natnet
         self.client = client or NatNetClient(
             nat.server, nat.command_port, nat.multicast, nat.group, nat.data_port, nat.local_ip,
-            nat.version)
+            nat.version, source=nat.source)
         self.sender = sender or CommandSender({i: tuple(link.address)
                                                for i, link in enumerate(links)}, config.ttl_s)
         self.rigid_bodies = np.array([link.rigid_body for link in links], dtype=np.int64)

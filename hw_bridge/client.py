@@ -3,6 +3,13 @@ server's bitstream version, receives frames of data (multicast on the data port,
 the command socket, kept alive), and keeps every frame it receives, newest last, for the
 backend to read. A background thread does the receiving; nothing it receives can crash or
 block it: a malformed datagram is dropped, counted by reason and logged.
+
+Only the configured server is listened to: a datagram from any other address is dropped
+(unicast and multicast alike; Motive sends both from its own address, `source` overrides that
+where a multicast stream comes from another interface). No frame number can hold the stream
+back: a frame older than the newest is dropped as reordered, but a few in a row mean the
+newest was the odd one (a stream restarted, or a forged number) and the client follows them.
+The drop counters have a bounded set of keys, whatever arrives.
 """
 
 from __future__ import annotations
@@ -21,6 +28,15 @@ from .natnet import MocapFrame, NatNetError, ServerInfo
 
 log = logging.getLogger(__name__)
 
+DROP_FOREIGN = "not from the configured server"
+DROP_REORDERED = "out of order or repeated frame number"
+RESYNC_AFTER = 3
+"""Frames older than the newest, in a row, after which the client follows them."""
+MAX_DROP_KEYS = 24
+"""Distinct drop reasons counted by name; any further ones count as 'other'."""
+KNOWN_MESSAGES = frozenset(v for k, v in vars(natnet).items() if k.startswith("NAT_")
+                           and isinstance(v, int))
+
 
 @dataclass(frozen=True)
 class Received:
@@ -34,8 +50,11 @@ class NatNetClient:
                  multicast: bool = False, group: str = natnet.MULTICAST_GROUP,
                  data_port: int = natnet.DATA_PORT, local_ip: str = "127.0.0.1",
                  version: tuple[int, int] | None = None, keepalive_s: float = 1.0,
-                 clock: Callable[[], float] = time.monotonic, queue_size: int = 1024) -> None:
+                 clock: Callable[[], float] = time.monotonic, queue_size: int = 1024,
+                 source: str | None = None) -> None:
         self.server = (server, command_port)
+        self.source = source or server
+        """The address every datagram must come from."""
         self.multicast, self.group, self.data_port = multicast, group, data_port
         self.local_ip = local_ip
         self.requested_version = version
@@ -50,6 +69,7 @@ class NatNetClient:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._last_frame_number: int | None = None
+        self._older_in_a_row = 0
         self.command_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.command_socket.bind((local_ip if not multicast else "", 0))
         self.command_socket.setblocking(False)
@@ -76,7 +96,10 @@ class NatNetClient:
                 ready, _, _ = select.select([self.command_socket], [], [], 0.05)
                 if not ready:
                     continue
-                data, _ = self.command_socket.recvfrom(65536)
+                data, sender = self.command_socket.recvfrom(65536)
+                if sender[0] != self.source:
+                    self._drop(DROP_FOREIGN)
+                    continue
                 try:
                     msg = natnet.split_message(data)
                 except NatNetError as exc:
@@ -136,30 +159,42 @@ class NatNetClient:
             for s in ready:
                 while True:
                     try:
-                        data, _ = s.recvfrom(65536)
+                        data, sender = s.recvfrom(65536)
                     except (BlockingIOError, InterruptedError):
                         break
                     except OSError:
                         return
-                    self.handle(data, self.clock())
+                    self.handle(data, self.clock(), sender)
 
-    def handle(self, data: bytes, received_at: float) -> MocapFrame | None:
-        """One datagram: a frame is parsed and queued; anything malformed is dropped."""
+    def handle(self, data: bytes, received_at: float,
+               sender: tuple[str, int] | None = None) -> MocapFrame | None:
+        """One datagram (from `sender`, where known): a frame from the configured server is
+        parsed and queued; anything else, or anything malformed, is dropped."""
+        if sender is not None and sender[0] != self.source:
+            self._drop(DROP_FOREIGN)
+            return None
         try:
             msg = natnet.split_message(data)
             if msg.message_id != natnet.NAT_FRAMEOFDATA:
                 if msg.message_id == natnet.NAT_MESSAGESTRING:
                     log.info("NatNet server says: %s", natnet.parse_request(msg.payload))
-                self.stats[f"other messages ({msg.message_id})"] += 1
+                known = msg.message_id in KNOWN_MESSAGES
+                self.stats[f"other messages ({msg.message_id if known else 'unknown id'})"] += 1
                 return None
             frame = natnet.parse_frame(msg.payload, self.version or (4, 1))
         except NatNetError as exc:
             self._drop(str(exc))
             return None
-        if self._last_frame_number is not None and frame.frame_number <= self._last_frame_number \
-                and self._last_frame_number - frame.frame_number < 1000:
-            self._drop("out of order or repeated frame number")
-            return None
+        last = self._last_frame_number
+        if last is not None and frame.frame_number <= last:
+            self._older_in_a_row += 1
+            if self._older_in_a_row < RESYNC_AFTER:
+                self._drop(DROP_REORDERED)
+                return None
+            log.warning("NatNet frame numbers went back from %d to %d for %d frames in a row: "
+                        "following the stream", last, frame.frame_number, RESYNC_AFTER)
+            self.stats["resynchronized"] += 1
+        self._older_in_a_row = 0
         self._last_frame_number = frame.frame_number
         with self._lock:
             self._frames.append(Received(frame, received_at))
@@ -167,8 +202,15 @@ class NatNetClient:
         return frame
 
     def _drop(self, reason: str) -> None:
-        key = reason.split(":")[0] if reason.startswith("truncated") else reason
-        self.stats[f"dropped: {key}"] += 1
+        # The key is the reason's first words (no numbers from the datagram); past
+        # MAX_DROP_KEYS distinct ones, 'other'.
+        key = reason.split(":")[0].strip()
+        key = " ".join(w for w in key.split() if not any(c.isdigit() for c in w)) or "other"
+        name = f"dropped: {key}"
+        if name not in self.stats and sum(k.startswith("dropped: ") for k in self.stats) \
+                >= MAX_DROP_KEYS:
+            name = "dropped: other"
+        self.stats[name] += 1
         log.debug("NatNet datagram dropped: %s", reason)
 
     def take(self) -> list[Received]:

@@ -3,7 +3,8 @@ grid's world, which rigid body is which robot and where each robot listens for c
 the safety limits. Unknown keys and bad values are refused naming the key.
 
     natnet:      {server: 127.0.0.1, command_port: 1510, multicast: false,
-                  group: 239.255.42.99, data_port: 1511, local_ip: 127.0.0.1, version: [4, 1]}
+                  group: 239.255.42.99, data_port: 1511, local_ip: 127.0.0.1, version: [4, 1],
+                  source: null}
     calibration: {offset: [0.0, 0.0, 0.0], yaw_deg: 0.0, up_axis: y}
     robots:      [{rigid_body: 1, address: [192.168.1.51, 9100], yaw_offset_deg: 0.0}, ...]
     command:     {ttl_s: 0.3}
@@ -37,6 +38,9 @@ class NatNetConfig:
     local_ip: str = "127.0.0.1"
     version: tuple[int, int] | None = None
     """Bitstream to ask for; None: the server's own."""
+    source: str | None = None
+    """The address frames must come from; None: `server` (Motive sends unicast and multicast
+    from its own address). Datagrams from anywhere else are dropped."""
 
     def __post_init__(self) -> None:
         for key in ("command_port", "data_port"):

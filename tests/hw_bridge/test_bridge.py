@@ -143,6 +143,35 @@ def test_garbage_datagrams_do_not_stop_the_client_receiving():
             backend.close()
 
 
+def test_a_forged_frame_moves_no_robot_and_holds_back_no_real_frame():
+    """An attacker on the network sends Motive-like frames: from another address (dropped), or
+    from the server's own address with a frame number far ahead (followed only briefly)."""
+    with Running(EmulatorOptions(noise_m=0.0, noise_rad=0.0)) as run:
+        backend = HardwareBackend(run.config, 3)
+        try:
+            backend.connect()
+            inst = SCENARIO.instance()
+            starts = cell_to_world(inst.starts, inst.shape[0], SCENARIO.cell_size)
+            port = backend.client.command_socket.getsockname()[1]
+            body = int(run.config.robots[0].rigid_body)
+            forged = natnet.build_frame(backend.client.version, 10**9, natnet.RigidBodies(
+                np.array([body], np.int32), np.array([[5.0, 0.0, 5.0]]),
+                np.array([[0.0, 0.0, 0.0, 1.0]]), np.zeros(1), np.ones(1, bool)), 0.0)
+            for source in ("127.0.0.2", "127.0.0.1"):  # a stranger, then a spoofed server
+                attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                attacker.bind((source, 0))
+                before = backend.frames_received
+                attacker.sendto(forged, ("127.0.0.1", port))
+                attacker.close()
+                time.sleep(0.4)
+                reading = backend.poses()
+                assert backend.frames_received - before > 30, source  # 120 Hz kept flowing
+                np.testing.assert_allclose(reading.xyyaw[:, :2], starts, atol=5e-3)
+            assert backend.client.stats["dropped: not from the configured server"] == 1
+        finally:
+            backend.close()
+
+
 def test_lost_rigid_body_stops_that_robot_within_150_ms_and_the_fleet_resumes():
     lose_at, lost_for = 1.0, 0.6
     run, ticks = drive_emulated(EmulatorOptions(lose=((1, lose_at, lost_for),)), 2.6)

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hw_bridge import natnet
-from hw_bridge.client import NatNetClient
+from hw_bridge.client import MAX_DROP_KEYS, NatNetClient
 from hw_bridge.mocap import Calibration, y_up_to_z_up, yaw_of
 
 
@@ -255,3 +255,70 @@ def test_calibration_rejects_bad_values():
         Calibration(up_axis="x")
     with pytest.raises(ValueError, match="offset"):
         Calibration(offset=(0.0, float("nan"), 0.0))
+
+
+def _numbered(number: int, version=(4, 1)) -> bytes:
+    bodies = natnet.RigidBodies(np.array([1], np.int32), np.zeros((1, 3)),
+                                np.array([[0.0, 0.0, 0.0, 1.0]]), np.zeros(1), np.ones(1, bool))
+    return natnet.build_frame(version, number, bodies, 0.0)
+
+
+def test_one_frame_number_far_ahead_costs_at_most_two_real_frames():
+    """A forged (or glitched) frame numbered 999 ahead used to make the client drop the next
+    999 real frames: the fleet's watchdog then held every robot for 8.3 s."""
+    client = NatNetClient(version=(4, 1))
+    client.version = (4, 1)
+    try:
+        assert client.handle(_numbered(100), 0.00) is not None
+        assert client.handle(_numbered(1099), 0.01) is not None  # the odd one out
+        kept = [client.handle(_numbered(n), 0.01 * n) is not None for n in range(101, 110)]
+        assert kept == [False, False, True, True, True, True, True, True, True]
+        assert client.stats["resynchronized"] == 1
+        # An ordinary reordering still drops only the late frame.
+        assert client.handle(_numbered(108), 2.0) is None
+        assert client.handle(_numbered(110), 2.1) is not None
+    finally:
+        client.close()
+
+
+def test_datagrams_from_anywhere_but_the_server_are_dropped():
+    client = NatNetClient(server="127.0.0.1", version=(4, 1))
+    client.version = (4, 1)
+    try:
+        assert client.handle(_numbered(5), 0.0, ("10.0.0.66", 1511)) is None
+        assert client.handle(_numbered(6), 0.0, ("127.0.0.1", 1510)) is not None
+        assert client.stats["dropped: not from the configured server"] == 1
+    finally:
+        client.close()
+    multicast_from_elsewhere = NatNetClient(server="10.0.0.2", source="10.0.0.3",
+                                            version=(4, 1))
+    multicast_from_elsewhere.version = (4, 1)
+    try:
+        assert multicast_from_elsewhere.handle(_numbered(5), 0.0, ("10.0.0.2", 1511)) is None
+        assert multicast_from_elsewhere.handle(_numbered(6), 0.0, ("10.0.0.3", 1511)) is not None
+    finally:
+        multicast_from_elsewhere.close()
+
+
+def test_drop_counters_stay_bounded_whatever_arrives():
+    client = NatNetClient(version=(4, 1))
+    client.version = (4, 1)
+    rng = np.random.default_rng(11)
+    try:
+        for k in range(3000):
+            kind = k % 3
+            if kind == 0:
+                data = rng.bytes(int(rng.integers(0, 200)))
+            elif kind == 1:  # a valid header with any message id and a lying size
+                data = struct.pack("<HH", int(rng.integers(0, 65536)), int(rng.integers(0, 65536)))
+                data += rng.bytes(int(rng.integers(0, 64)))
+            else:  # a frame cut anywhere
+                msg, _ = sample_frame((4, 1), rng, m=3)
+                data = msg[: int(rng.integers(4, len(msg)))]
+            client.handle(data, 0.0, ("127.0.0.1", 1510))
+        keys = [k for k in client.stats if k != "frames"]
+        assert len(keys) <= MAX_DROP_KEYS + 16, keys
+        assert not any(any(c.isdigit() for c in k.split("(")[0]) for k in keys), keys
+        assert sum(client.stats.values()) == 3000
+    finally:
+        client.close()
