@@ -1,5 +1,6 @@
 # The hardware bridge's configuration (hw_bridge.config.BridgeConfig; unknown keys refused).
 # As written it describes a lab on this computer, which the emulator stands in for:
+#   python -m hw_bridge.keygen examples/lab.key
 #   python -m hw_bridge.emulator --scenario examples/lab-scenario.yaml --config examples/bridge.yaml
 #   python -m sigma.fleet_sim --backend hardware --config examples/bridge.yaml \
 #       --scenario examples/lab-scenario.yaml
@@ -22,6 +23,8 @@ robots:                  # robot i of the scenario is robots[i]
   - {rigid_body: 104, address: [127.0.0.1, 9104]}
 command:
   ttl_s: 0.3             # a robot stops by itself when its last command is this old
+  key_file: lab.key      # signs every command (relative to this file); each robot's receiver
+                         # holds the same key: python -m hw_bridge.receiver --key-file lab.key
 safety:
   stale_after_s: 0.1     # a pose older than this stops the robot and holds the fleet
   max_speed: 0.5

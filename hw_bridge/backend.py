@@ -62,7 +62,8 @@ class HardwareBackend:
             nat.server, nat.command_port, nat.multicast, nat.group, nat.data_port, nat.local_ip,
             nat.version, source=nat.source)
         self.sender = sender or CommandSender({i: tuple(link.address)
-                                               for i, link in enumerate(links)}, config.ttl_s)
+                                               for i, link in enumerate(links)},
+                                              config.command_keys(n_robots), config.ttl_s)
         self.rigid_bodies = np.array([link.rigid_body for link in links], dtype=np.int64)
         self.yaw_offset = np.radians([link.yaw_offset_deg for link in links])
         self._order = np.argsort(self.rigid_bodies)
@@ -201,12 +202,13 @@ class HardwareBackend:
 
     def _send(self, twists: np.ndarray) -> None:
         ids = np.arange(self.n_robots)
-        seqs = self.sender.next_seqs(ids).tolist()
         self.commands_sent += self.sender.send(ids, twists)
+        stamps = self.sender.last_stamps(ids).tolist()
         t = self.clock.now()
         tw = np.round(twists, 4)
         self._traffic.append((t, "/bridge/commands", json.dumps(
-            {"t": round(t, 4), "robots": ids.tolist(), "seq": seqs, "vx": tw[:, 0].tolist(),
+            {"t": round(t, 4), "robots": ids.tolist(), "stamp_us": stamps,
+             "vx": tw[:, 0].tolist(),
              "vy": tw[:, 1].tolist(), "wz": tw[:, 2].tolist(), "ttl_s": self.config.ttl_s,
              "flags": 0}, separators=(",", ":"))))
 
@@ -249,7 +251,7 @@ class HardwareBackend:
     def _log_estop(self) -> None:
         t = self.clock.now()
         self._traffic.append((t, "/bridge/commands", json.dumps(
-            {"t": round(t, 4), "robots": list(range(self.n_robots)), "seq": [],
+            {"t": round(t, 4), "robots": list(range(self.n_robots)), "stamp_us": [],
              "vx": [0.0] * self.n_robots, "vy": [0.0] * self.n_robots,
              "wz": [0.0] * self.n_robots, "ttl_s": self.config.ttl_s, "flags": 1})))
 
@@ -274,6 +276,7 @@ class HardwareBackend:
 
     def link_stats(self) -> dict:
         return {"frames_received": self.frames_received, "commands_sent": self.commands_sent,
+                "signed": self.sender.signed,
                 "guard_stops": self.guard_stops,
                 "send_errors": self.sender.send_errors,
                 "natnet": dict(self.client.stats)}

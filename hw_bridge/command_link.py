@@ -1,13 +1,25 @@
-"""The robot command link: one 32-byte UDP datagram per robot per fleet tick.
+"""The robot command link, version 2: one signed 48-byte UDP datagram per robot per fleet tick.
 
 The fleet sends each robot its body twist (vx, vy forward/left in m/s, wz in rad/s); the robot
-applies it for the packet's time-to-live and stops when commands stop. The wire format and the
-receiver's semantics are specified in ``hw_bridge/PROTOCOL.md``; this module is the reference
-implementation of both ends:
+applies it for the packet's time-to-live and stops when commands stop. Every packet carries an
+HMAC-SHA256 tag (truncated to 128 bits) under a key the fleet and the robot share, and a
+timestamp (microseconds since the Unix epoch on the sender's clock) that must increase per robot
+and lie within the robot's acceptance window of its own clock, as MAVLink 2 signs its messages.
+So a forged packet is dropped, a captured one cannot be replayed (also after a restart of either
+side: it is older than the newest or outside the window), and only authenticated packets move
+the robot's newest timestamp: a forged far-future number locks nobody out. An E-STOP that fails
+the signature is still obeyed (fail-safe; PROTOCOL.md says why); a RESUME needs a valid one.
+
+The wire format and the receiver's semantics are specified in ``hw_bridge/PROTOCOL.md``; this
+module is the reference implementation of both ends:
 
 - :func:`encode`, :func:`decode`, :func:`encode_many` (vectorized, one fleet tick),
 - :class:`CommandSender`, the fleet side (one UDP socket for all robots),
-- :class:`RobotReceiver`, the robot side (non-blocking; TTL, sequence numbers, E-STOP latch).
+- :class:`RobotReceiver`, the robot side (non-blocking; TTL, timestamps, E-STOP latch),
+- :func:`load_key`, :func:`write_key` (``python -m hw_bridge.keygen FILE``).
+
+A link without a key is an explicit choice (``key=INSECURE``, ``--insecure``): its tag is the
+HMAC under the empty key (it still catches corrupted packets), and both ends log a warning.
 
 It depends on numpy and the standard library only (nothing from ``sigma``), so that it can be
 copied onto a robot's companion computer as is.
@@ -15,17 +27,21 @@ copied onto a robot's companion computer as is.
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import logging
 import math
+import os
+import secrets
 import socket
 import struct
 import threading
 import time
-import zlib
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from enum import StrEnum
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -33,38 +49,44 @@ import numpy as np
 logger = logging.getLogger(__name__)
 
 MAGIC = b"SGCL"
-VERSION = 1
-PACKET_SIZE = 32
+VERSION = 2
+BODY_SIZE = 32
+TAG_SIZE = 16  # HMAC-SHA256 truncated to its first 128 bits
+PACKET_SIZE = BODY_SIZE + TAG_SIZE
+KEY_SIZE = 32
+INSECURE = b""
+"""The key of a link run without one (an explicit choice): the HMAC under the empty key."""
 FLAG_ESTOP = 0x01  # stop now and latch until a RESUME
 FLAG_RESUME = 0x02  # clear a latched E-STOP; then an ordinary command
 KNOWN_FLAGS = FLAG_ESTOP | FLAG_RESUME
-SEQ_MODULUS = 1 << 32
-SEQ_HALF = 1 << 31
 MAX_ROBOT_ID = 0xFFFF
 MAX_TTL_MS = 0xFFFF
+MAX_STAMP = (1 << 64) - 1
 DEFAULT_TTL_S = 0.3
+DEFAULT_WINDOW_S = 2.0
+"""How far a packet's timestamp may be from the robot's clock (either way). Fleet and robots
+keep their clocks within a few ms of each other (NTP / chrony); a captured packet replays after
+a robot restart only within this window of its capture, and then only as one more command of
+at most its TTL."""
 
-# <: little-endian, no padding. magic, version, flags, robot id, seq, ttl_ms, reserved, vx vy wz.
-_HEADER = struct.Struct("<4sBBHIHH3f")
-_CRC = struct.Struct("<I")
-_CRC_OFFSET = _HEADER.size  # 28
-assert _CRC_OFFSET + _CRC.size == PACKET_SIZE
+# <: little-endian, no padding. magic, version, flags, robot id, stamp, ttl_ms, reserved, vx vy wz
+_BODY = struct.Struct("<4sBBHQHH3f")
+assert _BODY.size == BODY_SIZE
 
-#: The same layout as a numpy structured dtype (packed, little-endian): one record per packet.
-PACKET_DTYPE = np.dtype(
+#: The body as a numpy structured dtype (packed, little-endian): one record per packet.
+BODY_DTYPE = np.dtype(
     [
         ("magic", "S4"),
         ("version", "u1"),
         ("flags", "u1"),
         ("robot_id", "<u2"),
-        ("seq", "<u4"),
+        ("stamp", "<u8"),
         ("ttl_ms", "<u2"),
         ("reserved", "<u2"),
         ("twist", "<f4", (3,)),
-        ("crc", "<u4"),
     ]
 )
-assert PACKET_DTYPE.itemsize == PACKET_SIZE
+assert BODY_DTYPE.itemsize == BODY_SIZE
 
 
 class Reason(StrEnum):
@@ -73,7 +95,7 @@ class Reason(StrEnum):
     WRONG_SIZE = "wrong_size"
     BAD_MAGIC = "bad_magic"
     UNSUPPORTED_VERSION = "unsupported_version"
-    CRC_MISMATCH = "crc_mismatch"
+    BAD_TAG = "bad_tag"  # unsigned, wrongly signed, or corrupted
     ESTOP_AND_RESUME = "estop_and_resume"
     UNKNOWN_FLAGS = "unknown_flags"
     RESERVED_NONZERO = "reserved_nonzero"
@@ -81,16 +103,19 @@ class Reason(StrEnum):
     NON_FINITE_TWIST = "non_finite_twist"
     OUT_OF_RANGE = "out_of_range"  # encoding only: a field does not fit its wire type
     OTHER_ROBOT = "other_robot"
-    OLD_SEQ = "old_seq"
-    DUPLICATE_SEQ = "duplicate_seq"
+    OLD_STAMP = "old_stamp"
+    DUPLICATE_STAMP = "duplicate_stamp"
+    OUTSIDE_WINDOW = "outside_window"
 
 
 class CommandLinkError(ValueError):
     """A packet that cannot be encoded or decoded; ``reason`` says which rule it breaks."""
 
-    def __init__(self, reason: Reason, message: str):
+    def __init__(self, reason: Reason, message: str, packet: CommandPacket | None = None):
         super().__init__(message)
         self.reason = reason
+        self.packet = packet
+        """For a bad tag on an otherwise well-formed packet: what it says (unauthenticated)."""
 
 
 @dataclass(frozen=True)
@@ -98,7 +123,8 @@ class CommandPacket:
     """One decoded packet. Twist in the body frame: x forward, y left, z up."""
 
     robot_id: int
-    seq: int
+    stamp: int
+    """Microseconds since the Unix epoch on the sender's clock; increases per robot."""
     vx: float = 0.0
     vy: float = 0.0
     wz: float = 0.0
@@ -122,9 +148,60 @@ class CommandPacket:
         return bool(self.flags & FLAG_RESUME)
 
 
-def seq_newer(seq: int, last: int) -> bool:
-    """Serial-number arithmetic (RFC 1982, 32 bits): is ``seq`` newer than ``last``?"""
-    return 0 < (seq - last) % SEQ_MODULUS < SEQ_HALF
+def wall_us() -> int:
+    """Microseconds since the Unix epoch: the link's clock."""
+    return time.time_ns() // 1000
+
+
+# ----------------------------------------------------------------------------- keys
+
+
+def _check_key(key: bytes, where: str = "key") -> bytes:
+    if not isinstance(key, bytes | bytearray):
+        raise TypeError(f"{where} must be bytes, got {type(key).__name__}")
+    if len(key) not in (0, KEY_SIZE):
+        raise ValueError(f"{where} must be {KEY_SIZE} bytes (or INSECURE), got {len(key)}")
+    return bytes(key)
+
+
+def load_key(path: str | Path) -> bytes:
+    """A key file: 64 hexadecimal digits (32 bytes), as `write_key` writes it. Errors name the
+    file and never quote its contents."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="ascii").strip()
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such key file (python -m hw_bridge.keygen {path} "
+                         f"writes one)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not a readable key file ({type(exc).__name__})") from None
+    if len(text) != 2 * KEY_SIZE or any(c not in "0123456789abcdefABCDEF" for c in text):
+        raise ValueError(f"{path}: a key file holds {2 * KEY_SIZE} hexadecimal digits "
+                         f"(python -m hw_bridge.keygen writes one)")
+    if os.name == "posix" and path.stat().st_mode & 0o077:
+        logger.warning("%s: the key file is readable by others (chmod 600 it)", path)
+    return bytes.fromhex(text)
+
+
+def write_key(path: str | Path, force: bool = False) -> bytes:
+    """A new random key in `path` (mode 0600); refuses to overwrite one unless `force`."""
+    path = Path(path)
+    key = secrets.token_bytes(KEY_SIZE)
+    flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if force else os.O_EXCL)
+    try:
+        fd = os.open(path, flags, 0o600)
+    except FileExistsError:
+        raise ValueError(f"{path} exists: a fleet's robots hold its key; pass --force to "
+                         f"replace it") from None
+    with os.fdopen(fd, "w", encoding="ascii") as f:
+        f.write(key.hex() + "\n")
+    os.chmod(path, 0o600)
+    return key
+
+
+def tag(key: bytes, body: bytes) -> bytes:
+    """The packet's tag: HMAC-SHA256 of the 32-byte body, its first 16 bytes."""
+    return hmac.new(key, body, hashlib.sha256).digest()[:TAG_SIZE]
 
 
 # ----------------------------------------------------------------------------- encoding
@@ -134,18 +211,21 @@ def _int_array(name: str, values, n: int) -> np.ndarray:
     arr = np.asarray(values)
     if arr.size and not np.issubdtype(arr.dtype, np.integer):
         raise CommandLinkError(Reason.OUT_OF_RANGE, f"{name} must be integers, got {arr.dtype}")
-    arr = np.broadcast_to(arr.astype(np.int64), (n,))
-    return arr
+    return np.broadcast_to(arr.astype(np.uint64 if name == "stamps" else np.int64), (n,))
 
 
-def _validated(robot_ids, seqs, twists, ttl_ms, flags):
+def _validated(robot_ids, stamps, twists, ttl_ms, flags):
     """Check every field against its wire type and the decoder's rules; return the arrays."""
     ids = np.asarray(robot_ids)
     if ids.ndim != 1:
         raise CommandLinkError(Reason.OUT_OF_RANGE, f"robot_ids must be 1-D, got shape {ids.shape}")
     n = len(ids)
+    if any(int(s) < 0 for s in np.atleast_1d(stamps)):
+        raise CommandLinkError(Reason.OUT_OF_RANGE, "stamps must be >= 0")
+    if any(int(s) > MAX_STAMP for s in np.atleast_1d(stamps)):
+        raise CommandLinkError(Reason.OUT_OF_RANGE, f"stamps must fit 64 bits (<= {MAX_STAMP})")
     ids = _int_array("robot_ids", ids, n)
-    seq = _int_array("seqs", seqs, n)
+    stamp = _int_array("stamps", stamps, n)
     ttl = _int_array("ttl_ms", ttl_ms, n)
     flg = _int_array("flags", flags, n)
     tw = np.asarray(twists, dtype=np.float64)
@@ -155,8 +235,8 @@ def _validated(robot_ids, seqs, twists, ttl_ms, flags):
     def first_bad(mask: np.ndarray) -> int:
         return int(ids[int(np.argmax(mask))])
 
-    for name, arr, hi in (("robot id", ids, MAX_ROBOT_ID), ("seq", seq, SEQ_MODULUS - 1),
-                          ("ttl_ms", ttl, MAX_TTL_MS), ("flags", flg, 0xFF)):
+    for name, arr, hi in (("robot id", ids, MAX_ROBOT_ID), ("ttl_ms", ttl, MAX_TTL_MS),
+                          ("flags", flg, 0xFF)):
         bad = (arr < 0) | (arr > hi)
         if bad.any():
             i = int(np.argmax(bad))
@@ -184,79 +264,82 @@ def _validated(robot_ids, seqs, twists, ttl_ms, flags):
             Reason.NON_FINITE_TWIST,
             f"non-finite twist {tw[i].tolist()} for robot {int(ids[i])} (float32 on the wire)",
         )
-    return ids, seq, ttl, flg, tw32
+    return ids, stamp, ttl, flg, tw32
 
 
-def encode(packet: CommandPacket) -> bytes:
-    """The 32 bytes on the wire for one packet (raises CommandLinkError if it is invalid)."""
-    ids, seq, ttl, flg, tw32 = _validated(
-        [packet.robot_id], [packet.seq], [[packet.vx, packet.vy, packet.wz]],
+def encode(packet: CommandPacket, key: bytes) -> bytes:
+    """The 48 bytes on the wire for one packet (raises CommandLinkError if it is invalid)."""
+    key = _check_key(key)
+    ids, stamp, ttl, flg, tw32 = _validated(
+        [packet.robot_id], [packet.stamp], [[packet.vx, packet.vy, packet.wz]],
         [packet.ttl_ms], [packet.flags],
     )
-    body = _HEADER.pack(
-        MAGIC, VERSION, int(flg[0]), int(ids[0]), int(seq[0]), int(ttl[0]), 0,
-        *(float(v) for v in tw32[0]),
-    )
-    return body + _CRC.pack(zlib.crc32(body))
+    body = _BODY.pack(MAGIC, VERSION, int(flg[0]), int(ids[0]), int(stamp[0]), int(ttl[0]), 0,
+                      *(float(v) for v in tw32[0]))
+    return body + tag(key, body)
 
 
-def encode_many(robot_ids, seqs, twists, ttl_ms, flags=0) -> list[bytes]:
-    """One packet per robot for a fleet tick, packed through a numpy structured array.
-
-    ``robot_ids`` and ``seqs`` are (n,), ``twists`` (n, 3); ``ttl_ms`` and ``flags`` are scalars
-    or (n,). Element i of the result equals ``encode(CommandPacket(robot_ids[i], ...))``.
-    """
-    ids, seq, ttl, flg, tw32 = _validated(robot_ids, seqs, twists, ttl_ms, flags)
+def encode_many(robot_ids, stamps, twists, ttl_ms, flags=0,
+                keys: bytes | Mapping[int, bytes] = INSECURE) -> list[bytes]:
+    """One packet per robot for a fleet tick, the bodies packed through a numpy structured
+    array. ``robot_ids`` and ``stamps`` are (n,), ``twists`` (n, 3); ``ttl_ms`` and ``flags``
+    are scalars or (n,); ``keys`` one key for all, or one per robot id. Element i of the result
+    equals ``encode(CommandPacket(robot_ids[i], ...), key of robot i)``."""
+    ids, stamp, ttl, flg, tw32 = _validated(robot_ids, stamps, twists, ttl_ms, flags)
     n = len(ids)
     if n == 0:
         return []
-    rec = np.zeros(n, dtype=PACKET_DTYPE)
+    rec = np.zeros(n, dtype=BODY_DTYPE)
     rec["magic"] = MAGIC
     rec["version"] = VERSION
     rec["flags"] = flg
     rec["robot_id"] = ids
-    rec["seq"] = seq
+    rec["stamp"] = stamp
     rec["ttl_ms"] = ttl
     rec["twist"] = tw32
-    raw = rec.view(np.uint8).reshape(n, PACKET_SIZE)
-    rec["crc"] = [zlib.crc32(row) for row in raw[:, :_CRC_OFFSET]]
     buf = rec.tobytes()
-    return [buf[i : i + PACKET_SIZE] for i in range(0, n * PACKET_SIZE, PACKET_SIZE)]
+    out = []
+    for i, rid in enumerate(ids.tolist()):
+        key = keys if isinstance(keys, bytes | bytearray) else keys[rid]
+        body = buf[i * BODY_SIZE : (i + 1) * BODY_SIZE]
+        out.append(body + tag(bytes(key), body))
+    return out
 
 
-def decode(data: bytes) -> CommandPacket:
-    """Parse and validate one datagram; raises CommandLinkError naming what is wrong.
-
-    Checks, in this order: size, magic, version, CRC, flags, reserved field, ttl, twist.
-    """
+def decode(data: bytes, key: bytes) -> CommandPacket:
+    """Parse, authenticate and validate one datagram; raises CommandLinkError naming what is
+    wrong. Checks, in this order: size, magic, version, tag, flags, reserved field, ttl, twist.
+    A bad tag on a packet whose fields are otherwise valid carries the unauthenticated packet
+    (`CommandLinkError.packet`): the receiver honours an E-STOP even then."""
     n = len(data)
     if n != PACKET_SIZE:
         raise CommandLinkError(Reason.WRONG_SIZE, f"wrong size: {n} bytes, expected {PACKET_SIZE}")
-    magic, version, flags, robot_id, seq, ttl_ms, reserved, vx, vy, wz = _HEADER.unpack_from(data)
+    magic, version, flags, robot_id, stamp, ttl_ms, reserved, vx, vy, wz = _BODY.unpack_from(data)
     if magic != MAGIC:
         raise CommandLinkError(Reason.BAD_MAGIC, f"bad magic {magic!r}, expected {MAGIC!r}")
     if version != VERSION:
         raise CommandLinkError(
             Reason.UNSUPPORTED_VERSION, f"unsupported version {version}, expected {VERSION}"
         )
-    (crc,) = _CRC.unpack_from(data, _CRC_OFFSET)
-    computed = zlib.crc32(memoryview(data)[:_CRC_OFFSET])
-    if crc != computed:
-        raise CommandLinkError(
-            Reason.CRC_MISMATCH,
-            f"CRC mismatch: packet says {crc:#010x}, bytes give {computed:#010x}",
-        )
+    authentic = hmac.compare_digest(tag(key, bytes(data[:BODY_SIZE])), bytes(data[BODY_SIZE:]))
+    problem = None
     if flags & FLAG_ESTOP and flags & FLAG_RESUME:
-        raise CommandLinkError(Reason.ESTOP_AND_RESUME, "both E-STOP and RESUME flags set")
-    if flags & ~KNOWN_FLAGS:
-        raise CommandLinkError(Reason.UNKNOWN_FLAGS, f"unknown flag bits {flags:#04x}")
-    if reserved:
-        raise CommandLinkError(Reason.RESERVED_NONZERO, f"reserved field is {reserved}, not 0")
-    if ttl_ms == 0:
-        raise CommandLinkError(Reason.TTL_ZERO, "ttl 0 ms (must be 1..65535)")
-    if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(wz)):
-        raise CommandLinkError(Reason.NON_FINITE_TWIST, f"non-finite twist {[vx, vy, wz]}")
-    return CommandPacket(robot_id, seq, vx, vy, wz, ttl_ms, flags)
+        problem = (Reason.ESTOP_AND_RESUME, "both E-STOP and RESUME flags set")
+    elif flags & ~KNOWN_FLAGS:
+        problem = (Reason.UNKNOWN_FLAGS, f"unknown flag bits {flags:#04x}")
+    elif reserved:
+        problem = (Reason.RESERVED_NONZERO, f"reserved field is {reserved}, not 0")
+    elif ttl_ms == 0:
+        problem = (Reason.TTL_ZERO, "ttl 0 ms (must be 1..65535)")
+    elif not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(wz)):
+        problem = (Reason.NON_FINITE_TWIST, f"non-finite twist {[vx, vy, wz]}")
+    packet = CommandPacket(robot_id, stamp, vx, vy, wz, ttl_ms, flags)
+    if not authentic:
+        raise CommandLinkError(Reason.BAD_TAG, "bad tag: unsigned, signed with another key, "
+                               "or corrupted", None if problem else packet)
+    if problem:
+        raise CommandLinkError(*problem)
+    return packet
 
 
 # ----------------------------------------------------------------------------- fleet side
@@ -265,18 +348,19 @@ def decode(data: bytes) -> CommandPacket:
 class CommandSender:
     """Sends each robot its twist over one UDP socket; never raises on a failed send.
 
-    ``addresses`` maps robot id to (IPv4 address, port). Each robot's sequence numbers start at
-    ``first_seq``, by default the wall clock in milliseconds mod 2**32: a restarted fleet then
-    continues ahead of its predecessor's numbers (see PROTOCOL.md, "Sequence numbers").
+    ``addresses`` maps robot id to (IPv4 address, port); ``keys`` is one key for the fleet or
+    one per robot id (`INSECURE`: an unsigned link, logged as a warning). Each packet's stamp
+    is the wall clock in microseconds, and at least one more than the robot's previous one.
     Thread-safe: ``estop`` may be called from a watchdog thread while a tick calls ``send``.
     """
 
     def __init__(
         self,
         addresses: Mapping[int, tuple[str, int]],
+        keys: bytes | Mapping[int, bytes],
         ttl_s: float = DEFAULT_TTL_S,
         sock: socket.socket | None = None,
-        first_seq: int | None = None,
+        clock_us: Callable[[], int] = wall_us,
     ):
         for rid in addresses:
             if not 0 <= int(rid) <= MAX_ROBOT_ID:
@@ -284,14 +368,24 @@ class CommandSender:
         ttl_ms = round(ttl_s * 1000)
         if not 1 <= ttl_ms <= MAX_TTL_MS:
             raise ValueError(f"ttl_s {ttl_s} out of range 0.001..{MAX_TTL_MS / 1000}")
-        if first_seq is None:
-            first_seq = int(time.time() * 1000)
         self.ttl_ms = ttl_ms
         self._addresses = {int(rid): (str(a[0]), int(a[1])) for rid, a in addresses.items()}
+        if isinstance(keys, bytes | bytearray):
+            self._keys = {rid: _check_key(keys) for rid in self._addresses}
+        else:
+            missing = sorted(set(self._addresses) - set(keys))
+            if missing:
+                raise ValueError(f"no key for robot(s) {missing}")
+            self._keys = {rid: _check_key(keys[rid], f"key of robot {rid}")
+                          for rid in self._addresses}
+        unsigned = sorted(rid for rid, k in self._keys.items() if k == INSECURE)
+        if unsigned:
+            logger.warning("INSECURE command link to robot(s) %s: packets are not signed, "
+                           "anyone on the network can drive them", unsigned)
         self._known = np.array(sorted(self._addresses), dtype=np.int64)
+        self._clock_us = clock_us
         # indexed by robot id: a tick's bookkeeping is one gather and one scatter
-        self._next_seq = np.zeros(MAX_ROBOT_ID + 1, dtype=np.int64)
-        self._next_seq[self._known] = first_seq % SEQ_MODULUS
+        self._last_stamp = np.zeros(MAX_ROBOT_ID + 1, dtype=np.uint64)
         self._owns_sock = sock is None
         if sock is None:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -306,15 +400,14 @@ class CommandSender:
     def addresses(self) -> dict[int, tuple[str, int]]:
         return dict(self._addresses)
 
-    def next_seq(self, robot_id: int) -> int:
-        """The sequence number the next packet to ``robot_id`` will carry."""
-        if robot_id not in self._addresses:
-            raise KeyError(f"no address for robot {robot_id}")
-        return int(self._next_seq[robot_id])
+    @property
+    def signed(self) -> bool:
+        """Every robot's packets are signed with a key."""
+        return all(k != INSECURE for k in self._keys.values())
 
-    def next_seqs(self, robot_ids: np.ndarray) -> np.ndarray:
-        """`next_seq` of each robot (ids with an address)."""
-        return self._next_seq[np.asarray(robot_ids, dtype=np.int64)].copy()
+    def last_stamps(self, robot_ids: np.ndarray) -> np.ndarray:
+        """The stamp of the packet last sent to each robot (0: none yet)."""
+        return self._last_stamp[np.asarray(robot_ids, dtype=np.int64)].copy()
 
     def send(self, robot_ids: Iterable[int], twists) -> int:
         """One command per robot (twists (n, 3): vx, vy, wz); returns how many went out."""
@@ -364,9 +457,10 @@ class CommandSender:
     def _send(self, ids: np.ndarray, twists: np.ndarray, flags: int) -> int:
         with self._lock:
             ids = ids.astype(np.int64)
-            seqs = self._next_seq[ids]
-            packets = encode_many(ids, seqs, twists, self.ttl_ms, flags)
-            self._next_seq[ids] = (seqs + 1) % SEQ_MODULUS
+            now = np.uint64(self._clock_us())
+            stamps = np.maximum(self._last_stamp[ids] + np.uint64(1), now)
+            packets = encode_many(ids, stamps, twists, self.ttl_ms, flags, self._keys)
+            self._last_stamp[ids] = stamps
             ok = 0
             for rid, packet in zip(ids.tolist(), packets, strict=True):
                 address = self._addresses[rid]
@@ -400,34 +494,46 @@ _MAX_DATAGRAMS_PER_POLL = 4096  # a flood cannot keep poll() from returning
 class Command:
     """What the robot should apply now.
 
-    ``twist`` (3,): vx, vy (m/s), wz (rad/s), zero unless ``state`` is "active". ``seq`` and
+    ``twist`` (3,): vx, vy (m/s), wz (rad/s), zero unless ``state`` is "active". ``stamp`` and
     ``age_s`` describe the newest accepted packet (None and inf before any).
     """
 
     twist: np.ndarray
     state: CommandState
-    seq: int | None = None
+    stamp: int | None = None
     age_s: float = math.inf
 
 
 class RobotReceiver:
-    """The robot end: a non-blocking UDP socket and the TTL / sequence / E-STOP state machine.
+    """The robot end: a non-blocking UDP socket and the TTL / timestamp / E-STOP state machine.
 
     Call :meth:`poll` at the control rate; it never blocks and never raises on bad input.
-    Times come from ``clock`` (seconds, monotonic); a packet's reception time is the clock at the
-    poll that drained it.
+    ``key`` is the robot's key (`INSECURE`: accept unsigned packets only, logged as a warning).
+    Times come from ``clock`` (seconds, monotonic: reception times and TTLs) and ``clock_us``
+    (the wall clock in microseconds: the acceptance window of `window_s` around it).
     """
 
     def __init__(
         self,
         robot_id: int,
+        key: bytes,
         bind: tuple[str, int] = ("0.0.0.0", 0),
         clock: Callable[[], float] = time.monotonic,
+        clock_us: Callable[[], int] = wall_us,
+        window_s: float = DEFAULT_WINDOW_S,
     ):
         if not 0 <= robot_id <= MAX_ROBOT_ID:
             raise ValueError(f"robot id {robot_id} out of range 0..{MAX_ROBOT_ID}")
+        if not window_s > 0:
+            raise ValueError(f"window_s must be positive, got {window_s}")
         self.robot_id = robot_id
+        self._key = _check_key(key)
+        if self._key == INSECURE:
+            logger.warning("robot %d: INSECURE command link, unsigned packets accepted: "
+                           "anyone on the network can drive this robot", robot_id)
         self._clock = clock
+        self._clock_us = clock_us
+        self._window_us = round(window_s * 1e6)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind(bind)
@@ -438,7 +544,9 @@ class RobotReceiver:
         self.address: tuple[str, int] = self._sock.getsockname()
         self.rejected: Counter[str] = Counter()
         self.accepted = 0
-        self._last_seq: int | None = None
+        self.unsigned_estops = 0
+        """E-STOPs obeyed although their tag was wrong (fail-safe)."""
+        self._last_stamp: int | None = None
         self._last_rx: float | None = None  # reception time of the newest accepted packet
         self._command: CommandPacket | None = None  # newest command while not latched
         self._command_rx = 0.0
@@ -463,35 +571,58 @@ class RobotReceiver:
         return self.current(now)
 
     def handle(self, data: bytes, now: float, source: object = None) -> bool:
-        """Process one datagram received at ``now``; returns whether it was accepted."""
+        """Process one datagram received at ``now``; returns whether it was obeyed."""
         try:
-            packet = decode(data)
+            packet = decode(data, self._key)
         except CommandLinkError as e:
+            claimed = e.packet
+            if e.reason is Reason.BAD_TAG and claimed is not None and claimed.estop \
+                    and claimed.robot_id == self.robot_id:
+                # Fail-safe: stopping is always safe, so an E-STOP is obeyed unsigned. It moves
+                # no timestamp and counts as a rejection too: it proves nothing about its sender.
+                self.unsigned_estops += 1
+                self._latch(claimed, "unsigned")
+                self.rejected[str(Reason.BAD_TAG)] += 1
+                return True
             return self._reject(e.reason, source, str(e))
         if packet.robot_id != self.robot_id:
             return self._reject(Reason.OTHER_ROBOT, source, f"packet for robot {packet.robot_id}")
-        newer = self._last_seq is None or seq_newer(packet.seq, self._last_seq)
-        if not newer and not packet.estop:
-            reason = Reason.DUPLICATE_SEQ if packet.seq == self._last_seq else Reason.OLD_SEQ
-            return self._reject(reason, source, f"seq {packet.seq} after {self._last_seq}")
-        # An E-STOP is obeyed even when it arrives late or twice: stopping is always safe.
+        newer = self._last_stamp is None or packet.stamp > self._last_stamp
+        if packet.estop:  # authentic: obeyed even when late or repeated
+            self.accepted += 1
+            self._last_rx = now
+            if newer and self._in_window(packet.stamp):
+                self._last_stamp = packet.stamp
+            self._latch(packet, "signed")
+            return True
+        if not newer:
+            reason = Reason.DUPLICATE_STAMP if packet.stamp == self._last_stamp \
+                else Reason.OLD_STAMP
+            return self._reject(reason, source, f"stamp {packet.stamp} after {self._last_stamp}")
+        if not self._in_window(packet.stamp):
+            return self._reject(Reason.OUTSIDE_WINDOW, source,
+                                f"stamp {packet.stamp} more than {self._window_us} us from "
+                                f"this robot's clock")
         self.accepted += 1
         self._last_rx = now
-        if newer:
-            self._last_seq = packet.seq
-        if packet.estop:
-            if not self._estop:
-                logger.info("E-STOP (seq %d)", packet.seq)
-            self._estop = True
-            self._command = None
-        elif packet.resume or not self._estop:
+        self._last_stamp = packet.stamp
+        if packet.resume or not self._estop:
             if packet.resume and self._estop:
-                logger.info("RESUME (seq %d)", packet.seq)
+                logger.info("RESUME (stamp %d)", packet.stamp)
             self._estop = False
             self._command = packet
             self._command_rx = now
-        # else: an ordinary command while latched: its seq counts, its twist is discarded.
+        # else: an ordinary command while latched: its stamp counts, its twist is discarded.
         return True
+
+    def _in_window(self, stamp: int) -> bool:
+        return abs(stamp - self._clock_us()) <= self._window_us
+
+    def _latch(self, packet: CommandPacket, how: str) -> None:
+        if not self._estop:
+            logger.info("E-STOP (%s, stamp %d)", how, packet.stamp)
+        self._estop = True
+        self._command = None
 
     def current(self, now: float | None = None) -> Command:
         """The twist to apply at ``now`` (default: the clock) without reading the socket."""
@@ -500,12 +631,12 @@ class RobotReceiver:
         age = math.inf if self._last_rx is None else now - self._last_rx
         zero = np.zeros(3)
         if self._estop:
-            return Command(zero, "estop", self._last_seq, age)
+            return Command(zero, "estop", self._last_stamp, age)
         if self._command is None:
-            return Command(zero, "idle", self._last_seq, age)
+            return Command(zero, "idle", self._last_stamp, age)
         if now < self._command_rx + self._command.ttl_s:
-            return Command(self._command.twist, "active", self._last_seq, age)
-        return Command(zero, "expired", self._last_seq, age)
+            return Command(self._command.twist, "active", self._last_stamp, age)
+        return Command(zero, "expired", self._last_stamp, age)
 
     def close(self) -> None:
         self._sock.close()

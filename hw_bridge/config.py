@@ -6,15 +6,19 @@ the safety limits. Unknown keys and bad values are refused naming the key.
                   group: 239.255.42.99, data_port: 1511, local_ip: 127.0.0.1, version: [4, 1],
                   source: null}
     calibration: {offset: [0.0, 0.0, 0.0], yaw_deg: 0.0, up_axis: y}
-    robots:      [{rigid_body: 1, address: [192.168.1.51, 9100], yaw_offset_deg: 0.0}, ...]
-    command:     {ttl_s: 0.3}
+    robots:      [{rigid_body: 1, address: [192.168.1.51, 9100], yaw_offset_deg: 0.0,
+                   key_file: null}, ...]
+    command:     {ttl_s: 0.3, key_file: fleet.key, insecure: false}
     safety:      {stale_after_s: 0.1, max_speed: 0.5, max_yaw_rate: 2.5, max_accel: 2.0,
                   max_yaw_accel: 10.0, geofence: null, geofence_margin: 0.3}
     start_tolerance_m: 0.1
     connect_timeout_s: 5.0
 
 Robot i of the fleet (scenario order) is `robots[i]`. With `geofence: null` the fence is the
-map's bounds widened by `geofence_margin`.
+map's bounds widened by `geofence_margin`. The command link signs every packet with
+`command.key_file` (a robot's own `key_file` overrides it; `python -m hw_bridge.keygen FILE`
+writes one); relative key paths are relative to the YAML file's folder. Running without a key
+is an explicit choice: `command.insecure: true`.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from pathlib import Path
 from sigma.fleet.safety import SafetyLimits
 from sigma.yamlconf import build_strict, read_mapping
 
+from .command_link import INSECURE, load_key
 from .mocap import Calibration
 
 
@@ -58,6 +63,8 @@ class RobotLink:
     address: tuple[str, int]
     """Where the robot listens for the command link (host, UDP port)."""
     yaw_offset_deg: float = 0.0
+    key_file: str | None = None
+    """This robot's command-link key (default: the fleet's, `command.key_file`)."""
     """Heading of the robot's forward axis in its rigid body's frame."""
 
     def __post_init__(self) -> None:
@@ -75,10 +82,22 @@ class BridgeConfig:
     ttl_s: float = 0.3
     start_tolerance_m: float = 0.1
     connect_timeout_s: float = 5.0
+    key_file: str | None = None
+    """The fleet's command-link key file (resolved against the YAML's folder)."""
+    insecure: bool = False
+    """Run the command link unsigned (an explicit choice, loudly logged)."""
 
     def __post_init__(self) -> None:
         if not self.robots:
             raise ValueError("robots: at least one robot")
+        unkeyed = [k for k, r in enumerate(self.robots) if r.key_file is None]
+        if self.insecure and (self.key_file or len(unkeyed) < len(self.robots)):
+            raise ValueError("command.insecure: true and a key_file: choose one")
+        if not self.insecure and self.key_file is None and unkeyed:
+            raise ValueError(f"command.key_file is needed to sign the command link (robots "
+                             f"{unkeyed} have no key_file of their own): write one with "
+                             f"python -m hw_bridge.keygen FILE, or set command.insecure: true "
+                             f"to run it unsigned")
         ids = [r.rigid_body for r in self.robots]
         if len(set(ids)) != len(ids):
             raise ValueError(f"robots: rigid body ids {ids} are not distinct")
@@ -86,7 +105,9 @@ class BridgeConfig:
             raise ValueError(f"command.ttl_s = {self.ttl_s}: between 0.02 and 65 s")
 
     @classmethod
-    def from_dict(cls, data: dict, where: str = "bridge config") -> BridgeConfig:
+    def from_dict(cls, data: dict, where: str = "bridge config",
+                  base: Path | None = None) -> BridgeConfig:
+        """`base`: the folder relative key paths are resolved against (the YAML's)."""
         known = {"natnet", "calibration", "robots", "command", "safety", "start_tolerance_m",
                  "connect_timeout_s"}
         unknown = sorted(set(data) - known)
@@ -109,9 +130,21 @@ class BridgeConfig:
         margin = float(safety.pop("geofence_margin", 0.3))
         lim = build_strict(SafetyLimits, safety, f"{where}: safety", tuples)
         command = section("command")
-        unknown = sorted(set(command) - {"ttl_s"})
+        unknown = sorted(set(command) - {"ttl_s", "key_file", "insecure"})
         if unknown:
-            raise ValueError(f"{where}: command: unknown keys {unknown}; allowed: ttl_s")
+            raise ValueError(f"{where}: command: unknown keys {unknown}; allowed: insecure, "
+                             f"key_file, ttl_s")
+        if not isinstance(command.get("insecure", False), bool):
+            raise ValueError(f"{where}: command.insecure must be true or false, got "
+                             f"{command['insecure']!r}")
+
+        def resolved(value, what: str) -> str | None:
+            if value is None:
+                return None
+            if not isinstance(value, str) or not value:
+                raise ValueError(f"{where}: {what} must be a file name, got {value!r}")
+            return str(base / value) if base is not None and not Path(value).is_absolute() \
+                else value
         robots = data.get("robots")
         if not isinstance(robots, list):
             raise ValueError(f"{where}: robots must be a list of {{rigid_body, address}}")
@@ -119,18 +152,36 @@ class BridgeConfig:
         for k, r in enumerate(robots):
             if not isinstance(r, dict):
                 raise ValueError(f"{where}: robots[{k}] must be a mapping, got {r!r}")
+            r = {**r, "key_file": resolved(r.get("key_file"), f"robots[{k}].key_file")}
             links.append(build_strict(RobotLink, r, f"{where}: robots[{k}]", tuples))
         try:
             return cls(robots=tuple(links), natnet=nat, calibration=cal, safety=lim,
                        geofence_margin=margin, ttl_s=float(command.get("ttl_s", 0.3)),
                        start_tolerance_m=float(data.get("start_tolerance_m", 0.1)),
-                       connect_timeout_s=float(data.get("connect_timeout_s", 5.0)))
+                       connect_timeout_s=float(data.get("connect_timeout_s", 5.0)),
+                       key_file=resolved(command.get("key_file"), "command.key_file"),
+                       insecure=command.get("insecure", False))
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{where}: {exc}") from None
 
+    def command_keys(self, n_robots: int | None = None) -> dict[int, bytes]:
+        """Robot index -> its command-link key (INSECURE for an unsigned link), read now."""
+        links = self.robots[: n_robots if n_robots is not None else len(self.robots)]
+        if self.insecure:
+            return {i: INSECURE for i in range(len(links))}
+        cache: dict[str, bytes] = {}
+        keys = {}
+        for i, link in enumerate(links):
+            path = link.key_file or self.key_file
+            if path not in cache:
+                cache[path] = load_key(path)
+            keys[i] = cache[path]
+        return keys
+
     @classmethod
     def from_yaml(cls, path: str | Path) -> BridgeConfig:
-        return cls.from_dict(read_mapping(path, "bridge config"), where=str(path))
+        return cls.from_dict(read_mapping(path, "bridge config"), where=str(path),
+                             base=Path(path).parent)
 
     def to_dict(self) -> dict:
         safety = asdict(self.safety)
@@ -144,8 +195,11 @@ class BridgeConfig:
                             "yaw_deg": self.calibration.yaw_deg,
                             "up_axis": self.calibration.up_axis},
             "robots": [{"rigid_body": r.rigid_body, "address": list(r.address),
-                        "yaw_offset_deg": r.yaw_offset_deg} for r in self.robots],
-            "command": {"ttl_s": self.ttl_s},
+                        "yaw_offset_deg": r.yaw_offset_deg,
+                        **({"key_file": r.key_file} if r.key_file else {})}
+                       for r in self.robots],
+            "command": {"ttl_s": self.ttl_s, "key_file": self.key_file,
+                        "insecure": self.insecure},
             "safety": safety,
             "start_tolerance_m": self.start_tolerance_m,
             "connect_timeout_s": self.connect_timeout_s,

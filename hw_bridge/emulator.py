@@ -2,7 +2,7 @@
 tested end to end without hardware, over real sockets.
 
 A MuJoCo fleet (the scenario's room, robots on their start cells) runs in real time. Each
-robot obeys the command link like firmware would (`RobotReceiver`: TTL, sequence numbers,
+robot obeys the command link like firmware would (`RobotReceiver`: signatures, TTL, timestamps,
 e-stop) on the address the bridge config gives it. Motive's side answers NatNet's command
 channel (connect, keep-alive, bitstream requests) and streams the robots' poses as frames of
 the chosen NatNet version, in Motive's Y-up frame (the inverse of the config's calibration),
@@ -28,6 +28,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,7 +42,7 @@ from sigma.fleet.backend import MujocoBackend
 from sigma.fleet.scenario import Scenario
 
 from . import natnet
-from .command_link import RobotReceiver
+from .command_link import RobotReceiver, write_key
 from .config import BridgeConfig, NatNetConfig, RobotLink
 from .mocap import Calibration
 
@@ -134,7 +135,9 @@ class MotiveEmulator:
         links = config.robots[: self.n]
         self.rigid_bodies = np.array([r.rigid_body for r in links], dtype=np.int32)
         self.yaw_offset = np.radians([r.yaw_offset_deg for r in links])
-        self.receivers = [RobotReceiver(i, bind=tuple(r.address)) for i, r in enumerate(links)]
+        keys = config.command_keys(self.n)
+        self.receivers = [RobotReceiver(i, keys[i], bind=tuple(r.address))
+                          for i, r in enumerate(links)]
         nat = config.natnet
         self.command_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.command_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -352,20 +355,28 @@ def free_ports(count: int, host: str = "127.0.0.1") -> list[int]:
     return ports
 
 
-def demo_config(n_robots: int, host: str = "127.0.0.1") -> BridgeConfig:
-    """A loopback bridge config with free ports and a non-trivial calibration."""
+def demo_config(n_robots: int, host: str = "127.0.0.1",
+                key_file: str | Path | None = None) -> BridgeConfig:
+    """A loopback bridge config with free ports, a non-trivial calibration and a signed command
+    link: `key_file` if given (written if it does not exist), else a new key in a temporary
+    folder."""
+    if key_file is None:
+        key_file = Path(tempfile.mkdtemp(prefix="sigma-demo-key-")) / "fleet.key"
+    if not Path(key_file).exists():
+        write_key(key_file)
     ports = free_ports(n_robots + 1, host)
     robots = tuple(RobotLink(rigid_body=101 + i, address=(host, ports[1 + i]),
                              yaw_offset_deg=(15.0 * i) % 90) for i in range(n_robots))
     return BridgeConfig(robots=robots,
                         natnet=NatNetConfig(server=host, command_port=ports[0], local_ip=host),
-                        calibration=Calibration(offset=(-1.2, 0.8, 0.0), yaw_deg=30.0))
+                        calibration=Calibration(offset=(-1.2, 0.8, 0.0), yaw_deg=30.0),
+                        key_file=str(key_file))
 
 
 def run_demo(out: Path, scenario: Scenario, options: EmulatorOptions,
              emit=print) -> int:
     out.mkdir(parents=True, exist_ok=True)
-    config = demo_config(scenario.instance().n_agents)
+    config = demo_config(scenario.instance().n_agents, key_file=out / "fleet.key")
     (out / "bridge.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
     (out / "scenario.yaml").write_text(yaml.safe_dump(
         json.loads(json.dumps(scenario.to_dict())), sort_keys=False))

@@ -1,6 +1,7 @@
 """`python -m hw_bridge.estop --config bridge.yaml [--resume]`: E-STOP every robot of a bridge
 config from any terminal, straight over the command link, whether the fleet process is alive or
-not. The robots latch it (PROTOCOL.md) until `--resume`.
+not. The robots latch it (PROTOCOL.md) until `--resume`, which, like every command but an
+E-STOP, needs the fleet's key (the config's `command.key_file`).
 """
 
 from __future__ import annotations
@@ -21,11 +22,12 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         config = BridgeConfig.from_yaml(args.config)
+        keys = config.command_keys()
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     addresses = {i: tuple(r.address) for i, r in enumerate(config.robots)}
-    with CommandSender(addresses, config.ttl_s) as sender:
+    with CommandSender(addresses, keys, config.ttl_s) as sender:
         sent = (sender.resume if args.resume else sender.estop)(repeat=args.repeat)
         failed = sender.send_errors
     what = "RESUME" if args.resume else "E-STOP"

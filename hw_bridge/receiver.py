@@ -1,32 +1,45 @@
 """Reference robot side of the command link, as a command line tool.
 
-    python -m hw_bridge.receiver --robot-id 3 --port 9003 [--rate 50]
+    python -m hw_bridge.receiver --robot-id 3 --port 9003 --key-file fleet.key [--rate 50]
+        [--window-s 2.0] [--json]
+    python -m hw_bridge.receiver --robot-id 3 --port 9003 --insecure    # unsigned: a choice
 
 Listens for the fleet's commands to one robot, polls at ``--rate`` Hz and prints a line whenever
 the state or the twist to apply changes (what a firmware would send to its wheels), with the
-counts of rejected datagrams by reason. Ctrl-C exits with status 0. The logic lives in
+counts of rejected datagrams by reason. Ctrl-C or SIGTERM ends it with status 0; with ``--json``
+its last line is one JSON object: packets accepted, rejected by reason, E-STOPs obeyed unsigned,
+and the last twist applied while a command was active. The logic lives in
 :class:`hw_bridge.command_link.RobotReceiver`; this file only drives and prints it.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
+import signal
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
-from hw_bridge.command_link import Command, RobotReceiver
+from hw_bridge.command_link import (
+    DEFAULT_WINDOW_S,
+    INSECURE,
+    Command,
+    RobotReceiver,
+    load_key,
+)
 
 
 def format_command(t: float, cmd: Command, rejected: dict[str, int]) -> str:
     vx, vy, wz = cmd.twist.tolist()
-    seq = "-" if cmd.seq is None else str(cmd.seq)
-    age = "-" if cmd.seq is None else f"{cmd.age_s:.3f}s"
+    stamp = "-" if cmd.stamp is None else str(cmd.stamp)
+    age = "-" if cmd.stamp is None else f"{cmd.age_s:.3f}s"
     counts = " ".join(f"{k}={v}" for k, v in sorted(rejected.items())) or "none"
     return (
         f"[{t:9.3f}] {cmd.state:<7} vx={vx:+.3f} vy={vy:+.3f} wz={wz:+.3f} "
-        f"seq={seq} age={age} rejected: {counts}"
+        f"stamp={stamp} age={age} rejected: {counts}"
     )
 
 
@@ -45,6 +58,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--duration", type=float, default=0.0, help="stop after this many seconds (0: run forever)"
     )
+    keys = parser.add_mutually_exclusive_group(required=True)
+    keys.add_argument("--key-file", type=Path, help="the fleet's key (python -m hw_bridge.keygen)")
+    keys.add_argument("--insecure", action="store_true",
+                      help="accept unsigned packets: anyone on the network can drive the robot")
+    parser.add_argument("--window-s", type=float, default=DEFAULT_WINDOW_S,
+                        help="accept packets stamped within this many seconds of this "
+                             f"computer's clock (default {DEFAULT_WINDOW_S:g})")
+    parser.add_argument("--json", action="store_true",
+                        help="end with one JSON line of the counts and the last twist")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every dropped datagram")
     args = parser.parse_args(argv)
     if args.rate <= 0:
@@ -57,8 +79,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not 0 <= args.port <= 65535:
         parser.error(f"--port {args.port}: out of range 0..65535")
     try:
-        receiver = RobotReceiver(args.robot_id, (args.host, args.port))
-    except ValueError as exc:  # the robot id
+        key = INSECURE if args.insecure else load_key(args.key_file)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, _stop)
+    try:
+        receiver = RobotReceiver(args.robot_id, key, (args.host, args.port),
+                                 window_s=args.window_s)
+    except ValueError as exc:  # the robot id, the window
         parser.error(str(exc))
     except OSError as exc:  # port in use, address not on this machine
         print(f"error: cannot listen on {args.host}:{args.port}: {exc.strerror or exc}",
@@ -70,12 +99,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     start = time.monotonic()
     last: tuple[str, list[float]] | None = None
     last_rejected: dict[str, int] = {}
+    applied = [0.0, 0.0, 0.0]  # the last twist applied while a command was active
     try:
         tick = start
         while True:
             cmd = receiver.poll()
             now = time.monotonic()
             rejected = dict(receiver.rejected)
+            if cmd.state == "active":
+                applied = cmd.twist.tolist()
             key = (cmd.state, cmd.twist.tolist())
             if key != last or rejected != last_rejected:
                 say(format_command(now - start, cmd, rejected))
@@ -94,7 +126,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         receiver.close()
     total = sum(receiver.rejected.values())
     say(f"accepted {receiver.accepted} packets, rejected {total}")
+    if args.json:
+        final = receiver.current()
+        say(json.dumps({"robot_id": args.robot_id, "accepted": receiver.accepted,
+                        "rejected": dict(sorted(receiver.rejected.items())),
+                        "unsigned_estops": receiver.unsigned_estops, "state": final.state,
+                        "last_twist": applied,
+                        "signed": not args.insecure}))
     return 0
+
+
+def _stop(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

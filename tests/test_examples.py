@@ -3,6 +3,7 @@
 import json
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import time
@@ -45,11 +46,17 @@ def test_the_scenario_example_runs_as_written(tmp_path):
 
 
 def test_the_bridge_example_drives_the_emulated_lab_as_written(tmp_path):
-    emulator_cmd, fleet_cmd = commands_in(EXAMPLES / "bridge.yaml")
+    keygen_cmd, emulator_cmd, fleet_cmd = commands_in(EXAMPLES / "bridge.yaml")
+    assert keygen_cmd[1:] == ["-m", "hw_bridge.keygen", "examples/lab.key"]
     assert emulator_cmd[1:3] == ["-m", "hw_bridge.emulator"]
     assert fleet_cmd[1:5] == ["-m", "sigma.fleet_sim", "--backend", "hardware"]
+    work = tmp_path / "work"  # a user's copy: the key it makes lands there, not in the repo
+    shutil.copytree(EXAMPLES, work / "examples", ignore=shutil.ignore_patterns("*.key"))
+    keygen = subprocess.run(keygen_cmd, cwd=work, env=ENV, capture_output=True, text=True,
+                            timeout=60)
+    assert keygen.returncode == 0, keygen.stderr
     log = open(tmp_path / "emulator.log", "w")  # noqa: SIM115 - closed below
-    emulator = subprocess.Popen(emulator_cmd, cwd=ROOT, env=ENV, stdout=log,
+    emulator = subprocess.Popen(emulator_cmd, cwd=work, env=ENV, stdout=log,
                                 stderr=subprocess.STDOUT)
     try:
         deadline = time.time() + 60
@@ -59,7 +66,7 @@ def test_the_bridge_example_drives_the_emulated_lab_as_written(tmp_path):
                             + (tmp_path / "emulator.log").read_text()[-2000:])
             time.sleep(0.2)
         proc = subprocess.run([*fleet_cmd, "--quiet", "--out", str(tmp_path / "run"),
-                               "--summary-json", str(tmp_path / "summary.json")], cwd=ROOT,
+                               "--summary-json", str(tmp_path / "summary.json")], cwd=work,
                               env=ENV, capture_output=True, text=True, timeout=300)
     finally:
         emulator.terminate()
@@ -69,3 +76,4 @@ def test_the_bridge_example_drives_the_emulated_lab_as_written(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["success"] and summary["backend"] == "hardware" and summary["robots"] == 4
     assert summary["link"]["frames_received"] > 100 and summary["estop"] is None
+    assert summary["link"]["signed"] is True

@@ -117,9 +117,9 @@ SCHEMAS: dict[str, dict] = {
         ["t", "frame", "timestamp", "ids", "x", "y", "z", "qx", "qy", "qz", "qw", "valid",
          "error"]),
     "sigma.RobotCommands": _obj("sigma.RobotCommands", {
-        "t": _num(), "robots": _arr(_int(0)), "seq": _arr(_int(0)), "vx": _arr(_num()),
+        "t": _num(), "robots": _arr(_int(0)), "stamp_us": _arr(_int(0)), "vx": _arr(_num()),
         "vy": _arr(_num()), "wz": _arr(_num()), "ttl_s": _num(), "flags": _int(0)},
-        ["t", "robots", "seq", "vx", "vy", "wz", "ttl_s", "flags"]),
+        ["t", "robots", "stamp_us", "vx", "vy", "wz", "ttl_s", "flags"]),
 }
 
 

@@ -313,12 +313,14 @@ def test_estop_stops_every_robot_at_once():
 def test_estop_command_latches_every_robot_and_resume_clears_it(tmp_path):
     import yaml
 
-    from hw_bridge.command_link import RobotReceiver
+    from hw_bridge.command_link import RobotReceiver, load_key
     from hw_bridge.estop import main as estop_main
 
-    receivers = [RobotReceiver(i, bind=("127.0.0.1", 0)) for i in range(3)]
+    demo = demo_config(3, key_file=tmp_path / "fleet.key")
+    key = load_key(tmp_path / "fleet.key")
+    receivers = [RobotReceiver(i, key, bind=("127.0.0.1", 0)) for i in range(3)]
     try:
-        config = demo_config(3).to_dict()
+        config = demo.to_dict()
         for i, rx in enumerate(receivers):
             config["robots"][i]["address"] = list(rx.address)
         (tmp_path / "bridge.yaml").write_text(yaml.safe_dump(config))
@@ -332,9 +334,52 @@ def test_estop_command_latches_every_robot_and_resume_clears_it(tmp_path):
         # commands a motion.
         assert [c.state for c in after] == ["active"] * 3
         assert all((c.twist == 0).all() for c in after)
+        # Without the fleet's key, an E-STOP still stops every robot (fail-safe) but no RESUME
+        # gets through: the key decides who may make robots move.
+        config["command"]["key_file"] = str(tmp_path / "attacker.key")
+        from hw_bridge.command_link import write_key
+
+        write_key(tmp_path / "attacker.key")
+        (tmp_path / "attacker.yaml").write_text(yaml.safe_dump(config))
+        assert estop_main(["--config", str(tmp_path / "attacker.yaml")]) == 0
+        time.sleep(0.05)
+        assert [rx.poll().state for rx in receivers] == ["estop"] * 3
+        assert estop_main(["--config", str(tmp_path / "attacker.yaml"), "--resume"]) == 0
+        time.sleep(0.05)
+        assert [rx.poll().state for rx in receivers] == ["estop"] * 3
+        assert all(rx.unsigned_estops > 0 and rx.rejected["bad_tag"] >= 5 for rx in receivers)
     finally:
         for rx in receivers:
             rx.close()
+
+
+def test_the_command_key_is_an_explicit_part_of_the_config(tmp_path):
+    from hw_bridge.command_link import INSECURE, load_key, write_key
+
+    base = {"robots": [{"rigid_body": 1, "address": ["127.0.0.1", 9101]},
+                       {"rigid_body": 2, "address": ["127.0.0.1", 9102],
+                        "key_file": "robot2.key"}]}
+    (tmp_path / "no-key.yaml").write_text(json.dumps(base))
+    with pytest.raises(ValueError, match=r"command.key_file is needed .*robots \[0\] .* "
+                                         r"hw_bridge.keygen .* command.insecure: true"):
+        BridgeConfig.from_yaml(tmp_path / "no-key.yaml")
+    write_key(tmp_path / "fleet.key")
+    write_key(tmp_path / "robot2.key")
+    (tmp_path / "keyed.yaml").write_text(json.dumps({**base, "command": {"key_file": "fleet.key"}}))
+    keys = BridgeConfig.from_yaml(tmp_path / "keyed.yaml").command_keys()
+    assert keys == {0: load_key(tmp_path / "fleet.key"), 1: load_key(tmp_path / "robot2.key")}
+    (tmp_path / "both.yaml").write_text(json.dumps({**base, "command": {"insecure": True}}))
+    with pytest.raises(ValueError, match="insecure: true and a key_file: choose one"):
+        BridgeConfig.from_yaml(tmp_path / "both.yaml")
+    plain = {"robots": base["robots"][:1], "command": {"insecure": True}}
+    (tmp_path / "insecure.yaml").write_text(json.dumps(plain))
+    assert BridgeConfig.from_yaml(tmp_path / "insecure.yaml").command_keys() == {0: INSECURE}
+    (tmp_path / "typo.yaml").write_text(json.dumps({**plain, "command": {"insecure": "yes"}}))
+    with pytest.raises(ValueError, match="insecure must be true or false"):
+        BridgeConfig.from_yaml(tmp_path / "typo.yaml")
+    (tmp_path / "gone.yaml").write_text(json.dumps({**base, "command": {"key_file": "x.key"}}))
+    with pytest.raises(ValueError, match="no such key file"):
+        BridgeConfig.from_yaml(tmp_path / "gone.yaml").command_keys()
 
 
 def test_the_sdk_sample_client_talks_to_the_emulator():
@@ -432,6 +477,7 @@ def test_demo_runs_both_sides_as_processes_survives_a_lost_body_and_logs_like_a_
     assert "{" not in proc.stdout.split("bridge ", 1)[1].splitlines()[0]  # no raw dict
     assert summary["robot_robot_contacts"] == 0 and summary["estop"] is None
     assert summary["link"]["frames_received"] > 100
+    assert summary["link"]["signed"] is True  # the demo's link runs signed end to end
     with open(out / "run.mcap", "rb") as f:
         reader = make_reader(f)
         topics = {c.topic for c in reader.get_summary().channels.values()}

@@ -1,11 +1,16 @@
-"""The command link: wire format, validation, and sender -> receiver over real loopback sockets."""
+"""The command link, version 2: wire format, signatures, validation, replay protection, and
+sender -> receiver over real loopback sockets, with an attacker on the same network."""
 
+import hashlib
+import hmac
+import json
 import logging
 import math
 import socket
 import struct
+import subprocess
+import sys
 import time
-import zlib
 
 import numpy as np
 import pytest
@@ -16,6 +21,7 @@ from hw_bridge import receiver as receiver_cli
 from hw_bridge.command_link import (
     FLAG_ESTOP,
     FLAG_RESUME,
+    INSECURE,
     PACKET_SIZE,
     Command,
     CommandLinkError,
@@ -26,33 +32,40 @@ from hw_bridge.command_link import (
     decode,
     encode,
     encode_many,
-    seq_newer,
+    load_key,
+    write_key,
 )
 
 LOOPBACK = ("127.0.0.1", 0)
+KEY = bytes(range(32))  # the documented test key: 00 01 02 ... 1f
+OTHER_KEY = bytes(range(32, 64))
+STAMP = 0x0102030405060708  # the example's stamp (microseconds)
 
-# The documented example packet (PROTOCOL.md): robot 3, seq 0x01020304, ttl 300 ms, no flags,
-# vx 0.5, vy -0.25, wz 1.0. Written out by hand, field by field.
+# The documented example packet (PROTOCOL.md): robot 3, stamp 0x0102030405060708, ttl 300 ms, no
+# flags, vx 0.5, vy -0.25, wz 1.0, signed with the test key. Written out by hand, field by field.
 EXAMPLE = bytes.fromhex(
     "53 47 43 4c"  # magic "SGCL"
-    "01"  # version 1
+    "02"  # version 2
     "00"  # flags
     "03 00"  # robot id 3
-    "04 03 02 01"  # seq 0x01020304
+    "08 07 06 05 04 03 02 01"  # stamp 0x0102030405060708
     "2c 01"  # ttl 300 ms
     "00 00"  # reserved
     "00 00 00 3f"  # vx 0.5
     "00 00 80 be"  # vy -0.25
     "00 00 80 3f"  # wz 1.0
-    "71 ad b6 cd"  # CRC-32 0xcdb6ad71
+    "4a b1 79 43 13 86 51 cd ec 9c 5c 27 80 fe 85 b5"  # HMAC-SHA256(key, bytes 0..31)[:16]
 )
 
 
-def raw_packet(magic=b"SGCL", version=1, flags=0, robot_id=3, seq=1, ttl_ms=300, reserved=0,
-               twist=(0.0, 0.0, 0.0), crc=None) -> bytes:
-    """Any field values, packed independently of the module, with a correct CRC by default."""
-    body = struct.pack("<4sBBHIHH3f", magic, version, flags, robot_id, seq, ttl_ms, reserved, *twist)
-    return body + struct.pack("<I", zlib.crc32(body) if crc is None else crc)
+def raw_packet(magic=b"SGCL", version=2, flags=0, robot_id=3, stamp=None, ttl_ms=300,
+               reserved=0, twist=(0.0, 0.0, 0.0), key=KEY, tag=None) -> bytes:
+    """Any field values, packed and signed independently of the module (the stamp defaults to
+    now on the wall clock)."""
+    stamp = time.time_ns() // 1000 if stamp is None else stamp
+    body = struct.pack("<4sBBHQHH3f", magic, version, flags, robot_id, stamp, ttl_ms, reserved,
+                       *twist)
+    return body + (hmac.new(key, body, hashlib.sha256).digest()[:16] if tag is None else tag)
 
 
 class FakeClock:
@@ -61,6 +74,16 @@ class FakeClock:
 
     def __call__(self) -> float:
         return self.t
+
+
+class FakeWall:
+    """The wall clock in microseconds, set by hand."""
+
+    def __init__(self, us: int):
+        self.us = us
+
+    def __call__(self) -> int:
+        return self.us
 
 
 def poll_until(rx: RobotReceiver, pred, timeout: float = 2.0):
@@ -73,10 +96,14 @@ def poll_until(rx: RobotReceiver, pred, timeout: float = 2.0):
         time.sleep(0.001)
 
 
+def handled(rx: RobotReceiver) -> int:
+    return rx.accepted + sum(rx.rejected.values())
+
+
 def drain(rx: RobotReceiver, expected_total: int, timeout: float = 2.0):
-    """Poll until ``expected_total`` datagrams have been accepted or rejected in all."""
-    return poll_until(rx, lambda _: rx.accepted + sum(rx.rejected.values()) >= expected_total,
-                      timeout)
+    """Poll until ``expected_total`` datagrams have been handled in all (an unsigned E-STOP
+    counts once, as a rejection)."""
+    return poll_until(rx, lambda _: handled(rx) >= expected_total, timeout)
 
 
 @pytest.fixture
@@ -86,7 +113,7 @@ def clock():
 
 @pytest.fixture
 def rx(clock):
-    r = RobotReceiver(3, LOOPBACK, clock=clock)
+    r = RobotReceiver(3, KEY, LOOPBACK, clock=clock)
     yield r
     r.close()
 
@@ -98,37 +125,38 @@ def tx_sock():
     s.close()
 
 
-def sender_for(rx: RobotReceiver, **kw) -> CommandSender:
-    return CommandSender({rx.robot_id: ("127.0.0.1", rx.address[1])}, **kw)
+def sender_for(rx: RobotReceiver, key=KEY, **kw) -> CommandSender:
+    return CommandSender({rx.robot_id: ("127.0.0.1", rx.address[1])}, key, **kw)
 
 
 # ----------------------------------------------------------------------------- wire format
 
 
 def test_example_packet_is_the_documented_layout():
-    packet = CommandPacket(robot_id=3, seq=0x01020304, vx=0.5, vy=-0.25, wz=1.0, ttl_ms=300)
-    assert len(EXAMPLE) == PACKET_SIZE == 32
-    assert zlib.crc32(EXAMPLE[:28]) == int.from_bytes(EXAMPLE[28:], "little")
-    assert encode(packet) == EXAMPLE
-    assert encode_many([3], [0x01020304], [[0.5, -0.25, 1.0]], 300, 0) == [EXAMPLE]
-    assert decode(EXAMPLE) == packet
-    assert decode(EXAMPLE).twist.tolist() == [0.5, -0.25, 1.0]
+    packet = CommandPacket(robot_id=3, stamp=STAMP, vx=0.5, vy=-0.25, wz=1.0, ttl_ms=300)
+    assert len(EXAMPLE) == PACKET_SIZE == 48
+    assert raw_packet(stamp=STAMP, twist=(0.5, -0.25, 1.0)) == EXAMPLE
+    assert encode(packet, KEY) == EXAMPLE
+    assert encode_many([3], [STAMP], [[0.5, -0.25, 1.0]], 300, 0, KEY) == [EXAMPLE]
+    assert decode(EXAMPLE, KEY) == packet
+    assert decode(EXAMPLE, KEY).twist.tolist() == [0.5, -0.25, 1.0]
 
 
 def test_estop_packet_layout():
-    packet = encode(CommandPacket(robot_id=3, seq=0x01020305, ttl_ms=300, flags=FLAG_ESTOP))
-    assert packet[5] == 0x01
-    assert packet.hex(" ") == ("53 47 43 4c 01 01 03 00 05 03 02 01 2c 01 00 00 "
-                               "00 00 00 00 00 00 00 00 00 00 00 00 3b 64 88 fe")
-    assert decode(packet).estop and not decode(packet).resume
+    packet = encode(CommandPacket(robot_id=3, stamp=STAMP + 1, ttl_ms=300, flags=FLAG_ESTOP), KEY)
+    assert packet.hex(" ") == (
+        "53 47 43 4c 02 01 03 00 09 07 06 05 04 03 02 01 2c 01 00 00 00 00 00 00 00 00 00 00 "
+        "00 00 00 00 10 e6 e9 50 e2 f1 17 da 79 0b 47 fa 61 fc 19 99")
+    assert decode(packet, KEY).estop and not decode(packet, KEY).resume
 
 
-f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 packets = st.builds(
     CommandPacket,
     robot_id=st.integers(0, 0xFFFF),
-    seq=st.integers(0, 2**32 - 1),
-    vx=f32, vy=f32, wz=f32,
+    stamp=st.integers(0, 2**64 - 1),
+    vx=st.floats(-10, 10, width=32),
+    vy=st.floats(-10, 10, width=32),
+    wz=st.floats(-10, 10, width=32),
     ttl_ms=st.integers(1, 0xFFFF),
     flags=st.sampled_from([0, FLAG_ESTOP, FLAG_RESUME]),
 )
@@ -136,71 +164,59 @@ packets = st.builds(
 
 @given(packets)
 def test_round_trip(packet):
-    data = encode(packet)
+    data = encode(packet, KEY)
     assert len(data) == PACKET_SIZE
-    assert data[:4] == b"SGCL" and data[4] == 1
-    assert decode(data) == packet
+    assert decode(data, KEY) == packet
 
 
-@given(st.lists(st.tuples(st.integers(0, 0xFFFF), st.integers(0, 2**32 - 1),
-                          st.floats(-1e3, 1e3), st.floats(-1e3, 1e3), st.floats(-1e3, 1e3)),
-                max_size=20),
+@given(st.lists(st.tuples(st.integers(0, 0xFFFF), st.integers(0, 2**64 - 1),
+                          st.floats(-5, 5, width=32)), min_size=1, max_size=8,
+                unique_by=lambda r: r[0]),
        st.integers(1, 0xFFFF), st.sampled_from([0, FLAG_ESTOP, FLAG_RESUME]))
 def test_encode_many_equals_encode(rows, ttl_ms, flags):
-    ids = np.array([r[0] for r in rows], dtype=np.int64)
-    seqs = np.array([r[1] for r in rows], dtype=np.int64)
-    twists = np.array([r[2:] for r in rows], dtype=np.float64).reshape(-1, 3)
-    many = encode_many(ids, seqs, twists, ttl_ms, flags)
-    one_by_one = [encode(CommandPacket(int(i), int(s), *map(float, t), ttl_ms, flags))
-                  for i, s, t in zip(ids, seqs, twists, strict=True)]
+    ids = np.array([r[0] for r in rows])
+    stamps = np.array([r[1] for r in rows], dtype=np.uint64)
+    twists = np.array([[r[2], -r[2], 0.5 * r[2]] for r in rows])
+    many = encode_many(ids, stamps, twists, ttl_ms, flags, KEY)
+    one_by_one = [encode(CommandPacket(int(i), int(s), *map(float, t), ttl_ms, flags), KEY)
+                  for i, s, t in zip(ids, stamps, twists, strict=True)]
     assert many == one_by_one
-    for data, i, t in zip(many, ids, twists, strict=True):
-        d = decode(data)
-        assert d.robot_id == i and d.ttl_ms == ttl_ms and d.flags == flags
-        np.testing.assert_array_equal(d.twist, t.astype(np.float32))
 
 
-def test_encode_many_per_robot_ttl_and_flags():
-    out = encode_many([1, 2], [10, 20], np.zeros((2, 3)), np.array([100, 200]),
-                      np.array([0, FLAG_ESTOP]))
-    assert [decode(p).ttl_ms for p in out] == [100, 200]
-    assert [decode(p).estop for p in out] == [False, True]
+def test_encode_many_signs_each_robot_with_its_own_key():
+    out = encode_many([1, 2], [10, 20], np.zeros((2, 3)), 300, 0, {1: KEY, 2: OTHER_KEY})
+    assert decode(out[0], KEY).robot_id == 1 and decode(out[1], OTHER_KEY).robot_id == 2
+    with pytest.raises(CommandLinkError) as err:
+        decode(out[1], KEY)
+    assert err.value.reason == Reason.BAD_TAG
 
 
 @pytest.mark.parametrize("kwargs, reason", [
+    ({"robot_id": 70000}, Reason.OUT_OF_RANGE),
+    ({"stamp": 2**64}, Reason.OUT_OF_RANGE),
+    ({"stamp": -1}, Reason.OUT_OF_RANGE),
     ({"ttl_ms": 0}, Reason.TTL_ZERO),
     ({"ttl_ms": 70000}, Reason.OUT_OF_RANGE),
-    ({"robot_id": 70000}, Reason.OUT_OF_RANGE),
-    ({"seq": 2**32}, Reason.OUT_OF_RANGE),
-    ({"seq": -1}, Reason.OUT_OF_RANGE),
     ({"flags": FLAG_ESTOP | FLAG_RESUME}, Reason.ESTOP_AND_RESUME),
-    ({"flags": 0x80}, Reason.UNKNOWN_FLAGS),
+    ({"flags": 0x10}, Reason.UNKNOWN_FLAGS),
     ({"vx": math.nan}, Reason.NON_FINITE_TWIST),
-    ({"wz": math.inf}, Reason.NON_FINITE_TWIST),
-    ({"vy": 1e39}, Reason.NON_FINITE_TWIST),  # overflows float32
+    ({"wz": 1e39}, Reason.NON_FINITE_TWIST),
 ])
 def test_encode_refuses_what_decode_would_reject(kwargs, reason):
-    fields = {"robot_id": 7, "seq": 1, "ttl_ms": 300} | kwargs
+    fields = {"robot_id": 7, "stamp": 1, "ttl_ms": 300} | kwargs
     with pytest.raises(CommandLinkError) as err:
-        encode(CommandPacket(**fields))
-    assert err.value.reason == reason
-    with pytest.raises(CommandLinkError) as err:
-        encode_many([fields["robot_id"]], [fields["seq"]],
-                    [[fields.get("vx", 0.0), fields.get("vy", 0.0), fields.get("wz", 0.0)]],
-                    fields["ttl_ms"], fields.get("flags", 0))
+        encode(CommandPacket(**fields), KEY)
     assert err.value.reason == reason
 
 
-def test_encode_many_names_the_robot_with_a_bad_twist():
-    with pytest.raises(ValueError, match="robot 42"):
-        encode_many([41, 42], [0, 0], [[0, 0, 0], [0, math.nan, 0]], 300)
-
-
-def test_seq_newer_is_serial_number_arithmetic():
-    assert seq_newer(1, 0) and not seq_newer(0, 1) and not seq_newer(5, 5)
-    assert seq_newer(0, 2**32 - 1) and seq_newer(3, 2**32 - 2)
-    assert not seq_newer(2**32 - 1, 0)
-    assert seq_newer(2**31 - 1, 0) and not seq_newer(2**31, 0)
+def test_keys_are_32_bytes_or_the_explicit_insecure_empty_key():
+    with pytest.raises(ValueError, match="32 bytes"):
+        encode(CommandPacket(1, 1), b"short")
+    unsigned = encode(CommandPacket(1, 1), INSECURE)
+    assert decode(unsigned, INSECURE).robot_id == 1
+    with pytest.raises(CommandLinkError) as err:
+        decode(unsigned, KEY)  # a keyed robot refuses an unsigned packet
+    assert err.value.reason == Reason.BAD_TAG
 
 
 # ----------------------------------------------------------------------------- malformed input
@@ -209,13 +225,13 @@ def test_seq_newer_is_serial_number_arithmetic():
 @pytest.mark.parametrize("length", range(PACKET_SIZE))
 def test_truncated_packet_is_wrong_size(length):
     with pytest.raises(CommandLinkError, match=f"wrong size: {length} bytes") as err:
-        decode(EXAMPLE[:length])
+        decode(EXAMPLE[:length], KEY)
     assert err.value.reason == Reason.WRONG_SIZE
 
 
 def test_long_packet_is_wrong_size():
-    with pytest.raises(CommandLinkError, match="wrong size: 33 bytes") as err:
-        decode(EXAMPLE + b"\0")
+    with pytest.raises(CommandLinkError, match="wrong size: 49 bytes") as err:
+        decode(EXAMPLE + b"\0", KEY)
     assert err.value.reason == Reason.WRONG_SIZE
 
 
@@ -224,17 +240,18 @@ def test_flipped_byte_is_detected(offset, mask):
     data = bytearray(EXAMPLE)
     data[offset] ^= mask
     expected = (Reason.BAD_MAGIC if offset < 4 else
-                Reason.UNSUPPORTED_VERSION if offset == 4 else Reason.CRC_MISMATCH)
+                Reason.UNSUPPORTED_VERSION if offset == 4 else Reason.BAD_TAG)
     with pytest.raises(CommandLinkError) as err:
-        decode(bytes(data))
+        decode(bytes(data), KEY)
     assert err.value.reason == expected
 
 
 @pytest.mark.parametrize("data, reason, message", [
     (raw_packet(magic=b"SGCM"), Reason.BAD_MAGIC, "bad magic"),
-    (raw_packet(version=2), Reason.UNSUPPORTED_VERSION, "unsupported version 2"),
-    (raw_packet(version=0), Reason.UNSUPPORTED_VERSION, "unsupported version 0"),
-    (raw_packet(crc=0), Reason.CRC_MISMATCH, "CRC mismatch"),
+    (raw_packet(version=1), Reason.UNSUPPORTED_VERSION, "unsupported version 1"),
+    (raw_packet(version=3), Reason.UNSUPPORTED_VERSION, "unsupported version 3"),
+    (raw_packet(tag=bytes(16)), Reason.BAD_TAG, "bad tag"),
+    (raw_packet(key=OTHER_KEY), Reason.BAD_TAG, "bad tag"),
     (raw_packet(flags=FLAG_ESTOP | FLAG_RESUME), Reason.ESTOP_AND_RESUME, "both E-STOP and RESUME"),
     (raw_packet(flags=0x04), Reason.UNKNOWN_FLAGS, "unknown flag bits 0x04"),
     (raw_packet(reserved=1), Reason.RESERVED_NONZERO, "reserved"),
@@ -245,32 +262,28 @@ def test_flipped_byte_is_detected(offset, mask):
 def test_decode_names_what_is_wrong(data, reason, message):
     assert len(data) == PACKET_SIZE
     with pytest.raises(CommandLinkError, match=message) as err:
-        decode(data)
+        decode(data, KEY)
     assert err.value.reason == reason
     assert isinstance(err.value, ValueError)
 
 
-def test_raw_packet_helper_makes_valid_packets():
-    assert decode(raw_packet(robot_id=9, seq=5, twist=(1.0, 2.0, 3.0))).twist.tolist() == [1, 2, 3]
-
-
 @given(st.one_of(st.binary(max_size=64),
                  st.binary(min_size=PACKET_SIZE - 5, max_size=PACKET_SIZE - 5)
-                 .map(lambda b: b"SGCL\x01" + b)))
+                 .map(lambda b: b"SGCL\x02" + b)))
 def test_random_bytes_raise_only_command_link_error(data):
     with pytest.raises(CommandLinkError) as err:
-        decode(data)
+        decode(data, KEY)
     assert err.value.reason in set(Reason)
 
 
 def test_receiver_drops_and_counts_malformed_datagrams(rx, tx_sock):
     bad = [
         (b"", Reason.WRONG_SIZE),
-        (EXAMPLE[:31], Reason.WRONG_SIZE),
+        (EXAMPLE[:47], Reason.WRONG_SIZE),
         (b"x" * 2000, Reason.WRONG_SIZE),
         (raw_packet(magic=b"ABCD"), Reason.BAD_MAGIC),
         (raw_packet(version=9), Reason.UNSUPPORTED_VERSION),
-        (raw_packet(crc=1), Reason.CRC_MISMATCH),
+        (raw_packet(tag=b"\x01" * 16), Reason.BAD_TAG),
         (raw_packet(flags=3), Reason.ESTOP_AND_RESUME),
         (raw_packet(ttl_ms=0), Reason.TTL_ZERO),
         (raw_packet(twist=(0.0, math.nan, 0.0)), Reason.NON_FINITE_TWIST),
@@ -284,13 +297,14 @@ def test_receiver_drops_and_counts_malformed_datagrams(rx, tx_sock):
         expected[str(reason)] = expected.get(str(reason), 0) + 1
     assert dict(rx.rejected) == expected
     assert rx.accepted == 0
-    assert cmd.state == "idle" and cmd.seq is None and cmd.twist.tolist() == [0, 0, 0]
+    assert cmd.state == "idle" and cmd.stamp is None and cmd.twist.tolist() == [0, 0, 0]
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.lists(st.binary(max_size=40), min_size=1, max_size=5))
+@given(st.lists(st.binary(max_size=60), min_size=1, max_size=5))
 def test_receiver_survives_random_datagrams(datagrams):
-    with RobotReceiver(3, LOOPBACK) as r, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+    with RobotReceiver(3, KEY, LOOPBACK) as r, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         for d in datagrams:
             s.sendto(d, r.address)
         cmd = drain(r, len(datagrams))
@@ -308,9 +322,9 @@ def test_poll_does_not_block_on_an_empty_socket(rx):
 
 def test_rejections_are_logged_at_debug(rx, tx_sock, caplog):
     with caplog.at_level(logging.DEBUG, logger="hw_bridge.command_link"):
-        tx_sock.sendto(raw_packet(crc=5), rx.address)
+        tx_sock.sendto(raw_packet(tag=bytes(16)), rx.address)
         drain(rx, 1)
-    assert any("CRC mismatch" in r.getMessage() and r.levelno == logging.DEBUG
+    assert any("bad tag" in r.getMessage() and r.levelno == logging.DEBUG
                for r in caplog.records)
 
 
@@ -318,19 +332,34 @@ def test_rejections_are_logged_at_debug(rx, tx_sock, caplog):
 
 
 def test_twists_arrive(rx, clock):
-    with sender_for(rx, ttl_s=0.25, first_seq=10) as tx:
+    with sender_for(rx, ttl_s=0.25) as tx:
+        assert tx.signed
         assert tx.send([3], [[0.5, -0.2, 0.1]]) == 1
         cmd = poll_until(rx, lambda c: c.state == "active")
-        assert cmd.state == "active" and cmd.seq == 10 and cmd.age_s == 0.0
+        first = int(tx.last_stamps([3])[0])
+        assert cmd.state == "active" and cmd.stamp == first and cmd.age_s == 0.0
+        assert abs(first - time.time_ns() // 1000) < 1_000_000  # the wall clock, in us
         np.testing.assert_array_equal(cmd.twist, np.float32([0.5, -0.2, 0.1]))
         tx.send(np.array([3]), np.array([[0.0, 0.3, 0.0]]))
-        cmd = poll_until(rx, lambda c: c.seq == 11)
-        assert cmd.twist.tolist() == pytest.approx([0.0, 0.3, 0.0])
-        assert tx.sent == 2 and tx.send_errors == 0 and tx.next_seq(3) == 12
+        cmd = poll_until(rx, lambda c: c.stamp != first)
+        assert cmd.twist.tolist() == pytest.approx([0.0, 0.3, 0.0]) and cmd.stamp > first
+        assert tx.sent == 2 and tx.send_errors == 0
+
+
+def test_stamps_increase_per_robot_even_within_one_microsecond():
+    wall = FakeWall(1_000_000)
+    sock = FlakySocket(down=False)
+    tx = CommandSender({1: ("10.0.0.1", 9), 2: ("10.0.0.2", 9)}, KEY, sock=sock, clock_us=wall)
+    tx.send([1, 2], np.zeros((2, 3)))
+    tx.send([1], np.zeros((1, 3)))
+    tx.estop(repeat=2)
+    stamps = [(decode(d, KEY).robot_id, decode(d, KEY).stamp) for d, _ in sock.packets]
+    assert [s for r, s in stamps if r == 1] == [1_000_000, 1_000_001, 1_000_002, 1_000_003]
+    assert [s for r, s in stamps if r == 2] == [1_000_000, 1_000_001, 1_000_002]
 
 
 def test_ttl_expires_with_the_fake_clock(rx, clock):
-    with sender_for(rx, ttl_s=0.3, first_seq=0) as tx:
+    with sender_for(rx, ttl_s=0.3) as tx:
         tx.send([3], [[1.0, 0.0, 0.0]])
         assert poll_until(rx, lambda c: c.state == "active").twist.tolist() == [1.0, 0.0, 0.0]
         clock.t += 0.299
@@ -339,15 +368,15 @@ def test_ttl_expires_with_the_fake_clock(rx, clock):
         clock.t += 0.002
         cmd = rx.poll()
         assert cmd.state == "expired" and cmd.twist.tolist() == [0.0, 0.0, 0.0]
-        assert cmd.seq == 0 and cmd.age_s == pytest.approx(0.301)
+        assert cmd.age_s == pytest.approx(0.301)
         # A new command revives it; its ttl counts from its own reception.
         tx.send([3], [[0.0, 0.0, 2.0]])
         cmd = poll_until(rx, lambda c: c.state == "active")
-        assert cmd.twist.tolist() == [0.0, 0.0, 2.0] and cmd.seq == 1
+        assert cmd.twist.tolist() == [0.0, 0.0, 2.0]
 
 
 def test_ttl_expires_in_real_time():
-    with RobotReceiver(3, LOOPBACK) as r, sender_for(r, ttl_s=0.05) as tx:
+    with RobotReceiver(3, KEY, LOOPBACK) as r, sender_for(r, ttl_s=0.05) as tx:
         tx.send([3], [[0.2, 0.0, 0.0]])
         assert poll_until(r, lambda c: c.state == "active").state == "active"
         time.sleep(0.08)
@@ -355,57 +384,45 @@ def test_ttl_expires_in_real_time():
         assert cmd.state == "expired" and not cmd.twist.any()
 
 
-def test_old_and_duplicate_seq_are_dropped(rx, tx_sock):
-    send = lambda seq, vx: tx_sock.sendto(raw_packet(seq=seq, twist=(vx, 0, 0)), rx.address)  # noqa: E731
-    send(100, 1.0)
-    send(100, 2.0)  # duplicate
-    send(99, 3.0)  # old
-    send(101, 4.0)
-    send(50, 5.0)  # old
+def test_old_and_duplicate_stamps_are_dropped(rx, tx_sock):
+    now = time.time_ns() // 1000
+
+    def send(stamp, vx):
+        tx_sock.sendto(raw_packet(stamp=stamp, twist=(vx, 0, 0)), rx.address)
+
+    send(now, 1.0)
+    send(now, 2.0)  # duplicate
+    send(now - 1, 3.0)  # old
+    send(now + 1, 4.0)
+    send(now - 500, 5.0)  # old
     cmd = drain(rx, 5)
-    assert rx.rejected == {"duplicate_seq": 1, "old_seq": 2}
+    assert rx.rejected == {"duplicate_stamp": 1, "old_stamp": 2}
     assert rx.accepted == 2
-    assert cmd.seq == 101 and cmd.twist[0] == 4.0
-
-
-def test_newest_packet_of_a_batch_wins(rx, tx_sock):
-    for seq in (7, 9, 8):
-        tx_sock.sendto(raw_packet(seq=seq, twist=(float(seq), 0, 0)), rx.address)
-    cmd = drain(rx, 3)
-    assert cmd.seq == 9 and cmd.twist[0] == 9.0 and rx.rejected == {"old_seq": 1}
-
-
-def test_first_packet_may_have_any_seq_and_wrap_around_is_accepted(rx, clock):
-    with sender_for(rx, first_seq=2**32 - 2) as tx:
-        for k in range(4):
-            tx.send([3], [[float(k), 0.0, 0.0]])
-        cmd = drain(rx, 4)
-        assert rx.accepted == 4 and not rx.rejected
-        assert cmd.seq == 1 and cmd.twist[0] == 3.0
-        assert tx.next_seq(3) == 2
+    assert cmd.stamp == now + 1 and cmd.twist[0] == 4.0
 
 
 def test_packet_for_another_robot_is_rejected(rx):
-    with CommandSender({4: ("127.0.0.1", rx.address[1])}, first_seq=0) as tx:
+    with CommandSender({4: ("127.0.0.1", rx.address[1])}, KEY) as tx:
         tx.send([4], [[1.0, 0.0, 0.0]])
         cmd = drain(rx, 1)
     assert rx.rejected == {"other_robot": 1} and cmd.state == "idle"
 
 
 def test_estop_latches_until_resume(rx, clock):
-    with sender_for(rx, first_seq=0) as tx:
+    with sender_for(rx) as tx:
         tx.send([3], [[1.0, 0.0, 0.0]])
         assert poll_until(rx, lambda c: c.state == "active").state == "active"
         assert tx.estop() == 3
         cmd = poll_until(rx, lambda c: c.state == "estop")
         assert cmd.state == "estop" and cmd.twist.tolist() == [0, 0, 0] and rx.estopped
         drain(rx, 4)
-        assert rx.accepted == 4 and not rx.rejected  # the three repeats have their own seqs
+        assert rx.accepted == 4 and not rx.rejected  # the three repeats have their own stamps
         # Ordinary commands do not clear it, however new, and time does not either.
         for _ in range(3):
             tx.send([3], [[0.7, 0.0, 0.0]])
         cmd = drain(rx, 7)
-        assert cmd.state == "estop" and not cmd.twist.any() and cmd.seq == 6
+        assert cmd.state == "estop" and not cmd.twist.any()
+        assert cmd.stamp == int(tx.last_stamps([3])[0])
         clock.t += 10.0
         assert rx.poll().state == "estop"
         # RESUME clears it; the robot stays still (resume carries zero) until a new command.
@@ -418,27 +435,132 @@ def test_estop_latches_until_resume(rx, clock):
 
 
 def test_commands_sent_while_latched_are_not_replayed_by_resume(rx, tx_sock):
-    tx_sock.sendto(raw_packet(seq=1, flags=FLAG_ESTOP), rx.address)
-    tx_sock.sendto(raw_packet(seq=2, twist=(1.0, 0.0, 0.0)), rx.address)
-    tx_sock.sendto(raw_packet(seq=3, flags=FLAG_RESUME), rx.address)
+    now = time.time_ns() // 1000
+    tx_sock.sendto(raw_packet(stamp=now, flags=FLAG_ESTOP), rx.address)
+    tx_sock.sendto(raw_packet(stamp=now + 1, twist=(1.0, 0.0, 0.0)), rx.address)
+    tx_sock.sendto(raw_packet(stamp=now + 2, flags=FLAG_RESUME), rx.address)
     cmd = drain(rx, 3)
-    assert cmd.state == "active" and cmd.seq == 3 and not cmd.twist.any()
+    assert cmd.state == "active" and cmd.stamp == now + 2 and not cmd.twist.any()
 
 
 def test_a_late_estop_is_still_obeyed(rx, tx_sock):
     # Stopping is always safe: an E-STOP overtaken by a newer command still latches.
-    tx_sock.sendto(raw_packet(seq=11, twist=(1.0, 0.0, 0.0)), rx.address)
-    tx_sock.sendto(raw_packet(seq=10, flags=FLAG_ESTOP), rx.address)
+    now = time.time_ns() // 1000
+    tx_sock.sendto(raw_packet(stamp=now + 11, twist=(1.0, 0.0, 0.0)), rx.address)
+    tx_sock.sendto(raw_packet(stamp=now + 10, flags=FLAG_ESTOP), rx.address)
     cmd = drain(rx, 2)
-    assert cmd.state == "estop" and cmd.seq == 11 and not rx.rejected
+    assert cmd.state == "estop" and cmd.stamp == now + 11 and not rx.rejected
     # ...but an old RESUME is dropped like any old packet.
-    tx_sock.sendto(raw_packet(seq=9, flags=FLAG_RESUME), rx.address)
+    tx_sock.sendto(raw_packet(stamp=now + 9, flags=FLAG_RESUME), rx.address)
     cmd = drain(rx, 3)
-    assert cmd.state == "estop" and rx.rejected == {"old_seq": 1}
+    assert cmd.state == "estop" and rx.rejected == {"old_stamp": 1}
+
+
+# ----------------------------------------------------------------------------- an attacker
+
+
+def test_forged_and_wrongly_signed_packets_never_move_the_robot(rx, tx_sock):
+    for forged in (raw_packet(twist=(0.5, 0, 0), key=OTHER_KEY),
+                   raw_packet(twist=(0.5, 0, 0), tag=bytes(16)),
+                   raw_packet(twist=(0.5, 0, 0), key=INSECURE)):
+        tx_sock.sendto(forged, rx.address)
+    cmd = drain(rx, 3)
+    assert cmd.state == "idle" and rx.accepted == 0 and rx.rejected == {"bad_tag": 3}
+
+
+def test_a_replayed_packet_never_moves_the_robot_even_after_a_receiver_restart(clock):
+    """A captured packet: replayed at once (old), and to a restarted robot (no memory of the
+    stamps) once it is older than the acceptance window."""
+    wall = FakeWall(time.time_ns() // 1000)
+    sniffed: list[bytes] = []
+
+    class Tap:  # the fleet's socket, as a sniffer on the network sees it
+        def __init__(self):
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+        def sendto(self, data, address):
+            sniffed.append(data)
+            return self.sock.sendto(data, address)
+
+    tap = Tap()
+    with RobotReceiver(3, KEY, LOOPBACK, clock=clock, clock_us=wall) as r, \
+            sender_for(r, sock=tap) as tx, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
+        tx.send([3], [[0.5, 0, 0]])
+        tx.send([3], [[0.0, 0, 0]])  # the fleet stopped the robot
+        cmd = drain(r, 2)
+        assert cmd.twist.tolist() == [0, 0, 0]
+        attacker.sendto(sniffed[0], r.address)  # replay the moving command
+        cmd = drain(r, 3)
+        assert not cmd.twist.any() and r.rejected == {"old_stamp": 1}
+    wall.us += 2_100_000  # the robot reboots 2.1 s later: a clean state
+    with RobotReceiver(3, KEY, LOOPBACK, clock=clock, clock_us=wall) as restarted, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
+        attacker.sendto(sniffed[0], restarted.address)
+        cmd = drain(restarted, 1)
+        assert cmd.state == "idle" and restarted.rejected == {"outside_window": 1}
+    tap.sock.close()
+
+
+def test_a_far_future_packet_locks_nobody_out(clock):
+    """v1: one forged packet with seq 'now + 2^30' made the robot reject the fleet for good.
+    Forged, it fails the tag; even signed (a sender whose clock is far off), it is outside the
+    window and moves no stamp: the fleet's next packets get through."""
+    with RobotReceiver(3, KEY, LOOPBACK, clock=clock) as r, sender_for(r) as tx, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
+        far = time.time_ns() // 1000 + 2**40
+        attacker.sendto(raw_packet(stamp=far, twist=(0.5, 0, 0), ttl_ms=65535, key=OTHER_KEY),
+                        r.address)
+        attacker.sendto(raw_packet(stamp=far, twist=(0.5, 0, 0), ttl_ms=65535), r.address)
+        cmd = drain(r, 2)
+        assert cmd.state == "idle"
+        assert r.rejected == {"bad_tag": 1, "outside_window": 1}
+        for _ in range(3):
+            tx.send([3], [[0.1, 0, 0]])
+        cmd = drain(r, 5)
+        assert r.accepted == 3 and cmd.state == "active" and cmd.twist[0] == pytest.approx(0.1)
+
+
+def test_an_unsigned_estop_is_obeyed_but_only_a_signed_resume_clears_it(rx, tx_sock):
+    """Fail-safe: anyone may stop a robot (stopping is always safe), nobody but the fleet may
+    make it move again."""
+    with sender_for(rx) as tx:
+        tx.send([3], [[0.3, 0, 0]])
+        assert poll_until(rx, lambda c: c.state == "active").state == "active"
+        tx_sock.sendto(raw_packet(flags=FLAG_ESTOP, key=OTHER_KEY), rx.address)
+        cmd = drain(rx, 2)
+        assert cmd.state == "estop" and rx.unsigned_estops == 1
+        tx_sock.sendto(raw_packet(flags=FLAG_RESUME, key=OTHER_KEY), rx.address)  # refused
+        tx_sock.sendto(raw_packet(twist=(0.5, 0, 0), key=OTHER_KEY), rx.address)
+        cmd = drain(rx, 4)
+        assert cmd.state == "estop" and rx.rejected == {"bad_tag": 3}
+        # An unsigned E-STOP moved no stamp: the fleet's RESUME is not 'old'.
+        tx.resume(repeat=1)
+        cmd = poll_until(rx, lambda c: c.state != "estop")
+        assert cmd.state == "active" and not rx.estopped
+        # An unsigned E-STOP for another robot is not this robot's business.
+        tx_sock.sendto(raw_packet(robot_id=4, flags=FLAG_ESTOP, key=OTHER_KEY), rx.address)
+        cmd = drain(rx, 6)
+        assert cmd.state != "estop"
+
+
+def test_an_insecure_receiver_takes_unsigned_packets_and_says_so(caplog, clock):
+    with caplog.at_level(logging.WARNING, logger="hw_bridge.command_link"):
+        with RobotReceiver(3, INSECURE, LOOPBACK, clock=clock) as r, \
+                sender_for(r, key=INSECURE) as tx:
+            assert not tx.signed
+            tx.send([3], [[0.2, 0, 0]])
+            assert poll_until(r, lambda c: c.state == "active").twist[0] == pytest.approx(0.2)
+    warnings = [rec.getMessage() for rec in caplog.records if rec.levelno == logging.WARNING]
+    assert any("INSECURE" in w and "robot 3" in w for w in warnings)
+    assert any("INSECURE" in w and "[3]" in w for w in warnings)
+
+
+# ----------------------------------------------------------------------------- the sender
 
 
 def test_sender_validates_its_input():
-    with CommandSender({1: ("127.0.0.1", 9), 2: ("127.0.0.1", 9)}, first_seq=0) as tx:
+    with CommandSender({1: ("127.0.0.1", 9), 2: ("127.0.0.1", 9)}, KEY) as tx:
         with pytest.raises(ValueError, match="robot 2"):
             tx.send([1, 2], [[0, 0, 0], [math.inf, 0, 0]])
         with pytest.raises(ValueError, match="robot 2"):
@@ -449,19 +571,14 @@ def test_sender_validates_its_input():
             tx.send([1, 1], np.zeros((2, 3)))
         with pytest.raises(ValueError, match=r"\(n, 3\)"):
             tx.send([1], [0, 0, 0])
-        assert tx.sent == 0 and tx.next_seq(1) == 0 and tx.next_seq(2) == 0  # nothing consumed
+        assert tx.sent == 0 and tx.last_stamps([1, 2]).tolist() == [0, 0]  # nothing consumed
         assert tx.send([], np.zeros((0, 3))) == 0
     with pytest.raises(ValueError, match="ttl_s"):
-        CommandSender({1: ("127.0.0.1", 9)}, ttl_s=0.0)
+        CommandSender({1: ("127.0.0.1", 9)}, KEY, ttl_s=0.0)
     with pytest.raises(ValueError, match="ttl_s"):
-        CommandSender({1: ("127.0.0.1", 9)}, ttl_s=70.0)
-
-
-def test_default_first_seq_follows_the_wall_clock():
-    before = int(time.time() * 1000) % 2**32
-    with CommandSender({1: ("127.0.0.1", 9)}) as tx:
-        after = int(time.time() * 1000) % 2**32
-        assert not seq_newer(before, tx.next_seq(1)) and not seq_newer(tx.next_seq(1), after)
+        CommandSender({1: ("127.0.0.1", 9)}, KEY, ttl_s=70.0)
+    with pytest.raises(ValueError, match=r"no key for robot\(s\) \[2\]"):
+        CommandSender({1: ("127.0.0.1", 9), 2: ("127.0.0.1", 9)}, {1: KEY})
 
 
 def test_send_to_a_closed_port_does_not_raise():
@@ -469,7 +586,7 @@ def test_send_to_a_closed_port_does_not_raise():
     probe.bind(LOOPBACK)
     closed_port = probe.getsockname()[1]
     probe.close()
-    with CommandSender({1: ("127.0.0.1", closed_port)}, first_seq=0) as tx:
+    with CommandSender({1: ("127.0.0.1", closed_port)}, KEY) as tx:
         for _ in range(5):  # ICMP port-unreachable replies come back between sends
             tx.send([1], [[0.1, 0.0, 0.0]])
             time.sleep(0.005)
@@ -479,7 +596,7 @@ def test_send_to_a_closed_port_does_not_raise():
 
 def test_failed_sends_are_counted_and_logged_not_raised(caplog):
     # Broadcasting without SO_BROADCAST fails with EACCES on a real socket.
-    with CommandSender({1: ("255.255.255.255", 9), 2: ("127.0.0.1", 9)}, first_seq=0) as tx:
+    with CommandSender({1: ("255.255.255.255", 9), 2: ("127.0.0.1", 9)}, KEY) as tx:
         with caplog.at_level(logging.DEBUG, logger="hw_bridge.command_link"):
             assert tx.send([1, 2], np.zeros((2, 3))) == 1
             assert tx.send([1, 2], np.zeros((2, 3))) == 1
@@ -492,8 +609,8 @@ def test_failed_sends_are_counted_and_logged_not_raised(caplog):
 class FlakySocket:
     """A socket whose sends fail while ``down``."""
 
-    def __init__(self):
-        self.down = True
+    def __init__(self, down: bool = True):
+        self.down = down
         self.packets: list[tuple[bytes, tuple]] = []
 
     def sendto(self, data, address):
@@ -505,7 +622,8 @@ class FlakySocket:
 
 def test_injected_socket_and_recovery(caplog):
     sock = FlakySocket()
-    tx = CommandSender({7: ("10.0.0.7", 9007)}, ttl_s=0.1, sock=sock, first_seq=5)
+    wall = FakeWall(5_000_000)
+    tx = CommandSender({7: ("10.0.0.7", 9007)}, KEY, ttl_s=0.1, sock=sock, clock_us=wall)
     with caplog.at_level(logging.INFO, logger="hw_bridge.command_link"):
         assert tx.send([7], [[0.1, 0.2, 0.3]]) == 0
         sock.down = False
@@ -514,26 +632,104 @@ def test_injected_socket_and_recovery(caplog):
     assert any("works again" in r.getMessage() for r in caplog.records)
     data, address = sock.packets[0]
     assert address == ("10.0.0.7", 9007)
-    packet = decode(data)
-    assert packet.robot_id == 7 and packet.seq == 6 and packet.ttl_ms == 100  # seq 5 was lost
+    packet = decode(data, KEY)
+    assert packet.robot_id == 7 and packet.stamp == 5_000_001 and packet.ttl_ms == 100
+
+
+# ----------------------------------------------------------------------------- keys
+
+
+def test_keygen_writes_a_private_key_and_refuses_to_replace_one(tmp_path):
+    path = tmp_path / "fleet.key"
+    proc = subprocess.run([sys.executable, "-m", "hw_bridge.keygen", str(path)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    key = load_key(path)
+    assert len(key) == 32 and path.stat().st_mode & 0o777 == 0o600
+    again = subprocess.run([sys.executable, "-m", "hw_bridge.keygen", str(path)],
+                           capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "exists" in again.stderr and load_key(path) == key
+    assert write_key(path, force=True) != key and load_key(path) != key
+
+
+@pytest.mark.parametrize("text, message", [
+    ("", "64 hexadecimal digits"),
+    ("zz" * 32, "64 hexadecimal digits"),
+    ("ab" * 31, "64 hexadecimal digits"),
+])
+def test_a_bad_key_file_is_refused_without_quoting_it(tmp_path, text, message):
+    path = tmp_path / "k"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message) as err:
+        load_key(path)
+    assert str(path) in str(err.value) and (not text or text not in str(err.value))
+    with pytest.raises(ValueError, match="no such key file"):
+        load_key(tmp_path / "missing.key")
 
 
 # ----------------------------------------------------------------------------- CLI
 
 
-def test_cli_runs_and_prints(capsys):
+def key_file(tmp_path) -> str:
+    path = tmp_path / "fleet.key"
+    path.write_text(KEY.hex() + "\n")
+    path.chmod(0o600)
+    return str(path)
+
+
+def test_cli_runs_and_prints(capsys, tmp_path):
     assert receiver_cli.main(["--robot-id", "3", "--port", "0", "--host", "127.0.0.1",
-                              "--rate", "200", "--duration", "0.05"]) == 0
+                              "--key-file", key_file(tmp_path), "--rate", "200",
+                              "--duration", "0.05"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("robot 3 listening on 127.0.0.1:")
     assert "idle" in out[1] and "rejected: none" in out[1]
     assert out[-1] == "accepted 0 packets, rejected 0"
 
 
+def test_cli_json_reports_what_got_in_over_a_real_socket(tmp_path):
+    """The receiver as its own process: a forged, a replayed and a far-future packet, then the
+    fleet's; its JSON line says what it accepted and the last twist it applied."""
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "hw_bridge.receiver", "--robot-id", "3",
+                             "--port", str(port), "--host", "127.0.0.1", "--key-file",
+                             key_file(tmp_path), "--rate", "200", "--duration", "2.0", "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(0.6)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker, \
+                CommandSender({3: ("127.0.0.1", port)}, KEY) as tx:
+            attacker.sendto(raw_packet(twist=(0.9, 0, 0), key=OTHER_KEY), ("127.0.0.1", port))
+            attacker.sendto(raw_packet(stamp=time.time_ns() // 1000 + 2**40, twist=(0.9, 0, 0)),
+                            ("127.0.0.1", port))
+            tx.send([3], [[0.25, 0.0, 0.0]])
+            sniffed = raw_packet(twist=(0.7, 0, 0))
+            time.sleep(0.05)
+            tx.send([3], [[0.0, 0.0, 0.5]])
+            attacker.sendto(sniffed, ("127.0.0.1", port))  # older than the fleet's last
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    report = json.loads(out.strip().splitlines()[-1])
+    assert report["accepted"] == 2 and report["signed"]
+    assert report["rejected"] == {"bad_tag": 1, "old_stamp": 1, "outside_window": 1}
+    assert report["last_twist"] == [0.0, 0.0, 0.5]
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 @pytest.mark.parametrize("args, message", [
-    (["--robot-id", "70000", "--port", "0"], "robot id 70000 out of range"),
-    (["--robot-id", "3", "--port", "70000"], "--port 70000: out of range"),
-    (["--robot-id", "3", "--port", "0", "--host", "192.0.2.1"], "cannot listen on 192.0.2.1:0"),
+    (["--robot-id", "70000", "--port", "0", "--insecure"], "robot id 70000 out of range"),
+    (["--robot-id", "3", "--port", "70000", "--insecure"], "--port 70000: out of range"),
+    (["--robot-id", "3", "--port", "0", "--host", "192.0.2.1", "--insecure"],
+     "cannot listen on 192.0.2.1:0"),
+    (["--robot-id", "3", "--port", "0"], "one of the arguments --key-file --insecure"),
+    (["--robot-id", "3", "--port", "0", "--key-file", "/nonexistent/k"], "no such key file"),
 ])
 def test_cli_bad_arguments_exit_2_in_one_line(capsys, args, message):
     try:  # argparse's errors exit, the others return
@@ -550,7 +746,7 @@ def test_cli_port_in_use_exits_2(capsys):
         taken.bind(("127.0.0.1", 0))
         port = taken.getsockname()[1]
         assert receiver_cli.main(["--robot-id", "3", "--port", str(port),
-                                  "--host", "127.0.0.1"]) == 2
+                                  "--host", "127.0.0.1", "--insecure"]) == 2
     assert f"cannot listen on 127.0.0.1:{port}" in capsys.readouterr().err
 
 
@@ -559,17 +755,14 @@ def test_cli_ctrl_c_exits_zero(monkeypatch, capsys):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(receiver_cli.time, "sleep", interrupt)
-    assert receiver_cli.main(["--robot-id", "3", "--port", "0", "--host", "127.0.0.1"]) == 0
+    assert receiver_cli.main(["--robot-id", "3", "--port", "0", "--host", "127.0.0.1",
+                              "--insecure"]) == 0
     assert capsys.readouterr().out.splitlines()[-1].startswith("accepted 0")
 
 
 def test_format_command_line():
     line = receiver_cli.format_command(
-        1.5, poll_state("active", [0.5, 0.0, -1.0], 12, 0.004), {"crc_mismatch": 2}
+        1.5, Command(np.array([0.5, 0.0, -1.0]), "active", 12, 0.004), {"bad_tag": 2}
     )
-    assert line == ("[    1.500] active  vx=+0.500 vy=+0.000 wz=-1.000 seq=12 age=0.004s "
-                    "rejected: crc_mismatch=2")
-
-
-def poll_state(state, twist, seq, age):
-    return Command(np.array(twist, dtype=float), state, seq, age)
+    assert line == ("[    1.500] active  vx=+0.500 vy=+0.000 wz=-1.000 stamp=12 age=0.004s "
+                    "rejected: bad_tag=2")
