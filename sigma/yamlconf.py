@@ -12,12 +12,58 @@ import yaml
 
 T = TypeVar("T")
 
+MAX_NODES = 100_000
+"""Nodes a configuration file may expand to, its aliases followed: a few hundred bytes of nested
+anchors (a "billion laughs") otherwise expand to gigabytes wherever the values are walked."""
+MAX_BYTES = 10 * 2**20
+"""Bytes of a configuration file."""
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing documents that expand past `MAX_NODES` nodes."""
+
+    def get_single_node(self):
+        node = super().get_single_node()
+        if node is not None:
+            _count_expanded(node)
+        return node
+
+
+def _count_expanded(root: yaml.Node) -> int:
+    """Nodes of the document with every alias expanded (shared nodes counted at each use);
+    each distinct node is visited once, so a bomb is measured without being expanded."""
+    sizes: dict[int, int] = {}
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, children_done = stack.pop()
+        if id(node) in sizes:
+            continue
+        if isinstance(node, yaml.ScalarNode):
+            sizes[id(node)] = 1
+            continue
+        kids = [k for pair in node.value for k in pair] if isinstance(node, yaml.MappingNode) \
+            else list(node.value)
+        if not children_done:
+            stack.append((node, True))
+            stack.extend((k, False) for k in kids if id(k) not in sizes)
+            continue
+        total = 1 + sum(sizes.get(id(k), 1) for k in kids)
+        if total > MAX_NODES:
+            raise yaml.YAMLError(f"the document expands to more than {MAX_NODES} nodes (nested "
+                                 f"aliases?)")
+        sizes[id(node)] = total
+    return sizes[id(root)]
+
 
 def read_mapping(path: str | Path, what: str) -> dict:
-    """The YAML file at `path` as a dict (an empty file is an empty mapping)."""
+    """The YAML file at `path` as a dict (an empty file is an empty mapping). Files over
+    `MAX_BYTES`, or expanding past `MAX_NODES` nodes through aliases, are refused."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        if path.is_file() and path.stat().st_size > MAX_BYTES:
+            raise ValueError(f"{path}: {path.stat().st_size} bytes, more than a {what} file "
+                             f"may have ({MAX_BYTES})")
+        data = yaml.load(path.read_text(), Loader=_BoundedLoader)  # noqa: S506 - safe loader
     except FileNotFoundError:
         raise ValueError(f"{path}: no such {what} file") from None
     except IsADirectoryError:

@@ -3,6 +3,7 @@ dataclass, from YAML (unknown keys rejected with the allowed ones named) or from
 
 from __future__ import annotations
 
+import math
 import numbers
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -14,6 +15,12 @@ from sigma.grid.formats import read_movingai_map
 from sigma.yamlconf import build_strict, read_mapping
 
 PLANNERS = ("sigma", "dhc", "lacam", "pibt")
+FAULT_KEYS = {"kind", "robot", "start_s", "duration_s", "factor"}
+BOUNDS = {"map_size": 1024, "robots": 4096, "control_hz": 1000.0, "log_hz": 1000.0,
+          "state_hz": 1000.0, "video_hz": 120.0, "time_limit_s": 86400.0, "cell_size": 10.0,
+          "max_plan_steps": 100_000, "plan_time_limit_s": 3600.0}
+"""The largest value of each key a scenario may ask for (a scenario file is input: a typo or a
+hostile file must not make the run allocate without bound or never end)."""
 SHIELDS = ("pibt", "none")
 FIDELITIES = ("planar", "rollers")
 
@@ -78,19 +85,59 @@ class Scenario:
             value = getattr(self, key)
             if key == "time_limit_s" and value is None:
                 continue
-            if not isinstance(value, numbers.Real) or isinstance(value, bool):
-                raise ValueError(f"{key} = {value!r}: must be a number")
+            if not isinstance(value, numbers.Real) or isinstance(value, bool) \
+                    or not math.isfinite(value):
+                raise ValueError(f"{key} = {value!r}: must be a finite number")
         for key in ("map_size", "robots", "control_hz", "log_hz", "state_hz", "video_hz",
                     "time_limit_s", "cell_size",
                     "max_plan_steps", "plan_time_limit_s"):
             if getattr(self, key) is not None and getattr(self, key) <= 0:
                 raise ValueError(f"{key} = {getattr(self, key)}: must be positive")
+        for key, hi in BOUNDS.items():
+            value = getattr(self, key)
+            if value is not None and value > hi:
+                raise ValueError(f"{key} = {value}: at most {hi} (sigma.fleet.scenario.BOUNDS)")
+        for key in ("log_hz", "state_hz", "video_hz"):
+            if getattr(self, key) > self.control_hz:
+                raise ValueError(f"{key} = {getattr(self, key)}: at most control_hz "
+                                 f"({self.control_hz})")
+        if not isinstance(self.video, bool):
+            raise ValueError(f"video = {self.video!r}: must be true or false")
+        for key in ("map", "checkpoint"):
+            value = getattr(self, key)
+            if value is not None and not isinstance(value, str):
+                raise ValueError(f"{key} = {value!r}: must be a string")
         if (self.starts is None) != (self.goals is None):
             raise ValueError("starts and goals: give both or neither")
+        for key in ("starts", "goals"):
+            cells = getattr(self, key)
+            if cells is None:
+                continue
+            if len(cells) > BOUNDS["robots"] or not all(
+                    isinstance(c, tuple) and len(c) == 2 and all(
+                        isinstance(v, numbers.Integral) and not isinstance(v, bool)
+                        and 0 <= v <= BOUNDS["map_size"] for v in c) for c in cells):
+                raise ValueError(f"{key}: expected at most {BOUNDS['robots']} [row, col] pairs "
+                                 f"of integers in 0..{BOUNDS['map_size']}")
+        if len(self.faults) > 1000:
+            raise ValueError(f"faults: {len(self.faults)} entries, at most 1000")
         for k, f in enumerate(self.faults):
             if not isinstance(f, dict) or f.get("kind") not in ("delay", "stop", "slip"):
                 raise ValueError(f"faults[{k}]: expected {{kind: delay|stop|slip, robot, "
                                  f"start_s, duration_s, factor}}, got {f!r}")
+            unknown = sorted(set(f) - FAULT_KEYS)
+            if unknown:
+                raise ValueError(f"faults[{k}]: unknown keys {unknown}; allowed: "
+                                 f"{', '.join(sorted(FAULT_KEYS))}")
+            robot = f.get("robot", 0)
+            if not isinstance(robot, numbers.Integral) or isinstance(robot, bool) or robot < 0:
+                raise ValueError(f"faults[{k}].robot = {robot!r}: must be an integer >= 0")
+            for name in ("start_s", "duration_s", "factor"):
+                value = f.get(name, 0.0)
+                if not isinstance(value, numbers.Real) or isinstance(value, bool) \
+                        or not math.isfinite(value) or value < 0:
+                    raise ValueError(f"faults[{k}].{name} = {value!r}: must be a finite "
+                                     f"number >= 0")
 
     def to_dict(self) -> dict:
         return asdict(self)

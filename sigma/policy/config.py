@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, replace
 from typing import Literal
 
@@ -19,6 +20,13 @@ VARIANTS: dict[str, tuple[bool, bool]] = {
     "wp": (True, False),  # weighted penalty ablation: no section loss
     "fi": (False, True),  # feature impact ablation: no M(s) in the advantage
 }
+
+
+LIMITS = {"obs_radius": 16, "cnn_channels": 1024, "res_blocks": 32, "stalk_channels": 256,
+          "hidden_dim": 4096, "comm_heads": 64, "comm_head_dim": 1024, "comm_rounds": 16,
+          "max_comm_agents": 1024, "restriction_dim": 1024}
+"""The largest value of each size a network config may ask for (the paper's preset is far
+below: 4, 128, 3, 16, 256, 2, 64, 2, 10, 1)."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +68,19 @@ class NetworkConfig:
                 raise ValueError(f"{f} must be >= 1, got {getattr(self, f)}")
         if self.obs_radius < 2:
             raise ValueError(f"obs_radius must be >= 2 for the 3x3 encoder, got {self.obs_radius}")
+        # Bounds, so that a file's config cannot make the network allocate terabytes before
+        # anything else is checked (a checkpoint is untrusted input).
+        for f, hi in LIMITS.items():
+            value = getattr(self, f)
+            if isinstance(value, bool) or not isinstance(value, int) or value > hi:
+                raise ValueError(f"{f} must be an integer <= {hi}, got {value!r}")
+        if not (isinstance(self.section_weight, int | float)
+                and math.isfinite(self.section_weight) and self.section_weight >= 0):
+            raise ValueError(f"section_weight must be a finite number >= 0, got "
+                             f"{self.section_weight!r}")
+        for f in ("section_in_q", "priority_channel"):
+            if not isinstance(getattr(self, f), bool):
+                raise ValueError(f"{f} must be true or false, got {getattr(self, f)!r}")
 
     @property
     def fov(self) -> int:

@@ -104,6 +104,11 @@ def load_checkpoint(path: str | Path) -> tuple[SigmaNetwork, dict]:
         first = str(exc).splitlines()
         raise CheckpointError(f"{path}: weights do not match the config it carries "
                               f"({' '.join(first[:2])})") from None
+    bad = [name for name, t in network.state_dict().items()
+           if t.is_floating_point() and not bool(torch.isfinite(t).all())]
+    if bad:
+        raise CheckpointError(f"{path}: weights are not finite (NaN or inf in {bad[0]}"
+                              + (f" and {len(bad) - 1} more" if len(bad) > 1 else "") + ")")
     network.eval()
     return network, dict(data.get("meta", {}))
 

@@ -152,7 +152,22 @@ def test_ctrl_c_sigterm_and_sighup_leave_a_finished_log(tmp_path, signum):
     ("seed: -3\n", "seed = -3: must be an integer >= 0"),
     ("robots: four\n", "robots = 'four': "),
     ("shield: always\n", r"shield = 'always': allowed \['pibt', 'none'\]"),
-    ("time_limit_s: soon\n", "time_limit_s = 'soon': must be a number"),
+    ("time_limit_s: soon\n", "time_limit_s = 'soon': must be a finite number"),
+    ('video: "no"\n', "video = 'no': must be true or false"),
+    ("cell_size: .nan\n", "cell_size = nan: must be a finite number"),
+    ("control_hz: 1.0e+9\n", r"control_hz = 1000000000.0: at most 1000"),
+    ("log_hz: 100\ncontrol_hz: 50\n", r"log_hz = 100: at most control_hz \(50\)"),
+    ("faults: [{kind: stop, robot: 0, duraton_s: 2}]\n",
+     r"faults\[0\]: unknown keys \['duraton_s'\]"),
+    ("faults: [{kind: slip, robot: 0, factor: .inf}]\n", r"faults\[0\].factor = inf"),
+    ("map: [1, 2]\n", r"map = \[1, 2\]: must be a string"),
+    ("starts: [[0, 1e30]]\ngoals: [[1, 1]]\n", "starts: expected at most"),
+    # a "billion laughs": a few hundred bytes that expand to ~10^9 nodes
+    ("a: &a [x, x, x, x, x, x, x, x, x]\nb: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]\n"
+     "c: &c [*b, *b, *b, *b, *b, *b, *b, *b, *b]\nd: &d [*c, *c, *c, *c, *c, *c, *c, *c, *c]\n"
+     "e: &e [*d, *d, *d, *d, *d, *d, *d, *d, *d]\nf: &f [*e, *e, *e, *e, *e, *e, *e, *e, *e]\n"
+     "checkpoint: [*f, *f, *f, *f, *f, *f, *f, *f, *f]\n",
+     "expands to more than 100000 nodes"),
 ])
 def test_bad_scenarios_are_rejected_naming_the_key(tmp_path, text, message):
     (tmp_path / "s.yaml").write_text(text)

@@ -168,6 +168,32 @@ def test_bad_checkpoints_are_refused_with_the_reason(tmp_path):
         SigmaPolicy.load(tmp_path / "missing.pt")
 
 
+def test_a_checkpoint_asking_for_a_huge_network_or_holding_nan_is_refused_before_use(tmp_path):
+    import time
+
+    policy = SigmaPolicy.from_preset("tiny", seed=0)
+    policy.save(tmp_path / "good.pt")
+    blob = torch.load(tmp_path / "good.pt", weights_only=True)
+    blob["network"]["cnn_channels"] = 10**7  # would allocate terabytes if built
+    torch.save(blob, tmp_path / "huge.pt")
+    t0 = time.perf_counter()
+    with pytest.raises(CheckpointError, match=r"huge.pt: .*cnn_channels must be an integer "
+                                              r"<= 1024, got 10000000"):
+        SigmaPolicy.load(tmp_path / "huge.pt")
+    assert time.perf_counter() - t0 < 5.0
+    blob = torch.load(tmp_path / "good.pt", weights_only=True)
+    blob["network"]["section_weight"] = float("nan")
+    torch.save(blob, tmp_path / "nan-weight.pt")
+    with pytest.raises(CheckpointError, match="section_weight must be a finite number"):
+        SigmaPolicy.load(tmp_path / "nan-weight.pt")
+    blob = torch.load(tmp_path / "good.pt", weights_only=True)
+    name = next(iter(blob["state_dict"]))
+    blob["state_dict"][name][..., 0] = float("nan")
+    torch.save(blob, tmp_path / "nan.pt")
+    with pytest.raises(CheckpointError, match=f"nan.pt: weights are not finite .*{name}"):
+        SigmaPolicy.load(tmp_path / "nan.pt")
+
+
 class _Payload:
     def __reduce__(self):
         import os
