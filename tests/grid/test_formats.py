@@ -74,7 +74,7 @@ def test_movingai_round_trip(tmp_path, inst):
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("type octile\nheight 3\nwidth 4\nmap\n.@..\n..X.\nG..S\n", r"m.map:6: row 1, col 2: unknown terrain 'X'"),
+        ("type octile\nheight 3\nwidth 4\nmap\n.@..\n..X.\nG..S\n", r"m.map:6: row 1, col 2: unknown terrain character U\+0058"),
         ("type octile\nheight 4\nwidth 4\nmap\n.@..\n....\nG..S\n", "height 4 but the map has 3 rows"),
         ("type octile\nheight 3\nwidth 4\nmap\n.@..\n...\nG..S\n", "m.map:6: row 1 has 3 cells"),
         ("type octile\nheight x\nwidth 4\nmap\n", "must be integers"),
@@ -229,3 +229,105 @@ def test_load_instances_dispatches_and_names_unknown_formats(tmp_path):
         load_instances(tmp_path / "m.map")
     with pytest.raises(FormatError, match="no such file"):
         load_instances(tmp_path / "missing.npz")
+
+
+# -- hostile files: bounded, one-line errors, no contents quoted ------------------------------
+
+
+def _npz_with(path, header: dict, **arrays):
+    import json
+
+    np.savez_compressed(path, header=np.array(json.dumps(header)), **arrays)
+
+
+def test_an_npz_asking_for_gigabytes_is_refused_before_anything_is_decompressed(tmp_path):
+    import json
+    import time
+
+    from sigma.grid.formats import TESTSET_FORMAT, read_testset
+
+    # 10^4 maps of 1024 x 1024 claimed, and a maps member whose .npy header says the same:
+    # compressed zeros are small on disk and 1.3 GB in memory.
+    big = {"format": TESTSET_FORMAT, "shape": [1024, 1024], "n_agents": 8, "count": 10_000}
+    _npz_with(tmp_path / "big.npz", big, maps=np.zeros((1, 1), np.uint8),
+              starts=np.zeros((1, 1, 2), np.uint8), goals=np.zeros((1, 1, 2), np.uint8))
+    t0 = time.perf_counter()
+    with pytest.raises(FormatError, match="big.npz: header asks for 10000 maps of 1024 x 1024"):
+        read_testset(tmp_path / "big.npz")
+    # A header within the limits, but a member that claims 10^13 elements.
+    ok = {"format": TESTSET_FORMAT, "shape": [4, 4], "n_agents": 1, "count": 1}
+    _npz_with(tmp_path / "liar.npz", ok, maps=np.zeros((1, 2), np.uint8),
+              starts=np.zeros((1, 1, 2), np.uint8), goals=np.zeros((1, 1, 2), np.uint8))
+    import zipfile
+
+    with zipfile.ZipFile(tmp_path / "liar.npz") as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    header = members["maps.npy"]
+    members["maps.npy"] = header.replace(b"(1, 2)", b"(100000, 100000000)")
+    with zipfile.ZipFile(tmp_path / "liar.npz", "w", zipfile.ZIP_DEFLATED) as z:
+        for n, data in members.items():
+            z.writestr(n, data)
+    with pytest.raises(FormatError, match=r"liar.npz: maps has shape \(100000, 100000000\), "
+                                          r"the header implies \(1, 2\)"):
+        read_testset(tmp_path / "liar.npz")
+    for bad_shape in ([1e400, 4], ["x", 4], [10**30, 4]):
+        (tmp_path / "h.npz").unlink(missing_ok=True)
+        _npz_with(tmp_path / "h.npz", {**ok, "shape": bad_shape}, maps=np.zeros((1, 2), np.uint8),
+                  starts=np.zeros((1, 1, 2), np.uint8), goals=np.zeros((1, 1, 2), np.uint8))
+        with pytest.raises(FormatError, match="h.npz"):
+            read_testset(tmp_path / "h.npz")
+    assert time.perf_counter() - t0 < 10
+    assert json.dumps(ok)  # the helper's header is plain JSON
+
+
+def test_a_pickle_of_shared_references_cannot_expand_past_the_limits(tmp_path):
+    import pickle
+
+    grid = np.zeros((160, 160), np.int64)
+    starts, goals = np.array([[0, 0]]), np.array([[1, 1]])
+    item = (grid, starts, goals)
+    with open(tmp_path / "many.pkl", "wb") as f:
+        pickle.dump([item] * 20_000, f)  # a few hundred KB: every entry the same arrays
+    assert (tmp_path / "many.pkl").stat().st_size < 500_000
+    with pytest.raises(FormatError, match="20000 instances, more than 10000"):
+        load_instances(tmp_path / "many.pkl")
+    with open(tmp_path / "cells.pkl", "wb") as f:
+        pickle.dump([(np.zeros((1024, 1024), np.int64)[:1024, :1024], starts, goals)] * 300, f)
+    with pytest.raises(FormatError, match="more than 268435456 map cells in all"):
+        load_instances(tmp_path / "cells.pkl")
+    from sigma.grid.formats import FormatLimits
+
+    few = load_instances(tmp_path / "many.pkl",
+                         limits=FormatLimits(max_instances=20_000, max_total_cells=2**30))
+    assert len(few) == 20_000  # overridable where a user means it
+
+
+def test_a_scen_cannot_read_files_outside_its_folders_nor_quote_them(tmp_path):
+    secret = tmp_path / "secret.txt"
+    secret.write_text("xyzzy:x:0:0:the secret first line\n")
+    (tmp_path / "a" / "b").mkdir(parents=True)
+    for name in ("../../secret.txt", str(secret), "../secret.txt"):
+        scen = tmp_path / "a" / "b" / "x.scen"
+        scen.write_text(f"version 1\n0\t{name}\t4\t3\t0\t0\t1\t1\t1\n")
+        with pytest.raises(FormatError, match="relative to the .scen's folder") as err:
+            load_instances(scen)
+        assert "the secret" not in str(err.value)
+    # A map that is not a map: refused without its contents.
+    (tmp_path / "a" / "b" / "m.map").write_text("xyzzy:x:0:0:the secret first line\nmap\n")
+    scen.write_text("version 1\n0\tm.map\t4\t3\t0\t0\t1\t1\t1\n")
+    with pytest.raises(FormatError) as err:
+        load_instances(scen)
+    assert "the secret" not in str(err.value) and "xyzzy" not in str(err.value)
+
+
+def test_scen_coordinates_and_map_sides_are_bounded(tmp_path):
+    (tmp_path / "m.map").write_text("type octile\nheight 3\nwidth 4\nmap\n....\n....\n....\n")
+    (tmp_path / "x.scen").write_text(f"version 1\n0\tm.map\t4\t3\t{10**30}\t0\t1\t1\t1\n")
+    with pytest.raises(FormatError, match=r"x.scen:2: width, height and coordinates must be "
+                                          r"0..1024"):
+        load_instances(tmp_path / "x.scen")
+    (tmp_path / "huge.map").write_text("type octile\nheight 100000\nwidth 100000\nmap\n")
+    from sigma.grid.formats import read_movingai_map
+
+    with pytest.raises(FormatError, match=r"huge.map: height and width must be 1..1024"):
+        read_movingai_map(tmp_path / "huge.map")
