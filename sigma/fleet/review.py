@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import zstandard
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.stream_reader import StreamReader
 
 from sigma.grid.frames import cell_to_world
@@ -50,9 +50,13 @@ def read_log(path: str | Path) -> RunLog:
     channels: dict[int, str] = {}
     with open(path, "rb") as f:
         try:
-            _records(log, StreamReader(f, skip_magic=False).records, schemas, channels)
+            # Chunks come to _decompress, which bounds them (mcap's own reader allocates what
+            # a chunk claims).
+            _records(log, StreamReader(f, skip_magic=False, emit_chunks=True,
+                                       record_size_limit=MAX_CHUNK_BYTES).records,
+                     schemas, channels)
         except (McapError, EOFError, ValueError, KeyError, struct.error,
-                zstandard.ZstdError) as exc:  # mcap decompresses chunks itself too
+                zstandard.ZstdError) as exc:
             log.complete = False
             log.problem = f"{type(exc).__name__}: {exc}"
     if log.complete and "summary" not in log.metadata:
@@ -76,13 +80,27 @@ def _records(log: RunLog, records, schemas: dict, channels: dict) -> None:
         elif kind == "Message":
             _take(log, channels.get(record.channel_id, ""), record)
         elif kind == "Chunk":
-            data = _decompress(record)
-            _records(log, StreamReader(io.BytesIO(data), skip_magic=True).records, schemas,
-                     channels)
+            buffer = io.BytesIO(_decompress(record))
+            try:
+                _records(log, StreamReader(buffer, skip_magic=True,
+                                           record_size_limit=MAX_CHUNK_BYTES).records,
+                         schemas, channels)
+            except EndOfFile:  # a chunk ends without a footer: fine where its bytes end
+                if buffer.tell() != len(buffer.getbuffer()):
+                    raise
+
+
+MAX_CHUNK_BYTES = 256 * 2**20
+"""The largest uncompressed chunk a log may claim (the recorder writes chunks of about a MB):
+a damaged or hostile header must not make the review allocate a terabyte."""
 
 
 def _decompress(chunk) -> bytes:
-    """A chunk's records; a chunk that does not decompress is a ValueError (a damaged log)."""
+    """A chunk's records; a chunk that does not decompress, or claims more than
+    `MAX_CHUNK_BYTES`, is a ValueError (a damaged log)."""
+    if chunk.uncompressed_size > MAX_CHUNK_BYTES:
+        raise ValueError(f"a chunk claims {chunk.uncompressed_size} bytes uncompressed, more "
+                         f"than a run log's chunk may ({MAX_CHUNK_BYTES})")
     if chunk.compression == "zstd":
         try:
             return zstandard.ZstdDecompressor().decompress(
@@ -93,9 +111,13 @@ def _decompress(chunk) -> bytes:
         import lz4.frame
 
         try:
-            return lz4.frame.decompress(chunk.data)
+            data = lz4.frame.LZ4FrameDecompressor().decompress(
+                chunk.data, max_length=chunk.uncompressed_size)
         except RuntimeError as exc:
             raise ValueError(f"corrupt lz4 chunk ({exc})") from None
+        if len(data) != chunk.uncompressed_size:
+            raise ValueError("an lz4 chunk does not hold the size it claims")
+        return data
     if chunk.compression:
         raise ValueError(f"chunk compression {chunk.compression!r} is not zstd, lz4 or none")
     return chunk.data

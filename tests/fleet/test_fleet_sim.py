@@ -442,3 +442,28 @@ def test_an_explicit_time_limit_is_kept(tmp_path):
                         progress=False)
     assert summary["time_limit_s"] == 2.0 and not summary["success"]
     assert summary["sim_s"] == pytest.approx(2.0, abs=0.05) and summary["shield"] is None
+
+
+def test_a_tiny_log_whose_chunk_claims_a_terabyte_is_refused_not_allocated(tmp_path):
+    import struct
+
+    import zstandard
+
+    def record(opcode: int, content: bytes) -> bytes:
+        return struct.pack("<BQ", opcode, len(content)) + content
+
+    def string(text: str) -> bytes:
+        return struct.pack("<I", len(text)) + text.encode()
+
+    # A frame that does not say its size: a decompressor trusting the chunk allocates 1 TiB.
+    payload = zstandard.ZstdCompressor(write_content_size=False).compress(b"\x00" * 64)
+    chunk = (struct.pack("<QQQI", 0, 0, 2**40, 0) + string("zstd")
+             + struct.pack("<Q", len(payload)) + payload)
+    data = b"\x89MCAP0\r\n" + record(0x01, string("") + string("x")) + record(0x06, chunk)
+    assert len(data) < 200
+    (tmp_path / "bomb.mcap").write_bytes(data)
+    log = read_log(tmp_path / "bomb.mcap")
+    assert not log.complete and "claims 1099511627776 bytes uncompressed" in log.problem
+    proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(tmp_path / "bomb.mcap")],
+                          capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in proc.stderr and "MemoryError" not in proc.stderr + proc.stdout
