@@ -370,14 +370,16 @@ def demo_config(n_robots: int, host: str = "127.0.0.1",
     return BridgeConfig(robots=robots,
                         natnet=NatNetConfig(server=host, command_port=ports[0], local_ip=host),
                         calibration=Calibration(offset=(-1.2, 0.8, 0.0), yaw_deg=30.0),
-                        key_file=str(key_file))
+                        key_file=str(Path(key_file).resolve()))
 
 
 def run_demo(out: Path, scenario: Scenario, options: EmulatorOptions,
              emit=print) -> int:
     out.mkdir(parents=True, exist_ok=True)
     config = demo_config(scenario.instance().n_agents, key_file=out / "fleet.key")
-    (out / "bridge.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+    written = config.to_dict()
+    written["command"]["key_file"] = "fleet.key"  # beside bridge.yaml, which it is relative to
+    (out / "bridge.yaml").write_text(yaml.safe_dump(written, sort_keys=False))
     (out / "scenario.yaml").write_text(yaml.safe_dump(
         json.loads(json.dumps(scenario.to_dict())), sort_keys=False))
     v = options.version

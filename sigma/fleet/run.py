@@ -548,8 +548,10 @@ def describe(summary: dict) -> str:
     if "link" in summary:
         link = summary["link"]
         natnet = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in link["natnet"].items())
+        signed = "signed" if link.get("signed") else "UNSIGNED (insecure)"
         lines.append(f"bridge             {link['frames_received']} mocap frames in, "
-                     f"{link['commands_sent']} commands out, {link['send_errors']} send errors"
+                     f"{link['commands_sent']} {signed} commands out, "
+                     f"{link['send_errors']} send errors"
                      + (f"; NatNet: {natnet}" if natnet else ""))
     if "video" in summary:
         lines.append(f"video              {summary['video']}")
