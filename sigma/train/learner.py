@@ -113,13 +113,8 @@ class Learner:
         huber = F.huber_loss(q_taken, y, reduction="none", delta=cfg.huber_kappa)
         loss_q = (weights * huber)[trained].mean()
 
-        m_t = m_seq[rows, t_idx]  # (B, N, R): every agent's M(s) at the trained step
-        net_cfg = self.net.config
-        neighbours = fov_mask(pos[rows, t_idx], net_cfg.obs_radius, valid)
-        l_sec = section_loss(m_t, neighbours, valid)
-        loss = loss_q
-        if net_cfg.uses_section_loss and not net_cfg.section_in_q:
-            loss = loss + net_cfg.section_weight * l_sec
+        # (B, N, R): every agent's M(s) at the trained step
+        l_sec, loss = self._with_section_loss(loss_q, m_seq[rows, t_idx], pos[rows, t_idx], valid)
 
         demo = _tensor(batch.demo)[:, None] & trained
         loss_e = torch.zeros(())
@@ -133,12 +128,7 @@ class Learner:
             loss_e = ((q + margin).max(-1).values - q_expert)[demo].mean()
             loss = loss + cfg.demo_weight * loss_e
 
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = nn.utils.clip_grad_norm_(self.net.parameters(), cfg.grad_clip)
-        self.optimizer.step()
-        self.scheduler.step()
-        self.updates += 1
+        grad_norm = self._step(loss)
         if self.updates % cfg.target_update_every == 0:
             self.target.load_state_dict(self.net.state_dict())
         stats = {"loss": loss.item(), "loss_q": loss_q.item(), "l_sec": l_sec.item(),
@@ -171,18 +161,8 @@ class Learner:
         ce = F.cross_entropy(q_seq.reshape(-1, 5), label.clamp(min=0).reshape(-1),
                              reduction="none").view(label.shape)
         loss_e = ce[trained].mean() if trained.any() else q_seq.sum() * 0.0
-        net_cfg = self.net.config
-        neighbours = fov_mask(pos[rows, t_idx], net_cfg.obs_radius, valid)
-        l_sec = section_loss(m_seq[rows, t_idx], neighbours, valid)
-        loss = loss_e
-        if net_cfg.uses_section_loss and not net_cfg.section_in_q:
-            loss = loss + net_cfg.section_weight * l_sec
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = nn.utils.clip_grad_norm_(self.net.parameters(), cfg.grad_clip)
-        self.optimizer.step()
-        self.scheduler.step()
-        self.updates += 1
+        l_sec, loss = self._with_section_loss(loss_e, m_seq[rows, t_idx], pos[rows, t_idx], valid)
+        grad_norm = self._step(loss)
         with torch.no_grad():
             agree = (q_seq.argmax(-1) == label)[trained].float().mean() if trained.any() \
                 else torch.zeros(())
@@ -190,6 +170,28 @@ class Learner:
                  "agree": agree.item(), "labels": int(trained.sum()),
                  "grad_norm": float(grad_norm)}
         return ce[rows, t_idx, 0].detach().numpy(), stats
+
+    def _with_section_loss(self, loss: torch.Tensor, restriction: torch.Tensor,
+                           pos: torch.Tensor, valid: torch.Tensor
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(l_sec over every agent at the trained step, loss + Lambda * l_sec where the variant
+        trains the section loss that way)."""
+        net_cfg = self.net.config
+        neighbours = fov_mask(pos, net_cfg.obs_radius, valid)
+        l_sec = section_loss(restriction, neighbours, valid)
+        if net_cfg.uses_section_loss and not net_cfg.section_in_q:
+            loss = loss + net_cfg.section_weight * l_sec
+        return l_sec, loss
+
+    def _step(self, loss: torch.Tensor) -> float:
+        """One optimizer step on `loss` (gradients clipped); returns the gradient norm."""
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = nn.utils.clip_grad_norm_(self.net.parameters(), self.cfg.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
+        self.updates += 1
+        return float(grad_norm)
 
     def state_dict(self) -> dict:
         return {"net": self.net.state_dict(), "target": self.target.state_dict(),
