@@ -86,9 +86,10 @@ def main() -> None:
         t0 = time.perf_counter()
         spec = prepare_planner(config.get("variant", "sigma"), path, precision="float32")
         report = evaluate(spec, cases, batch=16)
-        sr = {key.agents: 100 * m.success_rate for key, m in report.summary.items()}
+        sr = {key.n_agents: 100 * m.success_rate for key, m in report.summary().items()}
         hours = 0.0 if updates == 0 else hours_at(log_points, updates)
-        rows.append({"updates": updates, "policy": str(path),
+        shown = path.relative_to(run) if path.is_relative_to(run) else path
+        rows.append({"updates": updates, "policy": str(shown),
                      "cpu_hours": None if hours is None else hours * threads,
                      "sr": {str(n): sr[n] for n in args.agents}})
         print(f"{updates:6d} updates  " + "  ".join(f"SR {n}: {sr[n]:5.1f} %"
