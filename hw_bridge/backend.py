@@ -251,7 +251,8 @@ class HardwareBackend:
     def _log_estop(self) -> None:
         t = self.clock.now()
         self._traffic.append((t, "/bridge/commands", json.dumps(
-            {"t": round(t, 4), "robots": list(range(self.n_robots)), "stamp_us": [],
+            {"t": round(t, 4), "robots": list(range(self.n_robots)),
+             "stamp_us": self.sender.last_stamps(np.arange(self.n_robots)).tolist(),
              "vx": [0.0] * self.n_robots, "vy": [0.0] * self.n_robots,
              "wz": [0.0] * self.n_robots, "ttl_s": self.config.ttl_s, "flags": 1})))
 

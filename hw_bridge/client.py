@@ -45,6 +45,13 @@ class Received:
     """The client's clock (time.monotonic) when the datagram arrived."""
 
 
+def _address(host: str) -> str:
+    try:
+        return socket.gethostbyname(host)
+    except OSError as exc:
+        raise ValueError(f"natnet: cannot resolve {host!r} ({exc})") from None
+
+
 class NatNetClient:
     def __init__(self, server: str = "127.0.0.1", command_port: int = natnet.COMMAND_PORT,
                  multicast: bool = False, group: str = natnet.MULTICAST_GROUP,
@@ -53,8 +60,8 @@ class NatNetClient:
                  clock: Callable[[], float] = time.monotonic, queue_size: int = 1024,
                  source: str | None = None) -> None:
         self.server = (server, command_port)
-        self.source = source or server
-        """The address every datagram must come from."""
+        self.source = _address(source or server)
+        """The IPv4 address every datagram must come from (a host name resolved once)."""
         self.multicast, self.group, self.data_port = multicast, group, data_port
         self.local_ip = local_ip
         self.requested_version = version

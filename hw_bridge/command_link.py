@@ -5,9 +5,10 @@ applies it for the packet's time-to-live and stops when commands stop. Every pac
 HMAC-SHA256 tag (truncated to 128 bits) under a key the fleet and the robot share, and a
 timestamp (microseconds since the Unix epoch on the sender's clock) that must increase per robot
 and lie within the robot's acceptance window of its own clock, as MAVLink 2 signs its messages.
-So a forged packet is dropped, a captured one cannot be replayed (also after a restart of either
-side: it is older than the newest or outside the window), and only authenticated packets move
-the robot's newest timestamp: a forged far-future number locks nobody out. An E-STOP that fails
+So a forged packet is dropped, a captured one replayed later is older than the newest (after a
+robot restart: outside the window once older than it; inside, it is at most one more copy of
+a command of its TTL, PROTOCOL.md), and only authenticated packets move the robot's newest
+timestamp: a forged far-future number locks nobody out. An E-STOP that fails
 the signature is still obeyed (fail-safe; PROTOCOL.md says why); a RESUME needs a valid one.
 
 The wire format and the receiver's semantics are specified in ``hw_bridge/PROTOCOL.md``; this
@@ -68,6 +69,9 @@ DEFAULT_WINDOW_S = 2.0
 keep their clocks within a few ms of each other (NTP / chrony); a captured packet replays after
 a robot restart only within this window of its capture, and then only as one more command of
 at most its TTL."""
+
+MAX_WINDOW_S = 3600.0
+"""The widest acceptance window a receiver takes (a wider one would all but disable it)."""
 
 # <: little-endian, no padding. magic, version, flags, robot id, stamp, ttl_ms, reserved, vx vy wz
 _BODY = struct.Struct("<4sBBHQHH3f")
@@ -187,15 +191,17 @@ def write_key(path: str | Path, force: bool = False) -> bytes:
     """A new random key in `path` (mode 0600); refuses to overwrite one unless `force`."""
     path = Path(path)
     key = secrets.token_bytes(KEY_SIZE)
-    flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if force else os.O_EXCL)
+    flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if force else os.O_EXCL) \
+        | getattr(os, "O_NOFOLLOW", 0)
     try:
         fd = os.open(path, flags, 0o600)
     except FileExistsError:
         raise ValueError(f"{path} exists: a fleet's robots hold its key; pass --force to "
                          f"replace it") from None
+    if hasattr(os, "fchmod"):
+        os.fchmod(fd, 0o600)  # before the key is written: a replaced file keeps its old mode
     with os.fdopen(fd, "w", encoding="ascii") as f:
         f.write(key.hex() + "\n")
-    os.chmod(path, 0o600)
     return key
 
 
@@ -361,7 +367,9 @@ class CommandSender:
         ttl_s: float = DEFAULT_TTL_S,
         sock: socket.socket | None = None,
         clock_us: Callable[[], int] = wall_us,
+        window_s: float = DEFAULT_WINDOW_S,
     ):
+        self.window_us = round(window_s * 1e6)
         for rid in addresses:
             if not 0 <= int(rid) <= MAX_ROBOT_ID:
                 raise ValueError(f"robot id {rid} out of range 0..{MAX_ROBOT_ID}")
@@ -424,11 +432,10 @@ class CommandSender:
             raise ValueError(f"no address for robot(s) {unknown.tolist()}")
         if len(np.unique(ids)) != len(ids):
             raise ValueError(f"robot ids repeated in one send: {ids.tolist()}")
-        with np.errstate(over="ignore", invalid="ignore"):
-            bad = ~np.isfinite(tw.astype(np.float32)).all(axis=1)
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise ValueError(f"non-finite twist {tw[i].tolist()} for robot {int(ids[i])}")
+        try:
+            _validated(ids, np.zeros(len(ids), dtype=np.uint64), tw, self.ttl_ms, 0)
+        except CommandLinkError as exc:  # a non-finite twist: refused before any stamp moves
+            raise ValueError(str(exc)) from None
         return self._send(ids, tw, 0)
 
     def estop(self, repeat: int = 3) -> int:
@@ -450,7 +457,7 @@ class CommandSender:
         self.close()
 
     def _broadcast(self, flags: int, repeat: int) -> int:
-        ids = np.array(sorted(self._addresses), dtype=np.int64)
+        ids = self._known
         tw = np.zeros((len(ids), 3))
         return sum(self._send(ids, tw, flags) for _ in range(max(1, repeat)))
 
@@ -458,7 +465,11 @@ class CommandSender:
         with self._lock:
             ids = ids.astype(np.int64)
             now = np.uint64(self._clock_us())
-            stamps = np.maximum(self._last_stamp[ids] + np.uint64(1), now)
+            last = self._last_stamp[ids]
+            # A clock that stepped back by more than a window: robots cannot have accepted the
+            # stamps ahead of it, so staying ahead of them would only be refused; start again.
+            last = np.where(last > now + np.uint64(self.window_us), np.uint64(0), last)
+            stamps = np.maximum(last + np.uint64(1), now)
             packets = encode_many(ids, stamps, twists, self.ttl_ms, flags, self._keys)
             self._last_stamp[ids] = stamps
             ok = 0
@@ -524,8 +535,8 @@ class RobotReceiver:
     ):
         if not 0 <= robot_id <= MAX_ROBOT_ID:
             raise ValueError(f"robot id {robot_id} out of range 0..{MAX_ROBOT_ID}")
-        if not window_s > 0:
-            raise ValueError(f"window_s must be positive, got {window_s}")
+        if not 0 < window_s <= MAX_WINDOW_S:
+            raise ValueError(f"window_s must be in (0, {MAX_WINDOW_S:g}] s, got {window_s}")
         self.robot_id = robot_id
         self._key = _check_key(key)
         if self._key == INSECURE:

@@ -63,9 +63,9 @@ class RobotLink:
     address: tuple[str, int]
     """Where the robot listens for the command link (host, UDP port)."""
     yaw_offset_deg: float = 0.0
+    """Heading of the robot's forward axis in its rigid body's frame."""
     key_file: str | None = None
     """This robot's command-link key (default: the fleet's, `command.key_file`)."""
-    """Heading of the robot's forward axis in its rigid body's frame."""
 
     def __post_init__(self) -> None:
         if len(self.address) != 2 or not 0 < int(self.address[1]) < 65536:
@@ -143,8 +143,8 @@ class BridgeConfig:
                 return None
             if not isinstance(value, str) or not value:
                 raise ValueError(f"{where}: {what} must be a file name, got {value!r}")
-            return str(base / value) if base is not None and not Path(value).is_absolute() \
-                else value
+            # Stored absolute: a config written elsewhere (to_dict) still names the same file.
+            return str(((base or Path.cwd()) / value).resolve())
         robots = data.get("robots")
         if not isinstance(robots, list):
             raise ValueError(f"{where}: robots must be a list of {{rigid_body, address}}")

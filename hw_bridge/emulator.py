@@ -378,7 +378,7 @@ def run_demo(out: Path, scenario: Scenario, options: EmulatorOptions,
     out.mkdir(parents=True, exist_ok=True)
     config = demo_config(scenario.instance().n_agents, key_file=out / "fleet.key")
     written = config.to_dict()
-    written["command"]["key_file"] = "fleet.key"  # beside bridge.yaml, which it is relative to
+    written["command"]["key_file"] = "fleet.key"  # beside bridge.yaml: the folder can move
     (out / "bridge.yaml").write_text(yaml.safe_dump(written, sort_keys=False))
     (out / "scenario.yaml").write_text(yaml.safe_dump(
         json.loads(json.dumps(scenario.to_dict())), sort_keys=False))

@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .command_link import CommandSender
+from .command_link import INSECURE, CommandSender
 from .config import BridgeConfig
 
 
@@ -22,10 +22,18 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         config = BridgeConfig.from_yaml(args.config)
-        keys = config.command_keys()
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    try:
+        keys = config.command_keys()
+    except ValueError as exc:
+        if args.resume:  # only the key may make robots move again
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        # Fail-safe: robots obey an unsigned E-STOP, so a missing key must not stop the stop.
+        print(f"warning: {exc}; sending the E-STOP unsigned", file=sys.stderr)
+        keys = INSECURE
     addresses = {i: tuple(r.address) for i, r in enumerate(config.robots)}
     with CommandSender(addresses, keys, config.ttl_s) as sender:
         sent = (sender.resume if args.resume else sender.estop)(repeat=args.repeat)

@@ -33,6 +33,7 @@ def _count_expanded(root: yaml.Node) -> int:
     """Nodes of the document with every alias expanded (shared nodes counted at each use);
     each distinct node is visited once, so a bomb is measured without being expanded."""
     sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()  # on the current path: meeting one again is a cycle
     stack: list[tuple[yaml.Node, bool]] = [(root, False)]
     while stack:
         node, children_done = stack.pop()
@@ -44,9 +45,17 @@ def _count_expanded(root: yaml.Node) -> int:
         kids = [k for pair in node.value for k in pair] if isinstance(node, yaml.MappingNode) \
             else list(node.value)
         if not children_done:
+            if id(node) in open_nodes:
+                raise yaml.YAMLError("a recursive alias (a node that contains itself)")
+            open_nodes.add(id(node))
             stack.append((node, True))
-            stack.extend((k, False) for k in kids if id(k) not in sizes)
+            for k in kids:
+                if id(k) in open_nodes:
+                    raise yaml.YAMLError("a recursive alias (a node that contains itself)")
+                if id(k) not in sizes:
+                    stack.append((k, False))
             continue
+        open_nodes.discard(id(node))
         total = 1 + sum(sizes.get(id(k), 1) for k in kids)
         if total > MAX_NODES:
             raise yaml.YAMLError(f"the document expands to more than {MAX_NODES} nodes (nested "
@@ -60,10 +69,12 @@ def read_mapping(path: str | Path, what: str) -> dict:
     `MAX_BYTES`, or expanding past `MAX_NODES` nodes through aliases, are refused."""
     path = Path(path)
     try:
-        if path.is_file() and path.stat().st_size > MAX_BYTES:
-            raise ValueError(f"{path}: {path.stat().st_size} bytes, more than a {what} file "
-                             f"may have ({MAX_BYTES})")
-        data = yaml.load(path.read_text(), Loader=_BoundedLoader)  # noqa: S506 - safe loader
+        with open(path, "rb") as f:  # at most MAX_BYTES + 1: a FIFO or a device ends too
+            raw = f.read(MAX_BYTES + 1)
+        if len(raw) > MAX_BYTES:
+            raise ValueError(f"{path}: more than {MAX_BYTES} bytes, more than a {what} file "
+                             f"may have")
+        data = yaml.load(raw.decode(), Loader=_BoundedLoader)  # noqa: S506 - safe loader
     except FileNotFoundError:
         raise ValueError(f"{path}: no such {what} file") from None
     except IsADirectoryError:

@@ -40,10 +40,6 @@ if TYPE_CHECKING:
     from .video import VideoWriter
 
 
-def plan_progress(executor: Executor) -> tuple[int, int]:
-    from .video import plan_progress as progress  # the video module loads only with --video
-
-    return progress(executor)
 
 
 @dataclass(frozen=True)
@@ -279,24 +275,28 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
     run = _prepare(scenario, out_dir, emit, params, record,
                    backend or MujocoBackend.for_scenario, estop)
     interrupted = False
+    summary: dict | None = None
     bar = tqdm(total=run.time_limit, unit="sim s", disable=not progress,
                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}<{remaining}]")
     try:
-        while _tick(run):
-            bar.update(run.dt)
-    except KeyboardInterrupt:
-        interrupted = True
-        emit("interrupted: stopping the robots and closing the log")
-    finally:
-        bar.close()
-        run.backend.stop()  # whatever ended the run, every robot gets zero twist now
-    summary = _summarize(run, time.perf_counter() - t_wall, interrupted,
-                         str(out_dir / "run.mcap") if record else None)
-    run.backend.close()
-    if run.video is not None:
-        run.video.close()
-        summary["video"] = str(out_dir / "video.mp4")
-    run.recorder.close(summary)
+        try:
+            while _tick(run):
+                bar.update(run.dt)
+        except KeyboardInterrupt:
+            interrupted = True
+            emit("interrupted: stopping the robots and closing the log")
+        finally:
+            bar.close()
+            run.backend.stop()  # whatever ended the run, every robot gets zero twist now
+        summary = _summarize(run, time.perf_counter() - t_wall, interrupted,
+                             str(out_dir / "run.mcap") if record else None)
+    finally:  # also when a tick raised: the robots' links, ffmpeg and the log are closed
+        run.backend.close()
+        if run.video is not None:
+            run.video.close()
+            if summary is not None:
+                summary["video"] = str(out_dir / "video.mp4")
+        run.recorder.close(summary)
     return summary
 
 
@@ -353,27 +353,33 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
                     else f"{grid_plan.shield_changed:.6f}",
                     "time_limit_s": f"{time_limit:g}"},
     }
+    colors = np.array([robot_color(i) for i in range(n)])
     video = None
     if scenario.video:  # before the log: a renderer that cannot start leaves no broken run.mcap
         from .video import VideoWorld, VideoWriter
 
-        world = VideoWorld(inst.map, scenario.cell_size, paths,
-                           np.array([robot_color(i) for i in range(n)]),
+        world = VideoWorld(inst.map, scenario.cell_size, paths, colors,
                            (params.chassis.length, params.chassis.width))
         try:
             video = VideoWriter(out_dir / "video.mp4", *scene, world, fps=scenario.video_hz)
         except BaseException:
             backend.close()
             raise
-    recorder = Recorder(out_dir / "run.mcap", metadata) if record else NullRecorder()
-    colors = np.array([robot_color(i) for i in range(n)])
-    recorder.write_world(0.0, inst.map, scenario.cell_size, merge_rectangles(inst.map),
-                         inst.goals, paths, colors, WALL_HEIGHT, grid_plan.planner,
-                         grid_plan.grid_success)
-    c = params.chassis
-    recorder.write_robot_markers(0.0, n, colors, (c.length, c.width, c.height))
-    recorder.log(0.0, f"start: {n} robots, planner {grid_plan.planner}, backend {backend.name}"
-                      + (f", fidelity {backend.fidelity}" if backend.fidelity else ""))
+    try:
+        recorder = Recorder(out_dir / "run.mcap", metadata) if record else NullRecorder()
+        recorder.write_world(0.0, inst.map, scenario.cell_size, merge_rectangles(inst.map),
+                             inst.goals, paths, colors, WALL_HEIGHT, grid_plan.planner,
+                             grid_plan.grid_success)
+        c = params.chassis
+        recorder.write_robot_markers(0.0, n, colors, (c.length, c.width, c.height))
+        recorder.log(0.0, f"start: {n} robots, planner {grid_plan.planner}, backend "
+                          f"{backend.name}"
+                          + (f", fidelity {backend.fidelity}" if backend.fidelity else ""))
+    except BaseException:
+        backend.close()
+        if video is not None:
+            video.close()
+        raise
     adg = ActionDependencyGraph.from_paths(paths)
     return _Run(scenario, inst, grid_plan, backend, Safety(limits, n), adg,
                 Executor(adg, h, scenario.cell_size), PoseController(params.controller, n),
@@ -437,7 +443,7 @@ def _tick(run: _Run) -> bool:
     if run.tick % run.log_every == 0:
         recorder.write_transforms(t, reading.xyyaw)
     if run.video is not None and run.tick % run.video_every == 0:
-        run.video.frame(t, reading.xyyaw, plan_progress(executor))
+        run.video.frame(t, reading.xyyaw, run.video.progress(executor))
     if run.tick % run.state_every == 0:
         t_log = time.perf_counter()
         state = (backend.measured_twists(), backend.wheel_speeds())

@@ -154,12 +154,16 @@ class VideoWriter:
                 self.renderer = mujoco.Renderer(model, height=size[1], width=size[0])
         except Exception as exc:  # noqa: BLE001 - MuJoCo's GL failures have several types
             raise RuntimeError(f"video: {render_error(exc)}") from None
-        import imageio_ffmpeg
+        try:
+            import imageio_ffmpeg
 
-        self._encoder = imageio_ffmpeg.write_frames(
-            str(self.path), (2 * size[0], size[1]), fps=fps, codec="libx264",
-            pix_fmt_out="yuv420p", quality=6, macro_block_size=16, ffmpeg_log_level="error")
-        self._encoder.send(None)  # start the encoder process
+            self._encoder = imageio_ffmpeg.write_frames(
+                str(self.path), (2 * size[0], size[1]), fps=fps, codec="libx264",
+                pix_fmt_out="yuv420p", quality=6, macro_block_size=16, ffmpeg_log_level="error")
+            self._encoder.send(None)  # start the encoder process
+        except BaseException:
+            self.renderer.close()
+            raise
         self.codec = "h264"
         self.plan_view = PlanView(world, size)
         h, w = world.grid.shape
@@ -189,6 +193,11 @@ class VideoWriter:
         cv2.putText(canvas, label, (10, 23), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (30, 30, 30), 1,
                     cv2.LINE_AA)
         self._encoder.send(np.ascontiguousarray(canvas).tobytes())
+
+    @staticmethod
+    def progress(executor) -> tuple[int, int]:
+        """`plan_progress`, for the fleet loop (which imports this module only for a video)."""
+        return plan_progress(executor)
 
     def close(self) -> None:
         self._encoder.close()

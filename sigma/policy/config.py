@@ -35,7 +35,7 @@ class NetworkConfig:
 
     variant: Variant = "sigma"
     obs_radius: int = 4
-    """Field of view radius r: observations are (6, 2r+1, 2r+1)."""
+    """Field of view radius r: observations are (C, 2r+1, 2r+1), C = `obs_channels`."""
     priority_channel: bool = False
     """A seventh observation channel: which agents in view outrank this one by PIBT's priority
     rule (`sigma.grid.GridEnv(priority_channel=True)`). A symmetry breaker beside the paper's

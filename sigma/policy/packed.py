@@ -53,7 +53,7 @@ def onednn_available(dtype: torch.dtype) -> bool:
 
 
 class PackedEncoder:
-    """`encoder`'s forward with pre-packed weights: (M, 6, k, k) float -> (M, stalk) float32.
+    """`encoder`'s forward with pre-packed weights: (M, C, k, k) float -> (M, stalk) float32.
 
     A snapshot of the weights: build a new one after the network's weights change.
     """

@@ -187,10 +187,11 @@ class TrainConfig:
             raise ValueError("pretrain_updates must be >= 0 and pretrain_episodes >= 1")
         if self.imitation_burn_in < 0:
             raise ValueError(f"imitation_burn_in = {self.imitation_burn_in}: must be >= 0")
-        if self.objective == "imitation" and self.num_actors and not (
-                self.demo_actors or self.dagger_actors):
+        if self.objective == "imitation" and (self.num_actors or not (
+                self.demo_actors or self.dagger_actors)):
             raise ValueError("objective 'imitation' learns from expert labels only: it needs "
-                             "demo_actors or dagger_actors")
+                             "demo_actors or dagger_actors and no exploring actors "
+                             "(num_actors: 0), whose episodes carry no labels")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma = {self.gamma}: must be in (0, 1]")
 

@@ -168,6 +168,7 @@ def test_ctrl_c_sigterm_and_sighup_leave_a_finished_log(tmp_path, signum):
      "e: &e [*d, *d, *d, *d, *d, *d, *d, *d, *d]\nf: &f [*e, *e, *e, *e, *e, *e, *e, *e, *e]\n"
      "checkpoint: [*f, *f, *f, *f, *f, *f, *f, *f, *f]\n",
      "expands to more than 100000 nodes"),
+    ("checkpoint: &a [*a]\n", "a recursive alias"),  # a node that contains itself
 ])
 def test_bad_scenarios_are_rejected_naming_the_key(tmp_path, text, message):
     (tmp_path / "s.yaml").write_text(text)

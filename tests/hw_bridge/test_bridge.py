@@ -348,6 +348,16 @@ def test_estop_command_latches_every_robot_and_resume_clears_it(tmp_path):
         time.sleep(0.05)
         assert [rx.poll().state for rx in receivers] == ["estop"] * 3
         assert all(rx.unsigned_estops > 0 and rx.rejected["bad_tag"] >= 5 for rx in receivers)
+        # A lost key file must not stop the stop: the E-STOP goes out unsigned, RESUME refuses.
+        config["command"]["key_file"] = str(tmp_path / "gone.key")
+        (tmp_path / "lost.yaml").write_text(yaml.safe_dump(config))
+        before = [rx.unsigned_estops for rx in receivers]
+        assert estop_main(["--config", str(tmp_path / "lost.yaml")]) == 0
+        time.sleep(0.05)
+        for rx in receivers:
+            rx.poll()
+        assert all(rx.unsigned_estops > b for rx, b in zip(receivers, before, strict=True))
+        assert estop_main(["--config", str(tmp_path / "lost.yaml"), "--resume"]) == 2
     finally:
         for rx in receivers:
             rx.close()

@@ -290,6 +290,11 @@ def test_datagrams_from_anywhere_but_the_server_are_dropped():
         assert client.stats["dropped: not from the configured server"] == 1
     finally:
         client.close()
+    by_name = NatNetClient(server="localhost", version=(4, 1))  # a host name, resolved once
+    try:
+        assert by_name.source == "127.0.0.1"
+    finally:
+        by_name.close()
     multicast_from_elsewhere = NatNetClient(server="10.0.0.2", source="10.0.0.3",
                                             version=(4, 1))
     multicast_from_elsewhere.version = (4, 1)

@@ -496,7 +496,7 @@ def test_imitation_objective_is_cross_entropy_on_the_labels_and_learns_them():
     from sigma.train.learner import unroll
 
     cfg = TrainConfig(**{**SMOKE, "objective": "imitation", "train_all_agents": True,
-                         "lr": 3e-3, "seq_len": 6, "imitation_burn_in": 2})
+                         "lr": 3e-3, "seq_len": 6, "imitation_burn_in": 2, "num_actors": 0})
     batch = _batch(cfg, demo=True)
     # Expert episodes: each step's label is the action taken there.
     for b in range(cfg.batch_size):
@@ -533,9 +533,11 @@ def test_imitation_objective_is_cross_entropy_on_the_labels_and_learns_them():
     unlabelled = dataclasses.replace(batch, step_labels=np.full_like(batch.step_labels, -1))
     assert Learner(cfg).update(unlabelled)[1]["loss_demo"] == 0.0
     with pytest.raises(ValueError, match="objective"):
-        TrainConfig(**{**SMOKE, "objective": "bc"})
+        TrainConfig(**{**SMOKE, "objective": "bc", "num_actors": 0})
     with pytest.raises(ValueError, match="needs demo_actors or dagger_actors"):
         TrainConfig(**{**SMOKE, "objective": "imitation", "demo_actors": 0})
+    with pytest.raises(ValueError, match="no exploring actors"):
+        TrainConfig(**{**SMOKE, "objective": "imitation"})  # SMOKE has an exploring actor
 
 
 def test_priority_channel_recipe_widens_a_six_channel_policy_and_trains_on_seven(tmp_path):
