@@ -23,9 +23,12 @@ def main() -> None:
     p.add_argument("--robots", type=int, default=32)
     p.add_argument("--size", type=int, default=40)
     p.add_argument("--planner", default="lacam")
+    p.add_argument("--log-hz", type=float, default=Scenario.log_hz, help="poses in the log")
+    p.add_argument("--state-hz", type=float, default=Scenario.state_hz, help="robot states")
     args = p.parse_args()
     print(f"# bench_fleet: {args.robots} robots, {args.size} x {args.size} rooms, planner "
-          f"{args.planner}, planar, {time.strftime('%Y-%m-%d')}")
+          f"{args.planner}, planar, poses {args.log_hz:g} Hz, states {args.state_hz:g} Hz, "
+          f"{time.strftime('%Y-%m-%d')}")
     print("| seed | faults | grid plan | physical success | robot-robot contacts | makespan "
           "(steps / s) | real-time factor | logging time / wall time | "
           "1 - wall without log / with |")
@@ -38,7 +41,8 @@ def main() -> None:
                        for r in rng.choice(args.robots, size=args.robots // 4, replace=False))
         for label, faults in (("none", ()), (f"{len(delays)} robots stopped 2-8 s", delays)):
             scenario = Scenario(map_size=args.size, robots=args.robots, seed=seed,
-                                planner=args.planner, faults=faults, time_limit_s=600)
+                                planner=args.planner, faults=faults, time_limit_s=600,
+                                log_hz=args.log_hz, state_hz=args.state_hz)
             with tempfile.TemporaryDirectory() as out:
                 s = run_fleet(scenario, out, emit=lambda line: None, progress=False)
                 bare = run_fleet(scenario, out, emit=lambda line: None, progress=False,

@@ -33,6 +33,7 @@ class WallClock:
 
     def __init__(self) -> None:
         self.t0 = time.monotonic()
+        self.epoch_ns = time.time_ns()
 
     def now(self) -> float:
         return time.monotonic() - self.t0
@@ -74,7 +75,7 @@ class HardwareBackend:
         self._prev_stamp = np.full(n_robots, -np.inf)
         self._twists = np.zeros((n_robots, 3))
         self._next_tick: float | None = None
-        self._traffic: list[tuple[float, str, str]] = []
+        self._traffic: list[tuple[float, str, dict]] = []
         self._near: set[tuple[int, int]] = set()
         self._contacts: list[Contact] = []
         self.robot_robot_contacts = 0
@@ -171,7 +172,7 @@ class HardwareBackend:
         bodies = rec.frame.rigid_bodies
         t = rec.received_at - self.clock.t0
         self.frames_received += 1
-        self._traffic.append((t, "/bridge/mocap", _mocap_json(t, rec)))
+        self._traffic.append((t, "/bridge/mocap", _mocap_fields(rec)))
         # Rigid body id -> robot index (-1: a body that is not ours), vectorized.
         at = np.minimum(np.searchsorted(self._sorted_ids, bodies.ids), self.n_robots - 1)
         robots = np.where(self._sorted_ids[at] == bodies.ids, self._order[at], -1)
@@ -205,12 +206,9 @@ class HardwareBackend:
         self.commands_sent += self.sender.send(ids, twists)
         stamps = self.sender.last_stamps(ids).tolist()
         t = self.clock.now()
-        tw = np.round(twists, 4)
-        self._traffic.append((t, "/bridge/commands", json.dumps(
-            {"t": round(t, 4), "robots": ids.tolist(), "stamp_us": stamps,
-             "vx": tw[:, 0].tolist(),
-             "vy": tw[:, 1].tolist(), "wz": tw[:, 2].tolist(), "ttl_s": self.config.ttl_s,
-             "flags": 0}, separators=(",", ":"))))
+        self._traffic.append((t, "/bridge/commands", {
+            "robots": ids, "stamp_us": stamps, "vx": twists[:, 0], "vy": twists[:, 1],
+            "wz": twists[:, 2], "ttl_s": self.config.ttl_s, "flags": 0}))
 
     def advance(self, dt: float) -> None:
         """Wait for the next control tick (drift-free; a late tick does not pile up)."""
@@ -236,8 +234,8 @@ class HardwareBackend:
         return kinematics.inverse(self._twists, w.radius, w.base_x, w.base_y,
                                   self.params.motors.max_speed)
 
-    def traffic(self) -> list[tuple[float, str, str]]:
-        """What was received and sent since the last call: (t, topic, JSON text)."""
+    def traffic(self) -> list[tuple[float, str, dict]]:
+        """What was received and sent since the last call: (t, topic, message fields)."""
         with self._lock:
             out, self._traffic = self._traffic, []
         return out
@@ -250,11 +248,11 @@ class HardwareBackend:
 
     def _log_estop(self) -> None:
         t = self.clock.now()
-        self._traffic.append((t, "/bridge/commands", json.dumps(
-            {"t": round(t, 4), "robots": list(range(self.n_robots)),
-             "stamp_us": self.sender.last_stamps(np.arange(self.n_robots)).tolist(),
-             "vx": [0.0] * self.n_robots, "vy": [0.0] * self.n_robots,
-             "wz": [0.0] * self.n_robots, "ttl_s": self.config.ttl_s, "flags": 1})))
+        zeros = np.zeros(self.n_robots)
+        self._traffic.append((t, "/bridge/commands", {
+            "robots": np.arange(self.n_robots),
+            "stamp_us": self.sender.last_stamps(np.arange(self.n_robots)), "vx": zeros,
+            "vy": zeros, "wz": zeros, "ttl_s": self.config.ttl_s, "flags": 1}))
 
     def stop(self) -> None:
         """Zero twist to every robot, a few times (UDP may drop one)."""
@@ -293,12 +291,10 @@ class HardwareBackend:
             self.sender.close()
 
 
-def _mocap_json(t: float, rec: Received) -> str:
+def _mocap_fields(rec: Received) -> dict:
+    """A NatNet frame as `sigma.MocapFrame` fields (Motive's frame, Y up by default)."""
     f, b = rec.frame, rec.frame.rigid_bodies
-    p, q = np.round(b.position, 5), np.round(b.quaternion, 5)
-    return json.dumps({"t": round(t, 4), "frame": f.frame_number, "timestamp": f.timestamp,
-                       "ids": b.ids.tolist(), "x": p[:, 0].tolist(), "y": p[:, 1].tolist(),
-                       "z": p[:, 2].tolist(), "qx": q[:, 0].tolist(), "qy": q[:, 1].tolist(),
-                       "qz": q[:, 2].tolist(), "qw": q[:, 3].tolist(),
-                       "valid": b.tracking_valid.tolist(),
-                       "error": np.round(b.mean_error, 6).tolist()}, separators=(",", ":"))
+    p, q = b.position, b.quaternion
+    return {"frame": f.frame_number, "motive_timestamp": f.timestamp, "ids": b.ids,
+            "x": p[:, 0], "y": p[:, 1], "z": p[:, 2], "qx": q[:, 0], "qy": q[:, 1],
+            "qz": q[:, 2], "qw": q[:, 3], "valid": b.tracking_valid, "error": b.mean_error}

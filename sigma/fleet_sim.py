@@ -11,12 +11,16 @@ the robots execute LaCAM's plan (`--fallback lacam`, the default) and the summar
 `--backend hardware --config bridge.yaml` drives real robots through the hardware bridge
 (OptiTrack poses over NatNet, twists over the robot command link; see hw_bridge); the same
 fleet code, watchdog and log as in simulation. Press Enter to e-stop every robot at once.
+
+`--live [PORT]` serves the run to Foxglove while it runs (the log's channels over the Foxglove
+WebSocket protocol; a simulated run then keeps real time, `--pace` to change that).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import threading
@@ -69,6 +73,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backend", choices=BACKENDS, default="mujoco",
                    help="simulated robots (default) or real ones through the hardware bridge")
     p.add_argument("--config", type=Path, help="bridge.yaml for --backend hardware")
+    p.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, metavar="PORT",
+                   help=f"serve the run to Foxglove while it runs (WebSocket, port "
+                        f"{DEFAULT_PORT} if none given; 0 picks a free one)")
+    p.add_argument("--live-host", default="127.0.0.1",
+                   help="address --live binds to (default localhost; the protocol has no "
+                        "authentication, so open it only on a trusted network)")
+    p.add_argument("--pace", type=float,
+                   help="simulated seconds per wall second (default: 1 with --live, as fast "
+                        "as it goes otherwise)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     _stop_like_ctrl_c()
@@ -83,9 +96,25 @@ def main(argv: list[str] | None = None) -> int:
                                       where="command line")
         out = args.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
         factory = make_backend(args.backend, args.config)
+        if args.pace is not None and not (args.pace > 0 and math.isfinite(args.pace)):
+            raise ValueError(f"--pace {args.pace}: must be a positive number")
+        pace = args.pace if args.pace is not None else 1.0 if args.live is not None else None
+        if args.backend == "hardware":
+            pace = None  # real robots keep real time
         estop = _estop_on_enter() if args.backend == "hardware" else None
-        summary = run_fleet(scenario, out, progress=not args.quiet, backend=factory,
-                            estop=estop)
+        live = None
+        if args.live is not None:
+            from sigma.fleet.live import LiveView
+
+            live = LiveView(args.live, args.live_host)
+            print(f"live: {live.url} (Foxglove: Open connection, Foxglove WebSocket)",
+                  flush=True)
+        try:
+            summary = run_fleet(scenario, out, progress=not args.quiet, backend=factory,
+                                estop=estop, live=live, pace=pace)
+        finally:
+            if live is not None:
+                live.close()
         if args.out is None:
             _point_latest(out)
     except (ValueError, RuntimeError, FileNotFoundError, TimeoutError, OSError) as exc:
@@ -105,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 BACKENDS = ("mujoco", "hardware")
+DEFAULT_PORT = 8765
+"""--live's port: the Foxglove WebSocket default."""
 
 
 def make_backend(name: str, config: Path | None) -> BackendFactory:

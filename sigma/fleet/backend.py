@@ -7,6 +7,8 @@ protocol. The fleet code never knows which one it drives.
 
 from __future__ import annotations
 
+import time
+
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple, Protocol
@@ -49,6 +51,9 @@ class Contact(NamedTuple):
 
 
 class Clock(Protocol):
+    epoch_ns: int
+    """Wall-clock time (epoch nanoseconds) at which `now()` was 0: where the log's times start."""
+
     def now(self) -> float: ...
 
 
@@ -89,9 +94,9 @@ class Backend(Protocol):
     def wheel_speeds(self) -> np.ndarray:
         """(n, 4) wheel speeds the robots run (rad/s)."""
 
-    def traffic(self) -> list[tuple[float, str, str]]:
+    def traffic(self) -> list[tuple[float, str, dict]]:
         """Messages exchanged with the robots since the last call, for the log: (t, topic,
-        JSON text)."""
+        fields of the topic's message, `Recorder.traffic`)."""
 
     def take_contacts(self) -> list[Contact]:
         """Contacts that began since the last call."""
@@ -119,8 +124,11 @@ BackendFactory = Callable[["Instance", "Scenario", RobotParams], Backend]
 
 
 class SimClock:
+    """Simulated seconds; the run's log puts them after the wall-clock time it started."""
+
     def __init__(self) -> None:
         self.t = 0.0
+        self.epoch_ns = time.time_ns()
 
     def now(self) -> float:
         return self.t
@@ -198,7 +206,7 @@ class MujocoBackend:
         """(n, 3) body-frame twists the robots actually have."""
         return self.fleet.twists(self.data)
 
-    def traffic(self) -> list[tuple[float, str, str]]:
+    def traffic(self) -> list[tuple[float, str, dict]]:
         """Messages a backend exchanged with its robots, for the log: none in simulation."""
         return []
 

@@ -1,32 +1,58 @@
-"""The run log: one MCAP file per run, JSON messages on Foxglove's well-known schemas (the 3D
-panel shows walls, robots, goals and planned paths as they are) and on the project's own
-(plan, per-robot state, executor events). zstd chunks, closed and flushed to the file at least
-every second of wall time, so a killed run loses at most about a second and its file stays
-readable by a streaming reader; `close()` (also on Ctrl-C) writes the summary and index.
+"""The run log: one MCAP file per run, written by the Foxglove SDK, every message protobuf.
+
+Foxglove's well-known types (`foxglove.FrameTransforms`, `SceneUpdate`, `Grid`, `Log`) are
+the SDK's own, with the SDK's schemas; the project's channels (`sigma.Plan`, robot states,
+executor events, the hardware bridge's traffic) have theirs in `sigma.fleet.logschema`. Times
+are real: wall-clock epoch nanoseconds at the run's start plus the run's clock (simulated time
+for a simulated run, elapsed wall time for a hardware one); the start is in the `run`
+metadata.
+
+Channels are declared when first written, so a log declares only what it holds. The per-tick
+channels (poses, states, events, granted cells) are gathered over 0.5 s of the run and then
+encoded together, in one numpy pass each (`tick`, `sigma.fleet.wire`), and written in time
+order. zstd chunks, closed and flushed to the file at least every second of wall time: a
+killed run loses at most about a second and its file stays readable by a streaming reader;
+`close()` (also on Ctrl-C) writes the summary and index.
+
+With a `LiveView` the same channels go, as they are written, to Foxglove's WebSocket server;
+a viewer that connects late gets the static parts (map, walls, plan, robot models, granted
+cells, alerts) again when it subscribes.
 """
 
 from __future__ import annotations
 
-import base64
 import json
 import math
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+import foxglove
 import numpy as np
-from mcap.writer import CompressionType, Writer
+from foxglove import Channel, Schema
+from foxglove import messages as fm
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from sigma.grid.frames import cell_to_world
 
+from . import logschema
 from .events import FleetEvent
-from .schemas import SCHEMAS
+from .wire import Records, fixed_strings, frame, timestamp_body, unframe
 
-LOG_LEVEL = {"debug": 1, "info": 2, "warning": 3, "error": 4}
-TOPICS = {
+if TYPE_CHECKING:
+    from .live import LiveView
+
+PROFILE = "sigma-fleet"
+"""The MCAP profile: Foxglove's well-known types plus `sigma.*`, protobuf, epoch log times."""
+
+TOPICS: dict[str, str] = {
     "/tf": "foxglove.FrameTransforms",
-    "/scene": "foxglove.SceneUpdate",
-    "/robots/markers": "foxglove.SceneUpdate",
     "/map": "foxglove.Grid",
+    "/scene": "foxglove.SceneUpdate",  # walls; every robot's goal and planned path
+    "/robots/markers": "foxglove.SceneUpdate",  # the robots: chassis, wheels, number
+    "/robots/granted": "foxglove.SceneUpdate",  # the cells the executor has granted each robot
+    "/robots/alerts": "foxglove.SceneUpdate",  # robots the safety layer has stopped
     "/log": "foxglove.Log",
     "/plan": "sigma.Plan",
     "/robots/state": "sigma.RobotStates",
@@ -34,6 +60,27 @@ TOPICS = {
     "/bridge/mocap": "sigma.MocapFrame",
     "/bridge/commands": "sigma.RobotCommands",
 }
+STATIC = ("/map", "/scene", "/robots/markers", "/plan")
+"""Written once at the start; sent again to a live viewer that subscribes later."""
+
+LOG_LEVEL = {"debug": fm.LogLevel.Debug, "info": fm.LogLevel.Info,
+             "warning": fm.LogLevel.Warning, "error": fm.LogLevel.Error}
+CHUNK_SIZE = 256 * 1024
+"""Uncompressed bytes per MCAP chunk (the default of `Recorder`)."""
+BATCH_S = 0.5
+"""Run seconds of per-tick messages gathered before they are encoded together (`tick`)."""
+
+
+def frame_names(n: int) -> list[str]:
+    """The robots' frame ids: robot_00 .. robot_NN, zero-padded to one width."""
+    width = max(2, len(str(max(n - 1, 0))))
+    return [f"robot_{i:0{width}d}" for i in range(n)]
+
+
+def _schema(name: str) -> Schema:
+    if name.startswith("foxglove."):
+        return getattr(fm, name.removeprefix("foxglove.")).get_schema()
+    return Schema(name=name, encoding="protobuf", data=logschema.descriptor_set())
 
 
 def _timed(method):
@@ -54,89 +101,185 @@ def _timed(method):
     return wrapper
 
 
-def stamp(t: float) -> dict:
-    sec = int(math.floor(t))
-    return {"sec": sec, "nsec": min(int(round((t - sec) * 1e9)), 999_999_999)}
+def _quat_z(yaw: float) -> fm.Quaternion:
+    return fm.Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
 
 
-def _quat_z(yaw: float) -> dict:
-    return {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}
+def _pose(x: float, y: float, z: float, q: fm.Quaternion | None = None) -> fm.Pose:
+    return fm.Pose(position=fm.Vector3(x=x, y=y, z=z), orientation=q or _quat_z(0.0))
 
 
-def _pose(x: float, y: float, z: float, yaw: float = 0.0) -> dict:
-    return {"position": {"x": x, "y": y, "z": z}, "orientation": _quat_z(yaw)}
+def _color(rgb, a: float = 1.0) -> fm.Color:
+    return fm.Color(r=float(rgb[0]), g=float(rgb[1]), b=float(rgb[2]), a=float(a))
 
 
-def _color(rgb, a: float = 1.0) -> dict:
-    return {"r": float(rgb[0]), "g": float(rgb[1]), "b": float(rgb[2]), "a": float(a)}
-
-
-CHUNK_SIZE = 256 * 1024
-"""Uncompressed bytes per MCAP chunk (the default of `Recorder`)."""
+_WHEEL_AXIS = fm.Quaternion(x=math.sqrt(0.5), y=0.0, z=0.0, w=math.sqrt(0.5))
+"""A cylinder's axis (z) turned onto the robot's y axis: a wheel."""
 
 
 class Recorder:
-    """Writes a run to `path`; every write takes the simulated (or wall) time in seconds."""
+    """Writes a run to `path` (and to `live`, if given); every write takes the run's time in
+    seconds since its start, `start_ns` (epoch nanoseconds, default now)."""
 
-    def __init__(self, path: str | Path, metadata: dict[str, dict], chunk_size: int | None = None,
-                 flush_every_s: float = 1.0) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=chunk_size or CHUNK_SIZE,
-                              compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="sigma-fleet")
-        self._channels: dict[str, int] = {}
-        schema_ids = {}
-        for topic, name in TOPICS.items():
-            if name not in schema_ids:
-                schema_ids[name] = self._writer.register_schema(
-                    name=name, encoding="jsonschema",
-                    data=json.dumps(SCHEMAS[name]).encode())
-            self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=schema_ids[name])
-        for name, values in metadata.items():
-            self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
-        self._sequence = 0
+    def __init__(self, path: str | Path | None, metadata: dict[str, dict],
+                 start_ns: int | None = None, chunk_size: int | None = None,
+                 flush_every_s: float = 1.0, live: LiveView | None = None) -> None:
+        self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
+        self.path = None if path is None else Path(path)
+        self._context = foxglove.Context()
+        self._writer = None
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = foxglove.open_mcap(
+                self.path, allow_overwrite=True, context=self._context,
+                writer_options=MCAPWriteOptions(
+                    profile=PROFILE, chunk_size=chunk_size or CHUNK_SIZE,
+                    # level 1: a third faster than the default 3, files as small
+                    # (BENCHMARKS.md, "Run log encoding")
+                    compression=MCAPCompression.Zstd, compression_level=1,
+                    # compress in the caller's thread: its time is then in `seconds`, and
+                    # the control loop keeps the other cores
+                    compression_threads=0))
+            self._writer.write_metadata("run", {
+                "start_time_ns": str(self.start_ns),
+                "start_time": time.strftime("%Y-%m-%dT%H:%M:%S",
+                                            time.gmtime(self.start_ns / 1e9))
+                + f".{self.start_ns % 1_000_000_000 // 1_000_000:03d}Z",
+                "log_time": "epoch ns: start_time_ns + the run's clock"})
+            for name, values in metadata.items():
+                self._writer.write_metadata(name, {k: str(v) for k, v in values.items()})
+        self.live = live
+        self._channels: dict[str, Channel] = {}
+        self._live_channels: dict[str, Channel] = {}
+        self._static: dict[str, tuple[int, bytes]] = {}
+        self._latched: dict[str, dict] = {"/robots/granted": {}, "/robots/alerts": {}}
+        """What a late live viewer is sent again: each robot's granted cells (encoded) and
+        alert (an entity)."""
         self._flush_every = flush_every_s
         self._last_flush = time.perf_counter()
         self.seconds = 0.0
-        """Wall time spent serializing and writing messages."""
+        """Wall time spent building, serializing, compressing and writing messages."""
         self._timing = False
-        self._tf_template: tuple[int, str] | None = None
+        self._tf: dict[int, Records] = {}
+        self._queue: list[tuple[int, str, bytes]] = []
+        self._tf_buf: list[tuple[int, np.ndarray]] = []
+        self._state_buf: list[tuple[float, np.ndarray]] = []
+        self._events: list[FleetEvent] = []
+        self._events_t = 0.0
+        self._granted: dict[int, tuple[int, int]] = {}
+        self._granted_t = 0.0
+        self._batch_t = 0.0
+        self._names: list[str] = []
+        self._names_u8: np.ndarray | None = None
+        self._states: Records | None = None
+        self._stopped = np.zeros(0, dtype=bool)
         self._closed = False
-        self.bytes_written_at_close = 0
 
-    @_timed
-    def write(self, topic: str, t: float, message: dict) -> None:
-        self.write_bytes(topic, t, json.dumps(message, separators=(",", ":")).encode())
+    # -- plumbing -----------------------------------------------------------------------------
+
+    def ns(self, t: float) -> int:
+        """Epoch nanoseconds of run time `t` (seconds)."""
+        return self.start_ns + int(round(t * 1e9))
+
+    def stamp(self, t: float) -> fm.Timestamp:
+        sec, nsec = divmod(self.ns(t), 1_000_000_000)
+        return fm.Timestamp(sec=sec, nsec=nsec)
+
+    def _pb_stamp(self, msg, t: float) -> None:
+        sec, nsec = divmod(self.ns(t), 1_000_000_000)
+        msg.timestamp.seconds, msg.timestamp.nanos = sec, nsec
+
+    def _channel(self, topic: str, live: bool = False) -> Channel:
+        table, context = (self._live_channels, self.live.context) if live else \
+            (self._channels, self._context)
+        ch = table.get(topic)
+        if ch is None:
+            ch = table[topic] = Channel(topic, message_encoding="protobuf",
+                                        schema=_schema(TOPICS[topic]), context=context)
+        return ch
 
     @_timed
     def write_bytes(self, topic: str, t: float, data: bytes) -> None:
-        ns = int(round(t * 1e9))
-        self._writer.add_message(self._channels[topic], log_time=ns, publish_time=ns,
-                                 data=data, sequence=self._sequence)
-        self._sequence += 1
+        """A message already encoded for `topic`'s schema. The static parts go out at once;
+        the rest waits for the next batch (`tick`), to be written in time order."""
+        ns = self.start_ns + int(round(t * 1e9))
+        if topic in STATIC:
+            self._static[topic] = (ns, data)
+            self._emit(topic, ns, data)
+        else:
+            self._queue.append((ns, topic, data))
+
+    def _emit(self, topic: str, ns: int, data: bytes) -> None:
+        if self._writer is not None:
+            ch = self._channels.get(topic) or self._channel(topic)
+            ch.log(data, log_time=ns)
+        if self.live is not None:
+            self._channel(topic, live=True).log(data, log_time=ns)
+
+    @_timed
+    def tick(self, t: float) -> None:
+        """Once per control tick: every BATCH_S of run time, encode what the ticks gathered
+        (poses, states, events, granted cells: each kind in one numpy pass) and write it,
+        in time order; every `flush_every_s` of wall time, close the chunk and push it to
+        the file (a killed run loses at most that much)."""
+        if t - self._batch_t < BATCH_S:
+            return
+        self._drain(t)
         now = time.perf_counter()
-        if now - self._last_flush >= self._flush_every:
-            # Close the chunk and push it to the file: a killed run loses at most this much.
+        if self._writer is not None and now - self._last_flush >= self._flush_every:
             self._writer.flush()
             self._last_flush = now
 
-    def log(self, t: float, message: str, level: str = "info") -> None:
-        self.write("/log", t, {"timestamp": stamp(t), "level": LOG_LEVEL[level],
-                               "message": message, "name": "fleet_sim"})
+    def _drain(self, t: float) -> None:
+        self._batch_t = t
+        self._resend_to_live()
+        self._encode_transforms()
+        self._encode_states()
+        if self._events:
+            msg = logschema.message_class("ExecutorEvents")(t=self._events_t)
+            self._pb_stamp(msg, self._events_t)
+            for e in self._events:
+                msg.events.add(t=e.t, kind=e.kind, robot=int(e.robot), visit=int(e.visit),
+                               row=int(e.cell[0]), col=int(e.cell[1]), other=int(e.other),
+                               detail=e.detail)
+            self._queue.append((self.ns(self._events_t), "/executor/events",
+                                msg.SerializeToString()))
+            self._events = []
+        if self._granted:
+            self._encode_granted()
+        queue, self._queue = self._queue, []
+        queue.sort(key=lambda item: item[0])
+        for ns, topic, data in queue:
+            self._emit(topic, ns, data)
 
-    @_timed
-    def events(self, t: float, events: list[FleetEvent]) -> None:
-        """A control tick's events as one message."""
-        if not events:
+    def _resend_to_live(self) -> None:
+        """A viewer subscribed since the last tick: give it what was written once."""
+        if self.live is None or not self.live.take_subscribed():
             return
-        body = ",".join(
-            f'{{"t":{round(e.t, 4)},"kind":"{e.kind}","robot":{int(e.robot)},'
-            f'"visit":{int(e.visit)},"row":{int(e.cell[0])},"col":{int(e.cell[1])},'
-            f'"other":{int(e.other)},"detail":{json.dumps(e.detail)}}}' for e in events)
-        self.write_bytes("/executor/events", t, f'{{"t":{round(t, 4)},"events":[{body}]}}'.encode())
+        for topic, (ns, data) in self._static.items():
+            self._channel(topic, live=True).log(data, log_time=ns)
+        granted = self._latched["/robots/granted"]
+        if granted:
+            self._channel("/robots/granted", live=True).log(
+                b"".join(frame(tag, body) for tag, body in granted.values()),
+                log_time=time.time_ns())
+        alerts = self._latched["/robots/alerts"]
+        if alerts:
+            self._channel("/robots/alerts", live=True).log(
+                fm.SceneUpdate(entities=list(alerts.values())).encode(), log_time=time.time_ns())
+
+    # -- occasional messages --------------------------------------------------------------
+
+    def log(self, t: float, message: str, level: str = "info") -> None:
+        self.write_bytes("/log", t, fm.Log(timestamp=self.stamp(t), level=LOG_LEVEL[level],
+                                           message=message, name="fleet_sim").encode())
+
+    def events(self, t: float, events: list[FleetEvent]) -> None:
+        """A control tick's events; a batch's events go out as one message, each event with
+        its own time."""
+        if events:
+            self._events.extend(events)
+            self._events_t = t
 
     def event(self, t: float, kind: str, robot: int, visit: int = -1, cell=(-1, -1),
               other: int = -1, detail: str = "") -> None:
@@ -144,117 +287,329 @@ class Recorder:
         self.events(t, [FleetEvent(t, kind, robot, visit, (int(cell[0]), int(cell[1])), other,
                                    detail)])
 
-    # -- the static parts of a run ----------------------------------------------------------
+    @_timed
+    def traffic(self, t: float, topic: str, fields: dict) -> None:
+        """The hardware bridge's traffic: `fields` of `sigma.MocapFrame` (/bridge/mocap) or
+        `sigma.RobotCommands` (/bridge/commands), arrays as lists or numpy arrays."""
+        msg = logschema.message_class(TOPICS[topic])(t=t)
+        self._pb_stamp(msg, t)
+        for key, value in fields.items():
+            if isinstance(value, np.ndarray | list | tuple):
+                getattr(msg, key).extend(np.asarray(value).tolist())
+            else:
+                setattr(msg, key, value)
+        self.write_bytes(topic, t, msg.SerializeToString())
 
+    # -- the static parts of a run --------------------------------------------------------
+
+    @_timed
     def write_world(self, t: float, grid: np.ndarray, cell_size: float, walls: list,
                     goals: np.ndarray, paths: np.ndarray, colors: np.ndarray,
                     wall_height: float, planner: str, grid_success: bool) -> None:
         h, w = grid.shape
+        stamp = self.stamp(t)
         # Grid rows run along +y from the pose: map row h-1 first.
         data = np.ascontiguousarray(grid[::-1].astype(np.uint8) * 100)
-        self.write("/map", t, {
-            "timestamp": stamp(t), "frame_id": "world",
-            "pose": _pose(-cell_size / 2, -cell_size / 2, 0.0), "column_count": w,
-            "cell_size": {"x": cell_size, "y": cell_size}, "row_stride": w, "cell_stride": 1,
-            "fields": [{"name": "occupancy", "offset": 0, "type": 1}],
-            "data": base64.b64encode(data.tobytes()).decode()})
+        self.write_bytes("/map", t, fm.Grid(
+            timestamp=stamp, frame_id="world", pose=_pose(-cell_size / 2, -cell_size / 2, 0.0),
+            column_count=w, cell_size=fm.Vector2(x=cell_size, y=cell_size), row_stride=w,
+            cell_stride=1, fields=[fm.PackedElementField(
+                name="occupancy", offset=0, type=fm.PackedElementFieldNumericType.Uint8)],
+            data=data.tobytes()).encode())
         cubes = []
         for r, c, rh, rw in walls:
             centre = cell_to_world(np.array([r + (rh - 1) / 2, c + (rw - 1) / 2]), h, cell_size)
-            cubes.append({"pose": _pose(float(centre[0]), float(centre[1]), wall_height / 2),
-                          "size": {"x": rw * cell_size, "y": rh * cell_size, "z": wall_height},
-                          "color": _color((0.55, 0.57, 0.62))})
-        entities = [{"timestamp": stamp(t), "frame_id": "world", "id": "walls",
-                     "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
-                     "cubes": cubes, "cylinders": [], "lines": [], "texts": []}]
+            cubes.append(fm.CubePrimitive(
+                pose=_pose(float(centre[0]), float(centre[1]), wall_height / 2),
+                size=fm.Vector3(x=rw * cell_size, y=rh * cell_size, z=wall_height),
+                color=_color((0.55, 0.57, 0.62))))
+        entities = [fm.SceneEntity(timestamp=stamp, frame_id="world", id="walls", cubes=cubes)]
+        names = frame_names(len(goals))
         goal_xy = cell_to_world(goals, h, cell_size)
         for i, (x, y) in enumerate(goal_xy):
             path_xy = cell_to_world(paths[:, i], h, cell_size)
-            entities.append({
-                "timestamp": stamp(t), "frame_id": "world", "id": f"robot_{i:02d}/goal",
-                "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
-                "metadata": [{"key": "robot", "value": str(i)}],
-                "cubes": [],
-                "cylinders": [{"pose": _pose(float(x), float(y), 0.002),
-                               "size": {"x": cell_size * 0.6, "y": cell_size * 0.6, "z": 0.004},
-                               "bottom_scale": 1.0, "top_scale": 1.0,
-                               "color": _color(colors[i], 0.5)}],
-                "lines": [{"type": 0, "pose": _pose(0.0, 0.0, 0.01), "thickness": 0.015,
-                           "scale_invariant": False,
-                           "points": [{"x": float(px), "y": float(py), "z": 0.0}
-                                      for px, py in path_xy],
-                           "color": _color(colors[i], 0.8), "colors": [], "indices": []}],
-                "texts": []})
-        self.write("/scene", t, {"deletions": [], "entities": entities})
-        self.write("/plan", t, {"cell_size": cell_size, "height": h, "width": w,
-                                "paths": paths.transpose(1, 0, 2).tolist(), "planner": planner,
-                                "grid_success": bool(grid_success),
-                                "makespan_steps": int(paths.shape[0] - 1)})
-
-    def write_robot_markers(self, t: float, n: int, colors: np.ndarray, size_xyz) -> None:
-        """One entity per robot in its own frame (moved by /tf)."""
-        entities = [{
-            "timestamp": stamp(t), "frame_id": f"robot_{i:02d}", "id": f"robot_{i:02d}",
-            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True, "metadata": [],
-            "cubes": [{"pose": _pose(0.0, 0.0, size_xyz[2] / 2), "color": _color(colors[i]),
-                       "size": {"x": size_xyz[0], "y": size_xyz[1], "z": size_xyz[2]}}],
-            "cylinders": [], "lines": [],
-            "texts": [{"pose": _pose(0.0, 0.0, size_xyz[2] + 0.05), "billboard": True,
-                       "font_size": 14.0, "scale_invariant": True,
-                       "color": _color((0.1, 0.1, 0.1)), "text": str(i)}]}
-            for i in range(n)]
-        self.write("/robots/markers", t, {"deletions": [], "entities": entities})
-
-    # -- the moving parts --------------------------------------------------------------------
-
-    def write_raw(self, topic: str, t: float, text: str) -> None:
-        """A message already serialized as JSON text (the hot per-tick path)."""
-        self.write_bytes(topic, t, text.encode())
+            meta = [fm.KeyValuePair(key="robot", value=str(i))]
+            entities.append(fm.SceneEntity(
+                timestamp=stamp, frame_id="world", id=f"{names[i]}/goal", metadata=meta,
+                cylinders=[fm.CylinderPrimitive(
+                    pose=_pose(float(x), float(y), 0.002),
+                    size=fm.Vector3(x=cell_size * 0.7, y=cell_size * 0.7, z=0.004),
+                    bottom_scale=1.0, top_scale=1.0, color=_color(colors[i], 0.55))],
+                texts=[fm.TextPrimitive(pose=_pose(float(x), float(y), 0.02), billboard=True,
+                                        font_size=12.0, scale_invariant=True,
+                                        color=_color(colors[i]), text=f"goal {i}")]))
+            entities.append(fm.SceneEntity(
+                timestamp=stamp, frame_id="world", id=f"{names[i]}/path", metadata=meta,
+                lines=[fm.LinePrimitive(
+                    type=fm.LinePrimitiveLineType.LineStrip, pose=_pose(0.0, 0.0, 0.01),
+                    thickness=0.015, scale_invariant=False,
+                    points=[fm.Point3(x=float(px), y=float(py), z=0.0) for px, py in path_xy],
+                    color=_color(colors[i], 0.8))]))
+        self.write_bytes("/scene", t, fm.SceneUpdate(entities=entities).encode())
+        plan = logschema.message_class("Plan")(
+            cell_size=cell_size, height=h, width=w, planner=planner,
+            grid_success=bool(grid_success), makespan_steps=int(paths.shape[0] - 1))
+        self._pb_stamp(plan, t)
+        for i in range(paths.shape[1]):
+            plan.paths.add(robot=i, rows=paths[:, i, 0].tolist(), cols=paths[:, i, 1].tolist())
+        self.write_bytes("/plan", t, plan.SerializeToString())
 
     @_timed
+    def write_robot_markers(self, t: float, colors: np.ndarray, chassis, wheels) -> None:
+        """Each robot as the mecanum robot, in its own frame (moved by /tf): the chassis in
+        its colour with a light band at the front, four wheels, its number above."""
+        stamp = self.stamp(t)
+        z0 = chassis.clearance + chassis.height / 2
+        wheel_size = fm.Vector3(x=2 * wheels.radius, y=2 * wheels.radius, z=wheels.width)
+        dark = _color((0.15, 0.15, 0.17))
+        wheel_list = [fm.CylinderPrimitive(
+            pose=_pose(sx * wheels.base_x, sy * wheels.base_y, wheels.radius, _WHEEL_AXIS),
+            size=wheel_size, bottom_scale=1.0, top_scale=1.0, color=dark)
+            for sx in (1, -1) for sy in (1, -1)]
+        entities = []
+        for i, name in enumerate(frame_names(len(colors))):
+            entities.append(fm.SceneEntity(
+                timestamp=stamp, frame_id=name, id=name, frame_locked=True,
+                metadata=[fm.KeyValuePair(key="robot", value=str(i))],
+                cubes=[fm.CubePrimitive(pose=_pose(0.0, 0.0, z0), color=_color(colors[i]),
+                                        size=fm.Vector3(x=chassis.length, y=chassis.width,
+                                                        z=chassis.height)),
+                       fm.CubePrimitive(
+                           pose=_pose(chassis.length * 0.42, 0.0, z0 + chassis.height / 2),
+                           size=fm.Vector3(x=chassis.length * 0.12, y=chassis.width * 0.8,
+                                           z=0.004),
+                           color=_color((0.95, 0.95, 0.95)))],
+                cylinders=wheel_list,
+                texts=[fm.TextPrimitive(
+                    pose=_pose(0.0, 0.0, chassis.clearance + chassis.height + 0.05),
+                    billboard=True, font_size=14.0, scale_invariant=True,
+                    color=_color((0.1, 0.1, 0.1)), text=str(i))]))
+        self.write_bytes("/robots/markers", t, fm.SceneUpdate(entities=entities).encode())
+
+    # -- the moving parts -----------------------------------------------------------------
+
+    def _robot_names(self, n: int) -> None:
+        if len(self._names) != n:
+            self._names = frame_names(n)
+            self._names_u8 = fixed_strings(self._names)
+            self._tf.clear()
+            self._states = None
+            self._stopped = np.zeros(n, dtype=bool)
+
     def write_transforms(self, t: float, poses: np.ndarray) -> None:
         """world -> robot_NN for every robot: what moves the robots in Foxglove's 3D panel."""
-        # The hot path: one %-format of a template built once per fleet size (json.dumps of
-        # nested dicts, or an f-string per robot, costs several times more). Millimetres.
-        n = poses.shape[0]
-        if self._tf_template is None or self._tf_template[0] != n:
-            one = ('{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"world",'
-                   '"child_frame_id":"robot_%s","translation":{"x":%.3f,"y":%.3f,"z":0.0},'
-                   '"rotation":{"x":0.0,"y":0.0,"z":%.4f,"w":%.4f}}')
-            parts = [one.replace("%s", f"{i:02d}") for i in range(n)]
-            self._tf_template = (n, '{"transforms":[' + ",".join(parts) + "]}")
-        sec = int(math.floor(t))
-        nsec = min(int(round((t - sec) * 1e9)), 999_999_999)
-        values = np.empty((n, 6))
-        values[:, 0], values[:, 1] = sec, nsec
-        values[:, 2:4] = poses[:, :2]
-        values[:, 4], values[:, 5] = np.sin(poses[:, 2] / 2), np.cos(poses[:, 2] / 2)
-        text = self._tf_template[1] % tuple(values.ravel().tolist())
-        self.write_bytes("/tf", t, text.encode())
+        self._tf_buf.append((self.start_ns + int(round(t * 1e9)), poses[:, :3].copy()))
 
-    @_timed
+    def _encode_transforms(self) -> None:
+        """The gathered poses, one `foxglove.FrameTransforms` each, encoded by `Records`
+        (`sigma.fleet.wire`) in one pass per length of the timestamps' encoding."""
+        if not self._tf_buf:
+            return
+        n = self._tf_buf[0][1].shape[0]
+        self._robot_names(n)
+        groups: dict[int, list[tuple[int, bytes, np.ndarray]]] = {}
+        for ns, poses in self._tf_buf:
+            ts = timestamp_body(ns)
+            groups.setdefault(len(ts), []).append((ns, ts, poses))
+        self._tf_buf = []
+        for length, items in groups.items():
+            records = self._tf.get(length)
+            if records is None:
+                records = self._tf[length] = self._transform_records(items[0][0], items[0][1])
+            m = len(items)
+            poses = np.concatenate([p for _, _, p in items])
+            half = poses[:, 2] * 0.5
+            stamps = np.frombuffer(b"".join(ts for _, ts, _ in items), dtype=np.uint8)
+            data = records.encode(
+                m * n, doubles={"x": poses[:, 0], "y": poses[:, 1], "qz": np.sin(half),
+                                "qw": np.cos(half)},
+                strings={"child": np.broadcast_to(self._names_u8, (m, *self._names_u8.shape))
+                         .reshape(m * n, -1),
+                         "stamp": np.repeat(stamps.reshape(m, length), n, axis=0)})
+            size = n * records.size
+            for k, (ns, _, _) in enumerate(items):
+                self._queue.append((ns, "/tf", data[k * size:(k + 1) * size]))
+
+    def _transform_records(self, ns: int, ts: bytes) -> Records:
+        sec, nsec = divmod(ns, 1_000_000_000)
+        stamp = fm.Timestamp(sec=sec, nsec=nsec)
+
+        def make(v, _flags, s):
+            return fm.FrameTransforms(transforms=[fm.FrameTransform(
+                timestamp=stamp, parent_frame_id="world", child_frame_id=s["child"],
+                translation=fm.Vector3(x=v["x"], y=v["y"], z=0.0),
+                rotation=fm.Quaternion(x=0.0, y=0.0, z=v["qz"], w=v["qw"]))]).encode()
+
+        records = Records(make, doubles=("x", "y", "qz", "qw"),
+                          strings={"child": self._names_u8.shape[1]})
+        at = records.prototype.find(ts)
+        if at < 0 or records.prototype.find(ts, at + 1) >= 0:
+            raise RuntimeError("FrameTransform: the timestamp is not where expected")
+        records.add_bytes_slot("stamp", at, len(ts))
+        return records
+
+    _STATE_DOUBLES = ("x", "y", "yaw", "vx", "vy", "wz", "speed", "tracking_error",
+                      "target_x", "target_y", "w0", "w1", "w2", "w3")
+
     def write_state(self, t: float, poses: np.ndarray, twists: np.ndarray, wheels: np.ndarray,
                     targets: np.ndarray, held_from: np.ndarray, held_to: np.ndarray,
-                    arrived: np.ndarray) -> None:
-        """Per robot, as columns: pose, twist, wheel speeds, target point, and the visits of
-        its plan path it holds (held_from..held_to)."""
-        p, v, g = np.round(poses, 4), np.round(twists, 4), np.round(targets, 4)
-        state = {"t": round(t, 4), "x": p[:, 0].tolist(), "y": p[:, 1].tolist(),
-                 "yaw": p[:, 2].tolist(), "vx": v[:, 0].tolist(), "vy": v[:, 1].tolist(),
-                 "wz": v[:, 2].tolist(), "wheels": np.round(wheels, 3).tolist(),
-                 "target_x": g[:, 0].tolist(), "target_y": g[:, 1].tolist(),
-                 "held_from": held_from.tolist(), "held_to": held_to.tolist(),
-                 "arrived": arrived.tolist()}
-        self.write_raw("/robots/state", t, json.dumps(state, separators=(",", ":")))
+                    arrived: np.ndarray, tracking_error: np.ndarray,
+                    stopped: np.ndarray) -> None:
+        """`sigma.RobotStates`: per robot its pose, body twist, speed, cross-track error,
+        wheel speeds, target point, the visits of its plan path it holds
+        (held_from..held_to), and whether it has arrived or is stopped by the safety layer."""
+        n = poses.shape[0]
+        row = np.column_stack((poses[:, :3], twists, np.hypot(twists[:, 0], twists[:, 1]),
+                               tracking_error, targets, np.asarray(wheels).reshape(n, 4),
+                               held_from, held_to, np.arange(n), arrived, stopped))
+        self._state_buf.append((t, row))
+
+    def _encode_states(self) -> None:
+        if not self._state_buf:
+            return
+        rows = np.concatenate([row for _, row in self._state_buf])
+        n = self._state_buf[0][1].shape[0]
+        if self._states is None:
+            self._states = self._state_records()
+        doubles = {name: rows[:, k] for k, name in enumerate(self._STATE_DOUBLES)}
+        data = self._states.encode(
+            len(rows), doubles=doubles,
+            fixed32={"held_from": rows[:, 14].astype(np.uint32),
+                     "held_to": rows[:, 15].astype(np.uint32),
+                     "id": rows[:, 16].astype(np.uint32)},
+            bools={"arrived": rows[:, 17] != 0, "stopped": rows[:, 18] != 0})
+        size, cls = n * self._states.size, logschema.message_class("RobotStates")
+        for k, (t, _) in enumerate(self._state_buf):
+            head = cls(t=t)
+            self._pb_stamp(head, t)
+            self._queue.append((self.ns(t), "/robots/state",
+                                head.SerializeToString() + data[k * size:(k + 1) * size]))
+        self._state_buf = []
+
+    _STATE_DOUBLES = ("x", "y", "yaw", "vx", "vy", "wz", "speed", "tracking_error",
+                      "target_x", "target_y", "w0", "w1", "w2", "w3")
+
+    def _state_records(self) -> Records:
+        cls = logschema.message_class("RobotStates")
+
+        def make(v, flags, _s):
+            msg = cls()
+            msg.robots.add(
+                id=v["id"], x=v["x"], y=v["y"], yaw=v["yaw"], vx=v["vx"], vy=v["vy"],
+                wz=v["wz"], speed=v["speed"], tracking_error=v["tracking_error"],
+                target_x=v["target_x"], target_y=v["target_y"],
+                wheels=[v["w0"], v["w1"], v["w2"], v["w3"]], held_from=v["held_from"],
+                held_to=v["held_to"], arrived=flags["arrived"], stopped=flags["stopped"])
+            return msg.SerializeToString()
+
+        return Records(make, doubles=self._STATE_DOUBLES, fixed32=("id", "held_from", "held_to"),
+                       bools=("arrived", "stopped"))
+
+    def set_visit_centres(self, centres: np.ndarray, colors: np.ndarray,
+                          cell_size: float) -> None:
+        """World x, y of every visit of every robot's path, (robots, visits, 2): the cells
+        `write_granted` draws, each a flat tile in its robot's colour, all encoded here at
+        once (as the `cubes` field of a SceneEntity)."""
+        centres = np.asarray(centres, dtype=float)
+        n, k = centres.shape[:2]
+        self._robot_names(n)
+        tile = fm.Vector3(x=cell_size * 0.92, y=cell_size * 0.92, z=0.004)
+
+        def make(v, _flags, _s):
+            return unframe(fm.SceneUpdate(entities=[fm.SceneEntity(cubes=[fm.CubePrimitive(
+                pose=_pose(v["x"], v["y"], 0.003), size=tile,
+                color=fm.Color(r=v["r"], g=v["g"], b=v["b"], a=0.3))])]).encode())[1]
+
+        records = Records(make, doubles=("x", "y", "r", "g", "b"))
+        rgb = np.repeat(np.asarray(colors, dtype=float)[:, :3], k, axis=0)
+        data = records.encode(n * k, doubles={"x": centres[..., 0].ravel(),
+                                              "y": centres[..., 1].ravel(), "r": rgb[:, 0],
+                                              "g": rgb[:, 1], "b": rgb[:, 2]})
+        self._cube_size, self._visits = records.size, k
+        self._cubes = data
+
+    def write_granted(self, t: float, robots: Sequence[int], held_from: np.ndarray,
+                      held_to: np.ndarray) -> None:
+        """The cells the executor has granted these robots, visits held_from[r] to
+        held_to[r] of their paths (`set_visit_centres`): flat tiles in the robot's colour.
+        A batch writes each robot's latest set once."""
+        for r in robots:
+            self._granted[int(r)] = (int(held_from[r]), int(held_to[r]))
+        self._granted_t = t
+
+    def _encode_granted(self) -> None:
+        """One SceneUpdate with each changed robot's entity: its head (time, frame, id) from
+        the SDK, once per batch, its tiles from `set_visit_centres` (a SceneEntity's repeated
+        `cubes` field is the concatenation of its cubes)."""
+        t = self._granted_t
+        latched = self._latched["/robots/granted"]
+        name0 = f"{self._names[0]}/granted".encode()
+        tag, head0 = unframe(fm.SceneUpdate(entities=[fm.SceneEntity(
+            timestamp=self.stamp(t), frame_id="world", id=name0.decode())]).encode())
+        if head0.count(name0) != 1:
+            raise RuntimeError("SceneEntity: the id is not where expected")
+        parts, size, cubes = [], self._cube_size, self._cubes
+        for r, (first, last) in sorted(self._granted.items()):
+            key = f"{self._names[r]}/granted"
+            start = (r * self._visits + first) * size
+            body = head0.replace(name0, key.encode()) + \
+                cubes[start:start + (last - first + 1) * size]
+            latched[key] = (tag, body)
+            parts.append(frame(tag, body))
+        self._granted = {}
+        self._queue.append((self.ns(t), "/robots/granted", b"".join(parts)))
+
+    @_timed
+    def write_alerts(self, t: float, stopped: np.ndarray, reason: str) -> None:
+        """Mark the robots the safety layer stops (a red ring and what stopped them); clear
+        the mark when they go again. Writes only when the set changes."""
+        if len(stopped) == len(self._stopped) and not (stopped.any() or self._stopped.any()):
+            return  # nobody stopped, before or now: the usual tick
+        stopped = np.asarray(stopped, dtype=bool)
+        self._robot_names(len(stopped))
+        changed = stopped != self._stopped
+        if not changed.any():
+            return
+        stamp = self.stamp(t)
+        entities, deletions = [], []
+        latched = self._latched["/robots/alerts"]
+        for r in np.flatnonzero(changed):
+            name = self._names[r]
+            key = f"{name}/stopped"
+            if stopped[r]:
+                entity = fm.SceneEntity(
+                    timestamp=stamp, frame_id=name, id=key, frame_locked=True,
+                    metadata=[fm.KeyValuePair(key="robot", value=str(int(r))),
+                              fm.KeyValuePair(key="reason", value=reason)],
+                    cylinders=[fm.CylinderPrimitive(
+                        pose=_pose(0.0, 0.0, 0.003), size=fm.Vector3(x=0.5, y=0.5, z=0.006),
+                        bottom_scale=1.0, top_scale=1.0, color=_color((0.9, 0.1, 0.1), 0.6))],
+                    texts=[fm.TextPrimitive(pose=_pose(0.0, 0.0, 0.35), billboard=True,
+                                            font_size=13.0, scale_invariant=True,
+                                            color=_color((0.85, 0.05, 0.05)),
+                                            text=f"STOPPED: {reason}")])
+                latched[key] = entity
+                entities.append(entity)
+            else:
+                latched.pop(key, None)
+                deletions.append(fm.SceneEntityDeletion(
+                    timestamp=stamp, type=fm.SceneEntityDeletionType.MatchingId, id=key))
+        self._stopped = stopped.copy()
+        self.write_bytes("/robots/alerts", t, fm.SceneUpdate(deletions=deletions,
+                                                             entities=entities).encode())
 
     def close(self, summary: dict | None = None) -> None:
         if self._closed:
             return
-        if summary is not None:
-            self._writer.add_metadata("summary", {k: json.dumps(v) for k, v in summary.items()})
-        self._writer.finish()
-        self._file.close()
+        self._drain(self._batch_t)
         self._closed = True
+        if self._writer is not None:
+            if summary is not None:
+                self._writer.write_metadata("summary",
+                                            {k: json.dumps(v) for k, v in summary.items()})
+            self._writer.close()
+        for ch in (*self._channels.values(), *self._live_channels.values()):
+            ch.close()
 
 
 class NullRecorder:
@@ -267,4 +622,3 @@ class NullRecorder:
 
     def __getattr__(self, name: str):
         return lambda *args, **kwargs: None
-

@@ -1,6 +1,7 @@
 """`python -m sigma.fleet.review RUN.mcap [--plot OUT.png] [--video OUT.mp4] [--json OUT]`
 
-Reviews a run from its log alone: the summary recomputed from the recorded events, a check
+Reviews a run from its log alone (protobuf logs, and the JSON logs written before December
+2026): the summary recomputed from the recorded events, a check
 that no cell was ever held by two robots at once over the whole run, a per-robot table, a plot
 of the trajectories over the map, and a video re-rendered from the recorded poses (no
 re-simulation). A truncated log (a killed run) is read as far as it goes, and the review says
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import base64
 import json
+import math
 import struct
 import sys
 from collections import defaultdict
@@ -20,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 import zstandard
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.message import DecodeError
 from mcap.exceptions import EndOfFile, McapError
 from mcap.stream_reader import StreamReader
 
@@ -38,6 +42,8 @@ class RunLog:
     messages: int = 0
     complete: bool = True
     problem: str = ""
+    epoch_states: bool = False
+    """The poses carry wall-clock stamps (logs since December 2026), not the run's clock."""
 
 
 def read_log(path: str | Path) -> RunLog:
@@ -46,8 +52,8 @@ def read_log(path: str | Path) -> RunLog:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such run log")
     log = RunLog()
-    schemas: dict[int, str] = {}
-    channels: dict[int, str] = {}
+    schemas: dict[int, tuple[str, str, bytes]] = {}
+    channels: dict[int, _Channel] = {}
     with open(path, "rb") as f:
         try:
             # Chunks come to _decompress, which bounds them (mcap's own reader allocates what
@@ -62,6 +68,11 @@ def read_log(path: str | Path) -> RunLog:
     if log.complete and "summary" not in log.metadata:
         log.complete = False
         log.problem = "no summary record: the run did not finish writing its log"
+    if log.epoch_states:  # wall-clock stamps: back to the run's clock
+        start = int(log.metadata.get("run", {}).get("start_time_ns", 0)) * 1e-9
+        log.states = [(t - start, robots) for t, robots in log.states]
+        for entry in log.logs:
+            entry["t"] -= start
     return log
 
 
@@ -72,13 +83,19 @@ def _records(log: RunLog, records, schemas: dict, channels: dict) -> None:
     for record in records:
         kind = type(record).__name__
         if kind == "Schema":
-            schemas[record.id] = record.name
+            schemas[record.id] = (record.name, record.encoding, bytes(record.data))
         elif kind == "Channel":
-            channels[record.id] = record.topic
+            name, encoding, data = schemas.get(record.schema_id, ("", "", b""))
+            channels[record.id] = _Channel(record.topic, record.message_encoding, name,
+                                           encoding, data)
         elif kind == "Metadata":
             log.metadata[record.name] = dict(record.metadata)
         elif kind == "Message":
-            _take(log, channels.get(record.channel_id, ""), record)
+            channel = channels.get(record.channel_id)
+            if channel is None:
+                raise ValueError(f"a message on channel {record.channel_id}, which the log "
+                                 f"never declared")
+            _take(log, channel, record)
         elif kind == "Chunk":
             buffer = io.BytesIO(_decompress(record))
             try:
@@ -123,9 +140,19 @@ def _decompress(chunk) -> bytes:
     return chunk.data
 
 
-def _take(log: RunLog, topic: str, record) -> None:
-    msg = json.loads(record.data)
+def _take(log: RunLog, channel: _Channel, record) -> None:
+    if channel.encoding == "protobuf":
+        _take_protobuf(log, channel, record.data)
+    elif channel.encoding == "json":
+        _take_json(log, channel.topic, json.loads(record.data))
+    else:
+        raise ValueError(f"channel {channel.topic}: message encoding {channel.encoding!r} is "
+                         f"neither protobuf nor json")
     log.messages += 1
+
+
+def _take_json(log: RunLog, topic: str, msg: dict) -> None:
+    """A message of the logs written before December 2026 (JSON, times from 0)."""
     if topic == "/plan":
         log.plan = msg
     elif topic == "/map":
@@ -146,6 +173,73 @@ def _take(log: RunLog, topic: str, record) -> None:
         log.events.extend(msg["events"] if "events" in msg else [msg])
     elif topic == "/log":
         log.logs.append(msg)
+
+
+def _take_protobuf(log: RunLog, channel: _Channel, data: bytes) -> None:
+    topic = channel.topic
+    if topic not in ("/plan", "/map", "/tf", "/executor/events", "/log"):
+        return  # decoded only where the review needs it
+    try:
+        msg = channel.message_class().FromString(data)
+    except DecodeError as exc:
+        raise ValueError(f"{topic}: a message does not decode as {channel.schema} "
+                         f"({exc})") from None
+    if topic == "/plan":
+        log.plan = {"cell_size": msg.cell_size, "height": msg.height, "width": msg.width,
+                    "planner": msg.planner, "grid_success": msg.grid_success,
+                    "makespan_steps": msg.makespan_steps,
+                    "paths": [np.column_stack((p.rows, p.cols)).tolist() for p in msg.paths]}
+    elif topic == "/map":
+        raw = np.frombuffer(msg.data, dtype=np.uint8)
+        log.grid = (raw.reshape(-1, msg.column_count)[::-1] > 0).astype(np.uint8)
+    elif topic == "/tf":
+        if not msg.transforms:
+            return
+        stamp = msg.transforms[0].timestamp
+        robots = [{"x": tr.translation.x, "y": tr.translation.y,
+                   "yaw": 2.0 * math.atan2(tr.rotation.z, tr.rotation.w)}
+                  for tr in msg.transforms]
+        log.states.append(((stamp.seconds * 1_000_000_000 + stamp.nanos) * 1e-9, robots))
+        log.epoch_states = True
+    elif topic == "/executor/events":
+        log.events.extend({"t": e.t, "kind": e.kind, "robot": e.robot, "visit": e.visit,
+                           "row": e.row, "col": e.col, "other": e.other, "detail": e.detail}
+                          for e in msg.events)
+    elif topic == "/log":
+        log.logs.append({"t": _stamp_s(msg.timestamp), "level": int(msg.level),
+                         "message": msg.message, "name": msg.name})
+
+
+def _stamp_s(stamp) -> float:
+    return stamp.seconds + stamp.nanos * 1e-9
+
+
+@dataclass
+class _Channel:
+    topic: str
+    encoding: str
+    schema: str
+    schema_encoding: str
+    schema_data: bytes
+    _cls: type | None = None
+
+    def message_class(self):
+        """The channel's message type, from the schema the log itself carries."""
+        if self._cls is None:
+            if self.schema_encoding != "protobuf":
+                raise ValueError(f"channel {self.topic}: protobuf messages with a "
+                                 f"{self.schema_encoding!r} schema")
+            try:
+                fds = descriptor_pb2.FileDescriptorSet.FromString(self.schema_data)
+                pool = descriptor_pool.DescriptorPool()
+                for f in fds.file:
+                    pool.Add(f)
+                self._cls = message_factory.GetMessageClass(
+                    pool.FindMessageTypeByName(self.schema))
+            except (DecodeError, TypeError, KeyError) as exc:
+                raise ValueError(f"channel {self.topic}: its schema {self.schema!r} does not "
+                                 f"load ({exc})") from None
+        return self._cls
 
 
 def exclusivity_violations(log: RunLog) -> list[str]:

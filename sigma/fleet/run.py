@@ -37,6 +37,7 @@ from .safety import Safety
 from .scenario import Scenario
 
 if TYPE_CHECKING:
+    from .live import LiveView
     from .video import VideoWriter
 
 
@@ -248,6 +249,8 @@ class _Run:
     track_err_max: float = 0.0
     track_samples: int = 0
     gather_s: float = 0.0
+    colors: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    track_err: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self) -> None:
         hz = self.scenario.control_hz
@@ -256,32 +259,41 @@ class _Run:
         self.state_every = max(1, round(hz / self.scenario.state_hz))
         self.video_every = max(1, round(hz / self.scenario.video_hz))
         self.arrival = np.full(self.inst.n_agents, np.nan)
+        self.track_err = np.zeros(self.inst.n_agents)
 
 
 def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], None] = print,
               progress: bool = True, params: RobotParams | None = None,
               record: bool = True, backend: BackendFactory | None = None,
-              estop: threading.Event | None = None) -> dict:
+              estop: threading.Event | None = None, live: LiveView | None = None,
+              pace: float | None = None) -> dict:
     """Run a scenario end to end; returns the summary (also written into the MCAP file).
 
     `backend` builds the robots once the instance is known (default: MuJoCo's,
     `MujocoBackend.for_scenario`; `sigma.fleet_sim` picks one by name). `record=False` writes
     no log (to measure what logging costs). Setting `estop` (from a key press, say) stops every
-    robot at once and ends the run."""
+    robot at once and ends the run. `live` (a `sigma.fleet.live.LiveView`) also serves every
+    channel of the log to Foxglove while the run goes; `pace` holds the run to that many of
+    its seconds per wall second (1: real time, for watching a simulated run live)."""
     t_wall = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     params = params or RobotParams.load()
     run = _prepare(scenario, out_dir, emit, params, record,
-                   backend or MujocoBackend.for_scenario, estop)
+                   backend or MujocoBackend.for_scenario, estop, live)
     interrupted = False
     summary: dict | None = None
     bar = tqdm(total=run.time_limit, unit="sim s", disable=not progress,
                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}<{remaining}]")
     try:
         try:
+            t_start = time.perf_counter()
             while _tick(run):
                 bar.update(run.dt)
+                if pace:
+                    ahead = run.backend.clock.now() / pace - (time.perf_counter() - t_start)
+                    if ahead > 0:
+                        time.sleep(ahead)
         except KeyboardInterrupt:
             interrupted = True
             emit("interrupted: stopping the robots and closing the log")
@@ -302,7 +314,7 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
 
 def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
              params: RobotParams, record: bool, factory: BackendFactory,
-             estop: threading.Event | None) -> _Run:
+             estop: threading.Event | None, live: LiveView | None = None) -> _Run:
     """Plan, build and start the backend, the safety layer, the executor and the log."""
     inst = scenario.instance()
     h, w = inst.shape
@@ -366,12 +378,13 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
             backend.close()
             raise
     try:
-        recorder = Recorder(out_dir / "run.mcap", metadata) if record else NullRecorder()
+        recorder = Recorder(out_dir / "run.mcap" if record else None, metadata,
+                            start_ns=backend.clock.epoch_ns, live=live) \
+            if record or live is not None else NullRecorder()
         recorder.write_world(0.0, inst.map, scenario.cell_size, merge_rectangles(inst.map),
                              inst.goals, paths, colors, WALL_HEIGHT, grid_plan.planner,
                              grid_plan.grid_success)
-        c = params.chassis
-        recorder.write_robot_markers(0.0, n, colors, (c.length, c.width, c.height))
+        recorder.write_robot_markers(0.0, colors, params.chassis, params.wheels)
         recorder.log(0.0, f"start: {n} robots, planner {grid_plan.planner}, backend "
                           f"{backend.name}"
                           + (f", fidelity {backend.fidelity}" if backend.fidelity else ""))
@@ -381,9 +394,20 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
             video.close()
         raise
     adg = ActionDependencyGraph.from_paths(paths)
-    return _Run(scenario, inst, grid_plan, backend, Safety(limits, n), adg,
-                Executor(adg, h, scenario.cell_size), PoseController(params.controller, n),
-                Faults(scenario.faults, n), recorder, video, time_limit, estop, emit)
+    run = _Run(scenario, inst, grid_plan, backend, Safety(limits, n), adg,
+               Executor(adg, h, scenario.cell_size), PoseController(params.controller, n),
+               Faults(scenario.faults, n), recorder, video, time_limit, estop, emit,
+               colors=colors)
+    recorder.set_visit_centres(run.executor.centres, colors, scenario.cell_size)
+    _write_granted(run, 0.0, range(n))
+    return run
+
+
+def _write_granted(run: _Run, t: float, robots) -> None:
+    """The cells the executor grants these robots now: visits released..allowed."""
+    robots = sorted(set(robots))
+    if robots:
+        run.recorder.write_granted(t, robots, run.executor.released, run.executor.allowed)
 
 
 def _tick(run: _Run) -> bool:
@@ -427,6 +451,8 @@ def _tick(run: _Run) -> bool:
         run.emit(f"E-STOP: {watch.estop}")
     if executor.arrived.all() or t >= run.time_limit or run.safety.estopped:
         recorder.events(t, events)
+        if watch.stale or watch.recovered or watch.estop:
+            _write_alerts(run, t)
         return False
     targets = executor.targets()
     twists = run.controller(reading.xyyaw, np.column_stack((targets, np.zeros(n))), run.dt)
@@ -437,6 +463,7 @@ def _tick(run: _Run) -> bool:
     backend.command(run.safety.limit(twists, run.dt))
     # Cross-track error: distance from the line between the held cells' centres.
     err = _cross_track(xy, executor.centres[np.arange(n), executor.released], targets)
+    run.track_err = err
     run.track_err_sum += float(err.sum())
     run.track_err_max = max(run.track_err_max, float(err.max()))
     run.track_samples += n
@@ -449,18 +476,30 @@ def _tick(run: _Run) -> bool:
         state = (backend.measured_twists(), backend.wheel_speeds())
         run.gather_s += time.perf_counter() - t_log  # the recorder times its own writes
         recorder.write_state(t, reading.xyyaw, state[0], state[1], targets, executor.released,
-                             executor.allowed, executor.arrived)
+                             executor.allowed, executor.arrived, run.track_err,
+                             run.safety.stale | run.safety.estopped)
     backend.advance(run.dt)
-    for when, topic, text in backend.traffic():
-        recorder.write_raw(topic, when, text)
+    for when, topic, fields in backend.traffic():
+        recorder.traffic(when, topic, fields)
     for contact in backend.take_contacts():
         events.append(FleetEvent(contact.t, "contact", contact.robot, other=contact.other,
                                  detail=contact.kind))
         recorder.log(contact.t, f"contact {contact.kind}: robot {contact.robot}"
                      + (f" and robot {contact.other}" if contact.other >= 0 else ""), "warning")
     recorder.events(t, events)
+    _write_granted(run, t, [r for r, _ in changes.allowed] + [r for r, _ in changes.released])
+    if watch.stale or watch.recovered or watch.estop:
+        _write_alerts(run, t)
+    recorder.tick(t)
     run.tick += 1
     return True
+
+
+def _write_alerts(run: _Run, t: float) -> None:
+    """Mark the robots the safety layer stops (in the 3D view)."""
+    safety = run.safety
+    run.recorder.write_alerts(t, safety.stale | safety.estopped,
+                              "e-stop" if safety.estopped else "tracking lost")
 
 
 def _cell(adg: ActionDependencyGraph, robot: int, visit: int) -> tuple[int, int]:

@@ -50,10 +50,12 @@ class Scenario:
     fidelity: str = "planar"
     cell_size: float = 0.3
     control_hz: float = 50.0
-    log_hz: float = 5.0
-    """Rate of the robots' transforms in the log (Foxglove interpolates between them)."""
-    state_hz: float = 2.0
-    """Rate of the full per-robot state channel (twists, wheel speeds, targets, held cells)."""
+    log_hz: float = 25.0
+    """Rate of the robots' poses (/tf) in the log (BENCHMARKS.md, "Run log encoding": the
+    control rate, 50 Hz, costs 1.5 times as much)."""
+    state_hz: float = 5.0
+    """Rate of the per-robot state channel (twists, speed, tracking error, wheel speeds,
+    targets, held cells): what the layout's plots draw."""
     time_limit_s: float | None = None
     """Simulated seconds before the run stops; None: follows the plan (`time_limit_for`)."""
     plan_time_limit_s: float = 10.0

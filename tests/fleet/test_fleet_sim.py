@@ -15,7 +15,8 @@ from mcap.reader import make_reader
 from robots.mecanum.params import RobotParams
 from sigma.fleet import Scenario, describe, run_fleet
 from sigma.fleet.review import exclusivity_violations, read_log, summarize_log
-from sigma.fleet.schemas import validate
+
+from .logcheck import check_log
 
 
 def fleet_sim(*args, timeout=240):
@@ -47,18 +48,45 @@ def test_default_run_succeeds_without_contacts_and_writes_its_log(default_run):
     assert "success            True" in proc.stdout
 
 
-def test_every_logged_message_fits_its_schema(default_run):
+def test_every_logged_message_fits_the_published_schema_of_its_type(default_run):
     out, _ = default_run
-    topics = set()
+    counts = check_log(out / "run.mcap")
+    assert {"/tf", "/scene", "/map", "/log", "/plan", "/robots/state", "/executor/events",
+            "/robots/markers", "/robots/granted"} <= set(counts)
+    assert "/bridge/mocap" not in counts  # a simulated run declares no bridge channels
     with open(out / "run.mcap", "rb") as f:
         reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages():
-            validate(schema.name, json.loads(message.data))
-            topics.add(channel.topic)
         names = {m.name for m in reader.iter_metadata()}
-    assert {"/tf", "/scene", "/map", "/log", "/plan", "/robots/state",
-            "/executor/events"} <= topics
-    assert {"scenario", "versions", "planner", "summary"} <= names
+        summary = reader.get_summary()
+    assert {"run", "scenario", "versions", "planner", "summary"} <= names
+    # poses at 25 Hz: the run's duration in /tf messages
+    sim_s = json.loads((out / "summary.json").read_text())["sim_s"]
+    assert counts["/tf"] >= 24 * sim_s
+    assert summary.statistics.message_count == sum(counts.values())
+
+
+def test_the_3d_scene_shows_each_robot_as_the_mecanum_robot_with_goal_path_and_cells(
+        default_run):
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+    out, _ = default_run
+    scenes: dict[str, list] = {}
+    with open(out / "run.mcap", "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(
+                topics=["/scene", "/robots/markers", "/robots/granted"]):
+            scenes.setdefault(channel.topic, []).append(SceneUpdate.FromString(message.data))
+    robots = scenes["/robots/markers"][0].entities
+    assert [e.id for e in robots] == [f"robot_{i:02d}" for i in range(6)]
+    for i, e in enumerate(robots):
+        assert e.frame_id == e.id and e.frame_locked
+        assert len(e.cylinders) == 4 and len(e.cubes) == 2  # wheels; chassis, front band
+        assert [t.text for t in e.texts] == [str(i)]
+    ids = {e.id for e in scenes["/scene"][0].entities}
+    assert "walls" in ids and all({f"robot_{i:02d}/goal", f"robot_{i:02d}/path"} <= ids
+                                  for i in range(6))
+    granted = [e for u in scenes["/robots/granted"] for e in u.entities]
+    assert {e.id for e in granted} == {f"robot_{i:02d}/granted" for i in range(6)}
+    assert all(e.cubes for e in granted[:6])  # at the start each holds its start cell
 
 
 def test_review_recomputes_the_summary_from_the_log(default_run, tmp_path):
