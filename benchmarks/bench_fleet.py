@@ -1,7 +1,8 @@
 """Fleet runs at scale: 32 robots on 40 x 40 room maps at the planar fidelity, over several
 seeds, with and without injected delays. Physical success whenever the grid plan succeeds,
-robot-robot contacts, makespan, real-time factor, and what logging costs: the wall time of the
-same run with and without the MCAP recorder, side by side.
+robot-robot contacts, makespan, real-time factor, what logging costs (the recorder's own
+account of its time, and the wall time of the same run with and without the MCAP recorder,
+side by side) and the log's size per robot-minute.
 
     python benchmarks/bench_fleet.py [--seeds 5] [--robots 32] [--size 40]
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -31,9 +33,9 @@ def main() -> None:
           f"{time.strftime('%Y-%m-%d')}")
     print("| seed | faults | grid plan | physical success | robot-robot contacts | makespan "
           "(steps / s) | real-time factor | logging time / wall time | "
-          "1 - wall without log / with |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    shares, pairs = [], []
+          "1 - wall without log / with | log KiB / robot-minute |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    shares, pairs, sizes = [], [], []
     for seed in range(args.seeds):
         rng = np.random.default_rng(seed)
         delays = tuple({"kind": "stop", "robot": int(r), "start_s": float(rng.uniform(0, 20)),
@@ -45,6 +47,7 @@ def main() -> None:
                                 log_hz=args.log_hz, state_hz=args.state_hz)
             with tempfile.TemporaryDirectory() as out:
                 s = run_fleet(scenario, out, emit=lambda line: None, progress=False)
+                size = Path(s["log"]).stat().st_size
                 bare = run_fleet(scenario, out, emit=lambda line: None, progress=False,
                                  record=False)
             # The recorder's own account of its time (serializing, compressing, writing), and
@@ -53,14 +56,17 @@ def main() -> None:
             shares.append(share)
             paired = 1.0 - bare["wall_s"] / s["wall_s"]
             pairs.append(paired)
+            per_robot_minute = size / 1024 / (args.robots * s["sim_s"] / 60)
+            sizes.append(per_robot_minute)
             mk = f"{s['makespan_steps']} / " + (f"{s['makespan_s']:.1f}" if s["makespan_s"]
                                                  else "-")
             print(f"| {seed} | {label} | {'solved' if s['grid_success'] else 'failed'} | "
                   f"{s['success']} | {s['robot_robot_contacts']} | {mk} | "
-                  f"{s['realtime_factor']:.1f} | {100 * share:.1f} % | {100 * paired:.1f} % |",
-                  flush=True)
+                  f"{s['realtime_factor']:.1f} | {100 * share:.1f} % | {100 * paired:.1f} % | "
+                  f"{per_robot_minute:.1f} |", flush=True)
     print(f"logging time / wall time: median {100 * np.median(shares):.1f} %, max "
-          f"{100 * np.max(shares):.1f} %; paired runs: median {100 * np.median(pairs):.1f} %")
+          f"{100 * np.max(shares):.1f} %; paired runs: median {100 * np.median(pairs):.1f} %; "
+          f"log size: median {np.median(sizes):.1f} KiB per robot-minute (simulated)")
 
 
 if __name__ == "__main__":

@@ -7,8 +7,9 @@ an MCAP file through the Foxglove SDK, compared side by side in one process:
 - JSON, the same fields (`json.dumps`, on a JSON channel of the same SDK writer).
 
 Per message: the median of several repeats of the wall time to build, encode and hand the
-message to the writer (zstd in the caller's thread, as the recorder runs it). Per robot-minute:
-the file size of a minute of poses at 25 Hz and states at 10 Hz.
+message to the writer (zstd in the caller's thread, as the recorder runs it; for the recorder,
+its batches included). Per robot-minute: the file size of a minute of poses at 25 Hz and states
+at 5 Hz (the recorder's defaults), on random-walk poses.
 
     python benchmarks/bench_log.py [--robots 32 128] [--repeats 7]
 """
@@ -54,12 +55,27 @@ def bench(n: int, repeats: int, out: Path) -> dict:
     flags = np.zeros(n, dtype=bool)
     err = rng.uniform(0, 0.02, n)
     count = 200
+    # The recorder gathers a tick's message and encodes a batch of them every BATCH_S of
+    # the run (`tick`): both are in the time per message.
     rec = Recorder(out / "records.mcap", {})
-    rec.start_ns = time.time_ns()
-    tf_vec = _median_us(lambda k: rec.write_transforms(k * 0.04, poses), count, repeats)
-    st_vec = _median_us(lambda k: rec.write_state(k * 0.1, poses, twists, wheels, targets,
-                                                  held, held + 1, flags, err, flags),
-                        count, repeats)
+    clock = iter(range(10**9))
+
+    def tf_records(_k: int) -> None:
+        t = next(clock) * 0.04
+        rec.write_transforms(t, poses)
+        rec.tick(t)
+
+    tf_vec = _median_us(tf_records, count, repeats)
+    rec.close()
+    rec = Recorder(out / "states.mcap", {})
+    clock = iter(range(10**9))
+
+    def st_records(_k: int) -> None:
+        t = next(clock) * 0.2
+        rec.write_state(t, poses, twists, wheels, targets, held, held + 1, flags, err, flags)
+        rec.tick(t)
+
+    st_vec = _median_us(st_records, count, repeats)
     rec.close()
 
     ctx = foxglove.Context()
@@ -103,7 +119,7 @@ def bench(n: int, repeats: int, out: Path) -> dict:
             separators=(",", ":")).encode(), log_time=ns)
 
     def st_json(k: int) -> None:
-        ns = start + k * 100_000_000
+        ns = start + k * 200_000_000  # 5 Hz
         cols = {"x": poses[:, 0], "y": poses[:, 1], "yaw": poses[:, 2], "vx": twists[:, 0],
                 "vy": twists[:, 1], "wz": twists[:, 2], "speed": np.hypot(*twists[:, :2].T),
                 "tracking_error": err, "target_x": targets[:, 0], "target_y": targets[:, 1]}
@@ -112,7 +128,7 @@ def bench(n: int, repeats: int, out: Path) -> dict:
         robots = [{**{key: v[i] for key, v in lists.items()}, "id": i, "wheels": w[i],
                    "held_from": i, "held_to": i + 1, "arrived": False, "stopped": False}
                   for i in range(n)]
-        st_channel.log(json.dumps({"t": k * 0.1, "robots": robots},
+        st_channel.log(json.dumps({"t": k * 0.2, "robots": robots},
                                   separators=(",", ":")).encode(), log_time=ns)
 
     tf_js = _median_us(tf_json, count, repeats)
@@ -131,6 +147,7 @@ def bench(n: int, repeats: int, out: Path) -> dict:
                 if k % 5 == 0:
                     rec.write_state(k / 25, poses, twists, wheels, targets, held, held + 1,
                                     flags, err, flags)
+                rec.tick(k / 25)
             rec.close()
         else:
             ctx = foxglove.Context()
@@ -142,7 +159,7 @@ def bench(n: int, repeats: int, out: Path) -> dict:
                 poses[:, :2] += rng.normal(0, 0.01, (n, 2))
                 tf_json(k)
                 if k % 5 == 0:
-                    st_json(k // 2)
+                    st_json(k // 5)
             writer.close()
         sizes[label] = path.stat().st_size / n / 1024
     return {"robots": n, "tf_records_us": tf_vec, "tf_sdk_typed_us": tf_sdk,

@@ -28,15 +28,16 @@ _SCALARS = {"double": _F.TYPE_DOUBLE, "fixed32": _F.TYPE_FIXED32, "uint32": _F.T
 TIMESTAMP = "google.protobuf.Timestamp"
 
 # message: [(field, type, repeated)], numbered in order from 1. Fixed-width types (double,
-# fixed32) in RobotState keep every record the same size, which the recorder's vectorized
-# encoder needs (`sigma.fleet.wire`); its flags come last.
+# fixed32; `name` is the robot's frame, robot_NN, one length in a run) in RobotState keep
+# every record the same size, which the recorder's vectorized encoder needs
+# (`sigma.fleet.wire`); its flags come last.
 MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
     "RobotPath": [("robot", "uint32", False), ("rows", "int32", True), ("cols", "int32", True)],
     "Plan": [("timestamp", TIMESTAMP, False), ("cell_size", "double", False),
              ("height", "uint32", False), ("width", "uint32", False),
              ("planner", "string", False), ("grid_success", "bool", False),
              ("makespan_steps", "uint32", False), ("paths", "sigma.RobotPath", True)],
-    "RobotState": [("id", "fixed32", False), ("x", "double", False), ("y", "double", False),
+    "RobotState": [("id", "fixed32", False), ("name", "string", False), ("x", "double", False), ("y", "double", False),
                    ("yaw", "double", False), ("vx", "double", False), ("vy", "double", False),
                    ("wz", "double", False), ("speed", "double", False),
                    ("tracking_error", "double", False), ("target_x", "double", False),

@@ -216,14 +216,16 @@ class Recorder:
         if self.live is not None:
             self._channel(topic, live=True).log(data, log_time=ns)
 
-    @_timed
     def tick(self, t: float) -> None:
         """Once per control tick: every BATCH_S of run time, encode what the ticks gathered
         (poses, states, events, granted cells: each kind in one numpy pass) and write it,
         in time order; every `flush_every_s` of wall time, close the chunk and push it to
         the file (a killed run loses at most that much)."""
-        if t - self._batch_t < BATCH_S:
-            return
+        if t - self._batch_t >= BATCH_S:
+            self._batch(t)
+
+    @_timed
+    def _batch(self, t: float) -> None:
         self._drain(t)
         now = time.perf_counter()
         if self._writer is not None and now - self._last_flush >= self._flush_every:
@@ -410,7 +412,10 @@ class Recorder:
         groups: dict[int, list[tuple[int, bytes, np.ndarray]]] = {}
         for ns, poses in self._tf_buf:
             ts = timestamp_body(ns)
-            groups.setdefault(len(ts), []).append((ns, ts, poses))
+            group = groups.get(len(ts))
+            if group is None:
+                group = groups[len(ts)] = []
+            group.append((ns, ts, poses))
         self._tf_buf = []
         for length, items in groups.items():
             records = self._tf.get(length)
@@ -469,11 +474,15 @@ class Recorder:
             return
         rows = np.concatenate([row for _, row in self._state_buf])
         n = self._state_buf[0][1].shape[0]
+        self._robot_names(n)
         if self._states is None:
             self._states = self._state_records()
         doubles = {name: rows[:, k] for k, name in enumerate(self._STATE_DOUBLES)}
         data = self._states.encode(
             len(rows), doubles=doubles,
+            strings={"name": np.broadcast_to(self._names_u8, (len(rows) // n, n,
+                                                             self._names_u8.shape[1]))
+                     .reshape(len(rows), -1)},
             fixed32={"held_from": rows[:, 14].astype(np.uint32),
                      "held_to": rows[:, 15].astype(np.uint32),
                      "id": rows[:, 16].astype(np.uint32)},
@@ -492,10 +501,10 @@ class Recorder:
     def _state_records(self) -> Records:
         cls = logschema.message_class("RobotStates")
 
-        def make(v, flags, _s):
+        def make(v, flags, s):
             msg = cls()
             msg.robots.add(
-                id=v["id"], x=v["x"], y=v["y"], yaw=v["yaw"], vx=v["vx"], vy=v["vy"],
+                id=v["id"], name=s["name"], x=v["x"], y=v["y"], yaw=v["yaw"], vx=v["vx"], vy=v["vy"],
                 wz=v["wz"], speed=v["speed"], tracking_error=v["tracking_error"],
                 target_x=v["target_x"], target_y=v["target_y"],
                 wheels=[v["w0"], v["w1"], v["w2"], v["w3"]], held_from=v["held_from"],
@@ -503,7 +512,8 @@ class Recorder:
             return msg.SerializeToString()
 
         return Records(make, doubles=self._STATE_DOUBLES, fixed32=("id", "held_from", "held_to"),
-                       bools=("arrived", "stopped"))
+                       bools=("arrived", "stopped"),
+                       strings={"name": self._names_u8.shape[1]})
 
     def set_visit_centres(self, centres: np.ndarray, colors: np.ndarray,
                           cell_size: float) -> None:

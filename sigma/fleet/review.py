@@ -399,10 +399,17 @@ def rerender(log: RunLog, path: Path) -> int:
                        (chassis.length, chassis.width))
     times = np.array([t for t, _ in log.states])
     step = float(np.median(np.diff(times))) if times.size > 1 else 1.0
-    fps = 20.0
-    video = VideoWriter(path, model, data, world, fps=fps, speed=fps * step)  # a frame a state
+    rate = 1.0 / step  # poses per second of the run
+    if rate >= 20.0:  # a frame per pose (every other above 30 Hz), in real time
+        every = math.ceil(rate / 30.0)
+        fps, speed = rate / every, 1.0
+    else:  # the logs before December 2026: 5 poses a second, played faster
+        every, fps = 1, 20.0
+        speed = fps * step
+    states = log.states[::every]
+    video = VideoWriter(path, model, data, world, fps=fps, speed=speed)
     origin = model.body_pos[fleet.base_bodies, :2]
-    for t, robots in log.states:
+    for t, robots in states:
         pose = np.array([(r["x"], r["y"], r["yaw"]) for r in robots])
         data.qpos[fleet._qpos[:, 0]] = pose[:, 0] - origin[:, 0]
         data.qpos[fleet._qpos[:, 1]] = pose[:, 1] - origin[:, 1]
@@ -410,7 +417,7 @@ def rerender(log: RunLog, path: Path) -> int:
         mujoco.mj_forward(model, data)
         video.frame(t, pose)
     video.close()
-    return len(log.states)
+    return len(states)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -126,6 +126,45 @@ def test_review_reads_a_truncated_log_and_says_so(default_run, tmp_path):
     assert "incomplete" in proc.stdout and "recovered" in proc.stdout
 
 
+def test_review_reads_the_json_logs_written_before_the_protobuf_log(tmp_path):
+    """A log of the JSON recorder (December 2026, times from 0): still reviewed in full."""
+    from pathlib import Path
+
+    old = Path(__file__).parent / "data" / "run-json-v0.mcap"
+    log = read_log(old)
+    assert log.complete and not log.epoch_states and log.plan["planner"] == "lacam"
+    summary = summarize_log(log)
+    assert summary["success"] and summary["robots"] == 3
+    assert summary["arrival_s"] == pytest.approx([6.88, 7.24, 8.58], abs=0.01)
+    assert exclusivity_violations(log) == []
+    proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(old), "--plot",
+                           str(tmp_path / "old.png")], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "held over the whole run" in proc.stdout
+
+
+@pytest.mark.parametrize("encoding, data, problem", [
+    ("protobuf", b"\xff\xff\xff", "/tf: a message does not decode as foxglove.FrameTransforms"),
+    ("cbor", b"\xa0", "message encoding 'cbor' is neither protobuf nor json"),
+])
+def test_review_says_where_a_log_does_not_decode(tmp_path, encoding, data, problem):
+    from foxglove.messages import FrameTransforms
+    from mcap.writer import Writer
+
+    path = tmp_path / "bad.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start(profile="sigma-fleet")
+        schema = writer.register_schema("foxglove.FrameTransforms", "protobuf",
+                                        FrameTransforms.get_schema().data)
+        channel = writer.register_channel("/tf", encoding, schema)
+        writer.add_message(channel, log_time=1, publish_time=1, data=data)
+        writer.finish()
+    log = read_log(path)
+    assert not log.complete and problem in log.problem
+
+
 def test_a_manufactured_double_booking_is_caught(default_run):
     out, _ = default_run
     log = read_log(out / "run.mcap")
@@ -496,3 +535,23 @@ def test_a_tiny_log_whose_chunk_claims_a_terabyte_is_refused_not_allocated(tmp_p
     proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(tmp_path / "bomb.mcap")],
                           capture_output=True, text=True, timeout=120)
     assert "Traceback" not in proc.stderr and "MemoryError" not in proc.stderr + proc.stdout
+
+
+def test_the_shipped_foxglove_layout_is_current_and_shows_what_a_run_logs(default_run):
+    from sigma.fleet import logschema
+    from sigma.fleet.layout import LAYOUT_FILE, SCENE_TOPICS, layout_json
+
+    assert LAYOUT_FILE.read_text() == layout_json(), \
+        "stale layout: python -m sigma.fleet.layout"
+    layout = json.loads(LAYOUT_FILE.read_text())
+    text = json.dumps(layout)
+    out, _ = default_run
+    with open(out / "run.mcap", "rb") as f:
+        topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+    assert set(SCENE_TOPICS) - {"/robots/alerts"} <= topics  # alerts: only when stopped
+    for path in ("/robots/state.robots", "/log", "/executor/events.events"):
+        assert f'"{path}"' in text and path.split(".")[0] in topics
+    fields = {f.name for f in logschema.message_class("RobotState").DESCRIPTOR.fields}
+    assert {"name", "tracking_error", "speed"} <= fields
+    for field in ("tracking_error", "speed"):
+        assert f'"dynamicValueField": "{field}"' in text

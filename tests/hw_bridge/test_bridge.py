@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import pytest
-from mcap.reader import make_reader
+
 
 from hw_bridge import natnet
 from hw_bridge.backend import HardwareBackend
@@ -24,6 +24,7 @@ from hw_bridge.emulator import EmulatorOptions, MotiveEmulator, demo_config, fre
 from sigma.fleet.safety import Safety, SafetyLimits
 from sigma.fleet.scenario import Scenario
 from sigma.grid.frames import cell_to_world
+from tests.fleet.logcheck import check_log
 
 SCENARIO = Scenario(map_size=10, robots=3, seed=1, planner="lacam", control_hz=50.0)
 
@@ -488,13 +489,10 @@ def test_demo_runs_both_sides_as_processes_survives_a_lost_body_and_logs_like_a_
     assert summary["robot_robot_contacts"] == 0 and summary["estop"] is None
     assert summary["link"]["frames_received"] > 100
     assert summary["link"]["signed"] is True  # the demo's link runs signed end to end
-    with open(out / "run.mcap", "rb") as f:
-        reader = make_reader(f)
-        topics = {c.topic for c in reader.get_summary().channels.values()}
-        counts = reader.get_summary().statistics.channel_message_counts
-        by_topic = {reader.get_summary().channels[k].topic: v for k, v in counts.items()}
+    # every message against the published schema of its type, as for a simulated run
+    by_topic = check_log(out / "run.mcap")
     assert {"/tf", "/scene", "/map", "/log", "/plan", "/robots/state", "/executor/events",
-            "/bridge/mocap", "/bridge/commands"} <= topics
+            "/bridge/mocap", "/bridge/commands", "/robots/alerts"} <= set(by_topic)
     assert by_topic["/bridge/mocap"] > 100 and by_topic["/bridge/commands"] > 100
     # Robot 1's rigid body was lost for 0.6 s from 2 s on: the fleet held and went on.
     from sigma.fleet.review import read_log

@@ -1,0 +1,85 @@
+"""`python -m sigma.fleet_sim --live`: the run served over the Foxglove WebSocket protocol
+while it runs, read by a plain WebSocket client (the `websockets` package), not by the SDK."""
+
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+
+import pytest
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from websockets.sync.client import connect
+
+from sigma.fleet.live import LiveView
+
+from .logcheck import check_log
+
+SUBPROTOCOL = "foxglove.sdk.v1"  # what the SDK's server speaks (Foxglove's WebSocket protocol)
+MESSAGE_DATA = 0x01  # server -> client binary opcode
+
+
+def test_live_serves_the_channels_of_the_log_while_the_run_goes(tmp_path):
+    out = tmp_path / "live"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--live", "0", "--out", str(out),
+         "--robots", "4", "--map-size", "12", "--planner", "lacam"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("live: ws://127.0.0.1:"), line + proc.stderr.read()
+        url = line.split()[1]
+        advertised: dict[int, dict] = {}
+        subscriptions: dict[int, str] = {}
+        received: dict[str, bytes] = {}
+        with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=20,
+                     close_timeout=2) as ws:
+            assert ws.subprotocol == SUBPROTOCOL
+            deadline = time.time() + 60
+            while time.time() < deadline and not {"/tf", "/scene"} <= set(received):
+                message = ws.recv(timeout=30)
+                if isinstance(message, str):
+                    op = json.loads(message)
+                    if op["op"] == "advertise":
+                        for channel in op["channels"]:
+                            advertised[channel["id"]] = channel
+                            sid = len(subscriptions) + 1
+                            subscriptions[sid] = channel["topic"]
+                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                                {"id": sid, "channelId": channel["id"]}]}))
+                elif message[0] == MESSAGE_DATA:
+                    sid, log_time = struct.unpack_from("<IQ", message, 1)
+                    received.setdefault(subscriptions[sid], message[13:])
+            assert proc.poll() is None, "the run ended before the viewer saw it"
+            proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    topics = {c["topic"]: c for c in advertised.values()}
+    assert {"/tf", "/scene", "/map", "/plan", "/robots/markers", "/robots/state"} <= set(topics)
+    assert all(c["encoding"] == "protobuf" and c["schemaEncoding"] == "protobuf"
+               for c in topics.values())
+    assert topics["/tf"]["schemaName"] == "foxglove.FrameTransforms"
+    tf = FrameTransforms.FromString(received["/tf"])
+    assert [t.child_frame_id for t in tf.transforms] == [f"robot_{i:02d}" for i in range(4)]
+    # /scene was written before the viewer connected: it is sent again on subscription
+    assert "walls" in {e.id for e in SceneUpdate.FromString(received["/scene"]).entities}
+    assert "interrupted" in stdout + stderr
+    check_log(out / "run.mcap")  # the file holds the same channels, and is finished
+
+
+def test_a_bad_or_busy_port_is_a_clear_error():
+    with pytest.raises(ValueError, match="port 70000 is not in 0..65535"):
+        LiveView(70000)
+    first = LiveView(0)
+    try:
+        with pytest.raises(OSError, match=f"cannot serve on 127.0.0.1:{first.port}"):
+            LiveView(first.port)
+    finally:
+        first.close()
