@@ -8,9 +8,9 @@ for a simulated run, elapsed wall time for a hardware one); the start is in the 
 metadata.
 
 Channels are declared when first written, so a log declares only what it holds. The per-tick
-channels (poses, states, events, granted cells) are gathered over 0.5 s of the run and then
-encoded together, in one numpy pass each (`tick`, `sigma.fleet.wire`), and written in time
-order. zstd chunks, closed and flushed to the file at least every second of wall time: a
+channels (poses, states, events, granted cells) are gathered over 1 s of the run (0.2 s in a
+run at real time) and then encoded together, in one numpy pass each (`tick`,
+`sigma.fleet.wire`), and written in time order. zstd chunks, closed and flushed to the file at least every second of wall time: a
 killed run loses at most about a second and its file stays readable by a streaming reader;
 `close()` (also on Ctrl-C) writes the summary and index.
 
@@ -67,8 +67,13 @@ LOG_LEVEL = {"debug": fm.LogLevel.Debug, "info": fm.LogLevel.Info,
              "warning": fm.LogLevel.Warning, "error": fm.LogLevel.Error}
 CHUNK_SIZE = 256 * 1024
 """Uncompressed bytes per MCAP chunk (the default of `Recorder`)."""
-BATCH_S = 0.5
-"""Run seconds of per-tick messages gathered before they are encoded together (`tick`)."""
+BATCH_S = 1.0
+"""Run seconds of per-tick messages gathered before they are encoded together (`tick`), in a
+run faster than real time: what keeps logging under 3 % of a simulated run's wall time
+(BENCHMARKS.md, "Run log encoding")."""
+REALTIME_BATCH_S = 0.2
+"""The same for a run in real time (real robots, a paced or live run): a live viewer sees
+the robots at most this late, and logging costs little at that pace."""
 
 
 def frame_names(n: int) -> list[str]:
@@ -119,11 +124,13 @@ _WHEEL_AXIS = fm.Quaternion(x=math.sqrt(0.5), y=0.0, z=0.0, w=math.sqrt(0.5))
 
 class Recorder:
     """Writes a run to `path` (and to `live`, if given); every write takes the run's time in
-    seconds since its start, `start_ns` (epoch nanoseconds, default now)."""
+    seconds since its start, `start_ns` (epoch nanoseconds, default now). `batch_s`: run
+    seconds between the batches of per-tick messages (`BATCH_S`, `REALTIME_BATCH_S`)."""
 
     def __init__(self, path: str | Path | None, metadata: dict[str, dict],
                  start_ns: int | None = None, chunk_size: int | None = None,
-                 flush_every_s: float = 1.0, live: LiveView | None = None) -> None:
+                 flush_every_s: float = 1.0, live: LiveView | None = None,
+                 batch_s: float = BATCH_S) -> None:
         self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
         self.path = None if path is None else Path(path)
         self._context = foxglove.Context()
@@ -156,6 +163,7 @@ class Recorder:
         """What a late live viewer is sent again: each robot's granted cells (encoded) and
         alert (an entity)."""
         self._flush_every = flush_every_s
+        self._batch_s = batch_s
         self._last_flush = time.perf_counter()
         self.seconds = 0.0
         """Wall time spent building, serializing, compressing and writing messages."""
@@ -221,7 +229,7 @@ class Recorder:
         (poses, states, events, granted cells: each kind in one numpy pass) and write it,
         in time order; every `flush_every_s` of wall time, close the chunk and push it to
         the file (a killed run loses at most that much)."""
-        if t - self._batch_t >= BATCH_S:
+        if t - self._batch_t >= self._batch_s:
             self._batch(t)
 
     @_timed
@@ -424,10 +432,10 @@ class Recorder:
             m = len(items)
             poses = np.concatenate([p for _, _, p in items])
             half = poses[:, 2] * 0.5
+            xyzw = np.column_stack((poses[:, :2], np.sin(half), np.cos(half)))
             stamps = np.frombuffer(b"".join(ts for _, ts, _ in items), dtype=np.uint8)
             data = records.encode(
-                m * n, doubles={"x": poses[:, 0], "y": poses[:, 1], "qz": np.sin(half),
-                                "qw": np.cos(half)},
+                m * n, doubles=xyzw,
                 strings={"child": np.broadcast_to(self._names_u8, (m, *self._names_u8.shape))
                          .reshape(m * n, -1),
                          "stamp": np.repeat(stamps.reshape(m, length), n, axis=0)})
@@ -455,6 +463,7 @@ class Recorder:
 
     _STATE_DOUBLES = ("x", "y", "yaw", "vx", "vy", "wz", "speed", "tracking_error",
                       "target_x", "target_y", "w0", "w1", "w2", "w3")
+    """RobotState's doubles, in its field order: the first 14 columns of a state row."""
 
     def write_state(self, t: float, poses: np.ndarray, twists: np.ndarray, wheels: np.ndarray,
                     targets: np.ndarray, held_from: np.ndarray, held_to: np.ndarray,
@@ -477,9 +486,8 @@ class Recorder:
         self._robot_names(n)
         if self._states is None:
             self._states = self._state_records()
-        doubles = {name: rows[:, k] for k, name in enumerate(self._STATE_DOUBLES)}
         data = self._states.encode(
-            len(rows), doubles=doubles,
+            len(rows), doubles=rows[:, :14],
             strings={"name": np.broadcast_to(self._names_u8, (len(rows) // n, n,
                                                              self._names_u8.shape[1]))
                      .reshape(len(rows), -1)},
@@ -494,9 +502,6 @@ class Recorder:
             self._queue.append((self.ns(t), "/robots/state",
                                 head.SerializeToString() + data[k * size:(k + 1) * size]))
         self._state_buf = []
-
-    _STATE_DOUBLES = ("x", "y", "yaw", "vx", "vy", "wz", "speed", "tracking_error",
-                      "target_x", "target_y", "w0", "w1", "w2", "w3")
 
     def _state_records(self) -> Records:
         cls = logschema.message_class("RobotStates")

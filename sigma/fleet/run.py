@@ -6,6 +6,7 @@ dependency graph with cell tracking on a backend, record everything, and summari
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import platform
 import threading
@@ -32,7 +33,7 @@ from sigma.planners import Plan, Shield, make_planner, validate_plan
 from .backend import Backend, BackendFactory, MujocoBackend
 from .events import FleetEvent
 from .executor import ActionDependencyGraph, Executor
-from .recorder import NullRecorder, Recorder
+from .recorder import BATCH_S, REALTIME_BATCH_S, NullRecorder, Recorder
 from .safety import Safety
 from .scenario import Scenario
 
@@ -280,7 +281,7 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
     out_dir.mkdir(parents=True, exist_ok=True)
     params = params or RobotParams.load()
     run = _prepare(scenario, out_dir, emit, params, record,
-                   backend or MujocoBackend.for_scenario, estop, live)
+                   backend or MujocoBackend.for_scenario, estop, live, pace)
     interrupted = False
     summary: dict | None = None
     bar = tqdm(total=run.time_limit, unit="sim s", disable=not progress,
@@ -314,7 +315,8 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
 
 def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
              params: RobotParams, record: bool, factory: BackendFactory,
-             estop: threading.Event | None, live: LiveView | None = None) -> _Run:
+             estop: threading.Event | None, live: LiveView | None = None,
+             pace: float | None = None) -> _Run:
     """Plan, build and start the backend, the safety layer, the executor and the log."""
     inst = scenario.instance()
     h, w = inst.shape
@@ -357,7 +359,8 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
         "scenario": {k: json.dumps(v) for k, v in scenario.to_dict().items()},
         "backend": backend.metadata(),
         "versions": {"sigma-fleet": sigma.__version__, "mujoco": mujoco.__version__,
-                     "numpy": np.__version__, "python": platform.python_version()},
+                     "numpy": np.__version__, "python": platform.python_version(),
+                     "foxglove-sdk": importlib.metadata.version("foxglove-sdk")},
         "planner": {"name": grid_plan.planner, "note": grid_plan.note, "tried": grid_plan.tried,
                     "checkpoint_sha256": grid_plan.checkpoint_sha256,
                     "shield": grid_plan.shield,
@@ -378,8 +381,11 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
             backend.close()
             raise
     try:
+        # A run at real time (real robots, paced, watched live) logs in short batches.
+        real_time = backend.fidelity is None or pace is not None or live is not None
         recorder = Recorder(out_dir / "run.mcap" if record else None, metadata,
-                            start_ns=backend.clock.epoch_ns, live=live) \
+                            start_ns=backend.clock.epoch_ns, live=live,
+                            batch_s=REALTIME_BATCH_S if real_time else BATCH_S) \
             if record or live is not None else NullRecorder()
         recorder.write_world(0.0, inst.map, scenario.cell_size, merge_rectangles(inst.map),
                              inst.goals, paths, colors, WALL_HEIGHT, grid_plan.planner,

@@ -78,6 +78,7 @@ class Records:
                 raise ValueError(f"bool {n}: not a one-byte varint at a fixed place")
             self._bools[n] = at + removed - 1
         self._dtype = self._layout()
+        self._runs = self._runs()
 
     @staticmethod
     def _find(proto: bytes, needle: bytes, name: str) -> int:
@@ -104,19 +105,46 @@ class Records:
         return np.dtype({"names": names, "formats": formats, "offsets": offsets,
                          "itemsize": self.size})
 
-    def encode(self, n: int, doubles: Mapping[str, np.ndarray] | None = None,
+    def _runs(self) -> list[tuple[int, int, int, int]]:
+        """The double slots, in their declared order, as runs evenly spaced in the record
+        (consecutive fields: tag and value each): (first column, columns, offset, step)."""
+        runs: list[tuple[int, int, int, int]] = []
+        for k, at in enumerate(self._doubles.values()):
+            if runs:
+                first, count, start, step = runs[-1]
+                if count == 1 and at > start:
+                    runs[-1] = (first, 2, start, at - start)
+                    continue
+                if count > 1 and at == start + count * step:
+                    runs[-1] = (first, count + 1, start, step)
+                    continue
+            runs.append((k, 1, at, 8))
+        return runs
+
+    def encode(self, n: int, doubles: Mapping[str, np.ndarray] | np.ndarray | None = None,
                fixed32: Mapping[str, np.ndarray] | None = None,
                bools: Mapping[str, np.ndarray] | None = None,
                strings: Mapping[str, np.ndarray] | None = None) -> bytes:
         """N records; every column has N entries (`strings`: an (N, length) uint8 array, or
-        one (length,) row for every record). Every slot must be given."""
+        one (length,) row for every record). Every slot must be given. `doubles` may be an
+        (N, doubles) array, its columns in the order the doubles were declared: each run of
+        evenly spaced slots is then written in one strided copy."""
         raw = np.empty((n, self.size), dtype=np.uint8)
         raw[:] = self._proto
         rec = raw.reshape(-1).view(self._dtype)
+        given = 0
+        if isinstance(doubles, np.ndarray):
+            if doubles.shape != (n, len(self._doubles)):
+                raise ValueError(f"doubles: shape {doubles.shape}, expected "
+                                 f"{(n, len(self._doubles))}")
+            for first, count, at, step in self._runs:
+                np.ndarray((n, count), dtype="<f8", buffer=raw, offset=at,
+                           strides=(self.size, step))[:] = doubles[:, first:first + count]
+            given, doubles = len(self._doubles), None
         for table in (doubles, fixed32, bools, strings):
             for name, column in (table or {}).items():
                 rec[name] = column
-        given = sum(len(t or {}) for t in (doubles, fixed32, bools, strings))
+        given += sum(len(t or {}) for t in (doubles, fixed32, bools, strings))
         if given != len(self._dtype.names):
             raise ValueError(f"{len(self._dtype.names)} slots, {given} columns given")
         return raw.tobytes()
