@@ -176,7 +176,8 @@ def main() -> None:
     args = p.parse_args()
     print(f"# bench_log: {time.strftime('%Y-%m-%d')}, foxglove-sdk "
           f"{importlib.metadata.version('foxglove-sdk')}, medians of {args.repeats} repeats")
-    print("| robots | /tf protobuf, vectorized (us) | /tf protobuf, SDK objects (us) | /tf JSON (us) "
+    print("| robots | /tf protobuf, vectorized (us) | /tf protobuf, SDK objects (us) "
+          "| /tf JSON (us) "
           "| state protobuf, vectorized (us) | state JSON (us) | KiB / robot-minute protobuf "
           "| KiB / robot-minute JSON |")
     print("|---|---|---|---|---|---|---|---|")

@@ -374,7 +374,7 @@ def demo_config(n_robots: int, host: str = "127.0.0.1",
 
 
 def run_demo(out: Path, scenario: Scenario, options: EmulatorOptions,
-             emit=print) -> int:
+             emit=print, live: int | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     config = demo_config(scenario.instance().n_agents, key_file=out / "fleet.key")
     written = config.to_dict()
@@ -395,6 +395,8 @@ def run_demo(out: Path, scenario: Scenario, options: EmulatorOptions,
     fleet_cmd = [sys.executable, "-m", "sigma.fleet_sim", "--backend", "hardware", "--config",
                  str(out / "bridge.yaml"), "--scenario", str(out / "scenario.yaml"), "--out",
                  str(out), "--summary-json", str(out / "summary.json"), "--quiet"]
+    if live is not None:
+        fleet_cmd += ["--live", str(live)]
     emit(f"emulator: {' '.join(emulator_cmd[1:])}")
     emulator = subprocess.Popen(emulator_cmd, stdout=open(out / "emulator.log", "w"),  # noqa: SIM115
                                 stderr=subprocess.STDOUT)
@@ -465,6 +467,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="START_S:DURATION_S, no frames at all for a while (from the bridge's "
                    "connection)")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--live", type=int, nargs="?", const=8765, metavar="PORT",
+                   help="--demo: serve the fleet's run to Foxglove while it runs (as "
+                        "`python -m sigma.fleet_sim --live`)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     try:
@@ -477,7 +482,7 @@ def main(argv: list[str] | None = None) -> int:
             time_limit_s=90.0, control_hz=50.0)  # planned by the shielded SIGMA, as simulated
         if args.demo:
             options.check_robots(scenario.instance().n_agents)
-            return run_demo(args.out, scenario, options)
+            return run_demo(args.out, scenario, options, live=args.live)
         if args.config is None:
             p.error("--config bridge.yaml is needed (or --demo)")
         config = BridgeConfig.from_yaml(args.config)

@@ -8,7 +8,6 @@ protocol. The fleet code never knows which one it drives.
 from __future__ import annotations
 
 import time
-
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple, Protocol

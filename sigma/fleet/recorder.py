@@ -10,9 +10,10 @@ metadata.
 Channels are declared when first written, so a log declares only what it holds. The per-tick
 channels (poses, states, events, granted cells) are gathered over 1 s of the run (0.2 s in a
 run at real time) and then encoded together, in one numpy pass each (`tick`,
-`sigma.fleet.wire`), and written in time order. zstd chunks, closed and flushed to the file at least every second of wall time: a
-killed run loses at most about a second and its file stays readable by a streaming reader;
-`close()` (also on Ctrl-C) writes the summary and index.
+`sigma.fleet.wire`), and written in time order. zstd chunks, closed and flushed to the file
+at least every second of wall time: a killed run loses at most its last batch and second and
+its file stays readable by a streaming reader; `close()` (also on Ctrl-C) writes the summary
+and index.
 
 With a `LiveView` the same channels go, as they are written, to Foxglove's WebSocket server;
 a viewer that connects late gets the static parts (map, walls, plan, robot models, granted
@@ -509,7 +510,8 @@ class Recorder:
         def make(v, flags, s):
             msg = cls()
             msg.robots.add(
-                id=v["id"], name=s["name"], x=v["x"], y=v["y"], yaw=v["yaw"], vx=v["vx"], vy=v["vy"],
+                id=v["id"], name=s["name"], x=v["x"], y=v["y"], yaw=v["yaw"], vx=v["vx"],
+                vy=v["vy"],
                 wz=v["wz"], speed=v["speed"], tracking_error=v["tracking_error"],
                 target_x=v["target_x"], target_y=v["target_y"],
                 wheels=[v["w0"], v["w1"], v["w2"], v["w3"]], held_from=v["held_from"],

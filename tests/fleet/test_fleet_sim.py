@@ -165,6 +165,24 @@ def test_review_says_where_a_log_does_not_decode(tmp_path, encoding, data, probl
     assert not log.complete and problem in log.problem
 
 
+def test_a_killed_run_leaves_its_log_readable_up_to_the_last_flushed_chunk(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--out",
+                             str(tmp_path), "--fidelity", "rollers", "--robots", "8",
+                             "--map-size", "20"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    log_file, deadline = tmp_path / "run.mcap", time.time() + 120
+    # the file past its first flushed chunks: poses are in it
+    while time.time() < deadline and proc.poll() is None and \
+            (not log_file.exists() or log_file.stat().st_size < 40_000):
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    proc.kill()  # SIGKILL: no handler runs, nothing is closed
+    proc.wait(timeout=30)
+    log = read_log(log_file)
+    assert not log.complete and log.plan is not None and log.grid is not None
+    assert len(log.states) > 10 and log.states[-1][0] > 0.5 and log.events
+
+
 def test_a_manufactured_double_booking_is_caught(default_run):
     out, _ = default_run
     log = read_log(out / "run.mcap")

@@ -16,7 +16,6 @@ import time
 import numpy as np
 import pytest
 
-
 from hw_bridge import natnet
 from hw_bridge.backend import HardwareBackend
 from hw_bridge.config import BridgeConfig
