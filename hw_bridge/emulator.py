@@ -39,6 +39,7 @@ import yaml
 from robots.mecanum.params import RobotParams
 from scenes import build_room_scene
 from sigma.fleet.backend import MujocoBackend
+from sigma.fleet.live import DEFAULT_PORT
 from sigma.fleet.scenario import Scenario
 
 from . import natnet
@@ -467,7 +468,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="START_S:DURATION_S, no frames at all for a while (from the bridge's "
                    "connection)")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
-    p.add_argument("--live", type=int, nargs="?", const=8765, metavar="PORT",
+    p.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, metavar="PORT",
                    help="--demo: serve the fleet's run to Foxglove while it runs (as "
                         "`python -m sigma.fleet_sim --live`)")
     args = p.parse_args(argv)
@@ -483,6 +484,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.demo:
             options.check_robots(scenario.instance().n_agents)
             return run_demo(args.out, scenario, options, live=args.live)
+        if args.live is not None:
+            p.error("--live serves the fleet's run: it goes with --demo")
         if args.config is None:
             p.error("--config bridge.yaml is needed (or --demo)")
         config = BridgeConfig.from_yaml(args.config)

@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 from sigma.fleet.backend import BackendFactory, MujocoBackend
+from sigma.fleet.live import DEFAULT_PORT
 from sigma.fleet.run import describe, run_fleet
 from sigma.fleet.scenario import FIDELITIES, PLANNERS, SHIELDS, Scenario
 from sigma.paths import check_output_file
@@ -98,9 +99,10 @@ def main(argv: list[str] | None = None) -> int:
         factory = make_backend(args.backend, args.config)
         if args.pace is not None and not (args.pace > 0 and math.isfinite(args.pace)):
             raise ValueError(f"--pace {args.pace}: must be a positive number")
-        pace = args.pace if args.pace is not None else 1.0 if args.live is not None else None
-        if args.backend == "hardware":
-            pace = None  # real robots keep real time
+        if args.pace is not None and args.backend == "hardware":
+            raise ValueError("--pace: real robots keep real time (it is for --backend mujoco)")
+        pace = args.pace if args.pace is not None else \
+            1.0 if args.live is not None and args.backend == "mujoco" else None
         estop = _estop_on_enter() if args.backend == "hardware" else None
         live = None
         if args.live is not None:
@@ -134,8 +136,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 BACKENDS = ("mujoco", "hardware")
-DEFAULT_PORT = 8765
-"""--live's port: the Foxglove WebSocket default."""
 
 
 def make_backend(name: str, config: Path | None) -> BackendFactory:

@@ -16,6 +16,7 @@ import foxglove
 from foxglove.websocket import ChannelView, Client
 
 DEFAULT_PORT = 8765
+"""`--live`'s port when none is given: the Foxglove WebSocket default."""
 
 
 class _Listener:

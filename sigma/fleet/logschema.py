@@ -23,7 +23,8 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, ti
 
 _F = descriptor_pb2.FieldDescriptorProto
 _SCALARS = {"double": _F.TYPE_DOUBLE, "fixed32": _F.TYPE_FIXED32, "uint32": _F.TYPE_UINT32,
-            "int32": _F.TYPE_INT32, "uint64": _F.TYPE_UINT64, "bool": _F.TYPE_BOOL,
+            "int32": _F.TYPE_INT32, "int64": _F.TYPE_INT64, "uint64": _F.TYPE_UINT64,
+            "bool": _F.TYPE_BOOL,
             "string": _F.TYPE_STRING}
 TIMESTAMP = "google.protobuf.Timestamp"
 
@@ -54,7 +55,7 @@ MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
     "ExecutorEvents": [("timestamp", TIMESTAMP, False), ("t", "double", False),
                        ("events", "sigma.ExecutorEvent", True)],
     "MocapFrame": [("timestamp", TIMESTAMP, False), ("t", "double", False),
-                   ("frame", "uint64", False), ("motive_timestamp", "double", False),
+                   ("frame", "int64", False), ("motive_timestamp", "double", False),
                    ("ids", "int32", True), ("x", "double", True), ("y", "double", True),
                    ("z", "double", True), ("qx", "double", True), ("qy", "double", True),
                    ("qz", "double", True), ("qw", "double", True), ("valid", "bool", True),

@@ -72,6 +72,9 @@ BATCH_S = 1.0
 """Run seconds of per-tick messages gathered before they are encoded together (`tick`), in a
 run faster than real time: what keeps logging under 3 % of a simulated run's wall time
 (BENCHMARKS.md, "Run log encoding")."""
+MIN_START_NS = 10**18
+"""The earliest start a log takes: its times are the wall clock's (and the recorder's
+encoder finds a timestamp in its prototype by its bytes, which needs a real epoch time)."""
 REALTIME_BATCH_S = 0.2
 """The same for a run in real time (real robots, a paced or live run): a live viewer sees
 the robots at most this late, and logging costs little at that pace."""
@@ -133,6 +136,9 @@ class Recorder:
                  flush_every_s: float = 1.0, live: LiveView | None = None,
                  batch_s: float = BATCH_S) -> None:
         self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
+        if self.start_ns < MIN_START_NS:
+            raise ValueError(f"start_ns = {self.start_ns}: log times are wall-clock epoch "
+                             f"nanoseconds (at least {MIN_START_NS}, 2001-09-09)")
         self.path = None if path is None else Path(path)
         self._context = foxglove.Context()
         self._writer = None
@@ -183,6 +189,8 @@ class Recorder:
         self._states: Records | None = None
         self._stopped = np.zeros(0, dtype=bool)
         self._closed = False
+        self.traffic_dropped = 0
+        """Bridge messages that did not fit their schema (`traffic`)."""
 
     # -- plumbing -----------------------------------------------------------------------------
 
@@ -258,10 +266,15 @@ class Recorder:
             self._events = []
         if self._granted:
             self._encode_granted()
-        queue, self._queue = self._queue, []
-        queue.sort(key=lambda item: item[0])
-        for ns, topic, data in queue:
-            self._emit(topic, ns, data)
+        # Written in time order; what a Ctrl-C here leaves unwritten stays queued for close().
+        self._queue.sort(key=lambda item: item[0])
+        done = 0
+        try:
+            for ns, topic, data in self._queue:
+                self._emit(topic, ns, data)
+                done += 1
+        finally:
+            del self._queue[:done]
 
     def _resend_to_live(self) -> None:
         """A viewer subscribed since the last tick: give it what was written once."""
@@ -273,11 +286,12 @@ class Recorder:
         if granted:
             self._channel("/robots/granted", live=True).log(
                 b"".join(frame(tag, body) for tag, body in granted.values()),
-                log_time=time.time_ns())
+                log_time=self.ns(self._batch_t))
         alerts = self._latched["/robots/alerts"]
         if alerts:
             self._channel("/robots/alerts", live=True).log(
-                fm.SceneUpdate(entities=list(alerts.values())).encode(), log_time=time.time_ns())
+                fm.SceneUpdate(entities=list(alerts.values())).encode(),
+                log_time=self.ns(self._batch_t))
 
     # -- occasional messages --------------------------------------------------------------
 
@@ -304,11 +318,20 @@ class Recorder:
         `sigma.RobotCommands` (/bridge/commands), arrays as lists or numpy arrays."""
         msg = logschema.message_class(TOPICS[topic])(t=t)
         self._pb_stamp(msg, t)
-        for key, value in fields.items():
-            if isinstance(value, np.ndarray | list | tuple):
-                getattr(msg, key).extend(np.asarray(value).tolist())
-            else:
-                setattr(msg, key, value)
+        try:
+            for key, value in fields.items():
+                if isinstance(value, np.ndarray | list | tuple):
+                    getattr(msg, key).extend(np.asarray(value).tolist())
+                else:
+                    setattr(msg, key, value)
+        except (ValueError, TypeError, AttributeError) as exc:
+            # What the robots sent or were sent does not fit its schema (a value out of
+            # range, say): the run goes on, the log says what it could not keep.
+            self.traffic_dropped += 1
+            if self.traffic_dropped <= 10:
+                self.log(t, f"{topic}: a message not logged ({type(exc).__name__}: {exc})",
+                         "warning")
+            return
         self.write_bytes(topic, t, msg.SerializeToString())
 
     # -- the static parts of a run --------------------------------------------------------
@@ -409,6 +432,8 @@ class Recorder:
 
     def write_transforms(self, t: float, poses: np.ndarray) -> None:
         """world -> robot_NN for every robot: what moves the robots in Foxglove's 3D panel."""
+        if self._tf_buf and len(poses) != len(self._tf_buf[0][1]):
+            self._drain(self._batch_t)  # a batch holds one fleet size
         self._tf_buf.append((self.start_ns + int(round(t * 1e9)), poses[:, :3].copy()))
 
     def _encode_transforms(self) -> None:
@@ -425,7 +450,7 @@ class Recorder:
             if group is None:
                 group = groups[len(ts)] = []
             group.append((ns, ts, poses))
-        self._tf_buf = []
+        out = []
         for length, items in groups.items():
             records = self._tf.get(length)
             if records is None:
@@ -441,8 +466,10 @@ class Recorder:
                          .reshape(m * n, -1),
                          "stamp": np.repeat(stamps.reshape(m, length), n, axis=0)})
             size = n * records.size
-            for k, (ns, _, _) in enumerate(items):
-                self._queue.append((ns, "/tf", data[k * size:(k + 1) * size]))
+            out += [(ns, "/tf", data[k * size:(k + 1) * size])
+                    for k, (ns, _, _) in enumerate(items)]
+        self._queue += out  # the buffer is emptied only with its messages queued
+        self._tf_buf = []
 
     def _transform_records(self, ns: int, ts: bytes) -> Records:
         sec, nsec = divmod(ns, 1_000_000_000)
@@ -474,6 +501,8 @@ class Recorder:
         wheel speeds, target point, the visits of its plan path it holds
         (held_from..held_to), and whether it has arrived or is stopped by the safety layer."""
         n = poses.shape[0]
+        if self._state_buf and n != len(self._state_buf[0][1]):
+            self._drain(self._batch_t)  # a batch holds one fleet size
         row = np.column_stack((poses[:, :3], twists, np.hypot(twists[:, 0], twists[:, 1]),
                                tracking_error, targets, np.asarray(wheels).reshape(n, 4),
                                held_from, held_to, np.arange(n), arrived, stopped))
@@ -497,11 +526,13 @@ class Recorder:
                      "id": rows[:, 16].astype(np.uint32)},
             bools={"arrived": rows[:, 17] != 0, "stopped": rows[:, 18] != 0})
         size, cls = n * self._states.size, logschema.message_class("RobotStates")
+        out = []
         for k, (t, _) in enumerate(self._state_buf):
             head = cls(t=t)
             self._pb_stamp(head, t)
-            self._queue.append((self.ns(t), "/robots/state",
-                                head.SerializeToString() + data[k * size:(k + 1) * size]))
+            out.append((self.ns(t), "/robots/state",
+                        head.SerializeToString() + data[k * size:(k + 1) * size]))
+        self._queue += out
         self._state_buf = []
 
     def _state_records(self) -> Records:
@@ -618,15 +649,17 @@ class Recorder:
     def close(self, summary: dict | None = None) -> None:
         if self._closed:
             return
-        self._drain(self._batch_t)
         self._closed = True
-        if self._writer is not None:
-            if summary is not None:
-                self._writer.write_metadata("summary",
-                                            {k: json.dumps(v) for k, v in summary.items()})
-            self._writer.close()
-        for ch in (*self._channels.values(), *self._live_channels.values()):
-            ch.close()
+        try:
+            self._drain(self._batch_t)
+        finally:  # whatever the last batch did, the file gets its summary and index
+            if self._writer is not None:
+                if summary is not None:
+                    self._writer.write_metadata(
+                        "summary", {k: json.dumps(v) for k, v in summary.items()})
+                self._writer.close()
+            for ch in (*self._channels.values(), *self._live_channels.values()):
+                ch.close()
 
 
 class NullRecorder:

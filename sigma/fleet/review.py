@@ -43,7 +43,8 @@ class RunLog:
     complete: bool = True
     problem: str = ""
     epoch_states: bool = False
-    """The poses carry wall-clock stamps (logs since December 2026), not the run's clock."""
+    """The poses and log lines carry wall-clock stamps (protobuf logs, since December 2026),
+    not the run's clock."""
 
 
 def read_log(path: str | Path) -> RunLog:
@@ -61,15 +62,22 @@ def read_log(path: str | Path) -> RunLog:
             _records(log, StreamReader(f, skip_magic=False, emit_chunks=True,
                                        record_size_limit=MAX_CHUNK_BYTES).records,
                      schemas, channels)
-        except (McapError, EOFError, ValueError, KeyError, struct.error,
-                zstandard.ZstdError) as exc:
+        except (McapError, EOFError, ValueError, KeyError, TypeError, IndexError,
+                AttributeError, struct.error, zstandard.ZstdError) as exc:
+            # a damaged or foreign log: what came before is kept, the problem is named
             log.complete = False
             log.problem = f"{type(exc).__name__}: {exc}"
     if log.complete and "summary" not in log.metadata:
         log.complete = False
         log.problem = "no summary record: the run did not finish writing its log"
     if log.epoch_states:  # wall-clock stamps: back to the run's clock
-        start = int(log.metadata.get("run", {}).get("start_time_ns", 0)) * 1e-9
+        raw = log.metadata.get("run", {}).get("start_time_ns", "0")
+        try:
+            start = int(raw) * 1e-9
+        except ValueError:
+            start = 0.0
+            log.complete = False
+            log.problem = f"run metadata: start_time_ns = {raw!r} is not an integer"
         log.states = [(t - start, robots) for t, robots in log.states]
         for entry in log.logs:
             entry["t"] -= start
@@ -175,10 +183,19 @@ def _take_json(log: RunLog, topic: str, msg: dict) -> None:
         log.logs.append(msg)
 
 
+EXPECTED = {"/plan": "sigma.Plan", "/map": "foxglove.Grid", "/tf": "foxglove.FrameTransforms",
+            "/executor/events": "sigma.ExecutorEvents", "/log": "foxglove.Log"}
+"""The channels the review reads, and the type each must have."""
+
+
 def _take_protobuf(log: RunLog, channel: _Channel, data: bytes) -> None:
     topic = channel.topic
-    if topic not in ("/plan", "/map", "/tf", "/executor/events", "/log"):
+    log.epoch_states = True  # a protobuf log: wall-clock stamps
+    if topic not in EXPECTED:
         return  # decoded only where the review needs it
+    if channel.schema != EXPECTED[topic]:
+        raise ValueError(f"channel {topic}: schema {channel.schema!r}, expected "
+                         f"{EXPECTED[topic]!r}")
     try:
         msg = channel.message_class().FromString(data)
     except DecodeError as exc:
@@ -200,7 +217,6 @@ def _take_protobuf(log: RunLog, channel: _Channel, data: bytes) -> None:
                    "yaw": 2.0 * math.atan2(tr.rotation.z, tr.rotation.w)}
                   for tr in msg.transforms]
         log.states.append(((stamp.seconds * 1_000_000_000 + stamp.nanos) * 1e-9, robots))
-        log.epoch_states = True
     elif topic == "/executor/events":
         log.events.extend({"t": e.t, "kind": e.kind, "robot": e.robot, "visit": e.visit,
                            "row": e.row, "col": e.col, "other": e.other, "detail": e.detail}
@@ -399,6 +415,8 @@ def rerender(log: RunLog, path: Path) -> int:
                        (chassis.length, chassis.width))
     times = np.array([t for t, _ in log.states])
     step = float(np.median(np.diff(times))) if times.size > 1 else 1.0
+    if not step > 0:
+        raise ValueError("the log's poses are not in time order")
     rate = 1.0 / step  # poses per second of the run
     if rate >= 20.0:  # a frame per pose (every other above 30 Hz), in real time
         every = math.ceil(rate / 30.0)
@@ -466,12 +484,16 @@ def main(argv: list[str] | None = None) -> int:
     print(" robot  arrival (s)  distance (m)")
     for i, (a, d) in enumerate(zip(summary["arrival_s"], summary["distance_m"], strict=True)):
         print(f" {i:5d}  {'-' if a is None else f'{a:10.2f}':>11}  {d:12.2f}")
-    if args.plot:
-        plot(log, args.plot)
-        print(f"wrote {args.plot}")
-    if args.video:
-        frames = rerender(log, args.video)
-        print(f"wrote {args.video} ({frames} frames)")
+    try:
+        if args.plot:
+            plot(log, args.plot)
+            print(f"wrote {args.plot}")
+        if args.video:
+            frames = rerender(log, args.video)
+            print(f"wrote {args.video} ({frames} frames)")
+    except ValueError as exc:
+        print(f"error: {args.log}: {exc}", file=sys.stderr)
+        return 2
     if args.json:
         args.json.write_text(json.dumps(summary, indent=2))
     return 0 if not violations else 1

@@ -457,6 +457,7 @@ def _tick(run: _Run) -> bool:
         run.emit(f"E-STOP: {watch.estop}")
     if executor.arrived.all() or t >= run.time_limit or run.safety.estopped:
         recorder.events(t, events)
+        _write_granted(run, t, [r for r, _ in changes.allowed] + [r for r, _ in changes.released])
         if watch.stale or watch.recovered or watch.estop:
             _write_alerts(run, t)
         return False

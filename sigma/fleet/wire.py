@@ -70,11 +70,11 @@ class Records:
         for n in bools:
             other = make(values, {**flags, n: False}, texts)
             skip = _frame_header(other)
-            at = next((head + i for i, (a, b) in enumerate(zip(proto[head:], other[skip:],
-                                                                strict=False)) if a != b),
-                      len(other))
-            removed = self.size - len(other)  # its tag and its value, 1
-            if not 2 <= removed <= 6 or head != skip or proto[at + removed - 1] != 1:
+            body, other_body = proto[head:], other[skip:]
+            at = head + next((i for i, (a, b) in enumerate(zip(body, other_body, strict=False))
+                              if a != b), len(other_body))
+            removed = len(body) - len(other_body)  # its tag and its value, 1
+            if not 2 <= removed <= 6 or proto[at + removed - 1] != 1:
                 raise ValueError(f"bool {n}: not a one-byte varint at a fixed place")
             self._bools[n] = at + removed - 1
         self._dtype = self._layout()
@@ -129,6 +129,8 @@ class Records:
         one (length,) row for every record). Every slot must be given. `doubles` may be an
         (N, doubles) array, its columns in the order the doubles were declared: each run of
         evenly spaced slots is then written in one strided copy."""
+        if n == 0:
+            return b""
         raw = np.empty((n, self.size), dtype=np.uint8)
         raw[:] = self._proto
         rec = raw.reshape(-1).view(self._dtype)
@@ -168,7 +170,7 @@ def unframe(data: bytes) -> tuple[bytes, bytes]:
     while data[tag_end] & 0x80:
         tag_end += 1
     tag = data[:tag_end + 1]
-    if len(data) - head != _read_varint(data, tag_end + 1) or tag[-1] & 7 != 2:
+    if len(data) - head != _read_varint(data, tag_end + 1) or tag[0] & 7 != 2:
         raise ValueError("not one length-delimited field")
     return tag, data[head:]
 
@@ -190,6 +192,8 @@ def _read_varint(data: bytes, at: int) -> int:
 
 def varint(value: int) -> bytes:
     """Protobuf's base-128 varint of a non-negative integer."""
+    if value < 0:
+        raise ValueError(f"varint of {value}: negative")
     out = bytearray()
     while True:
         byte, value = value & 0x7F, value >> 7
@@ -215,6 +219,8 @@ def timestamp_body(ns: int) -> bytes:
 def fixed_strings(texts: Sequence[str]) -> np.ndarray:
     """Equal-length ASCII strings as an (N, length) uint8 array, for `Records.encode`."""
     lengths = {len(s) for s in texts}
+    if not texts:
+        return np.zeros((0, 0), dtype=np.uint8)
     if len(lengths) > 1:
         raise ValueError(f"strings of different lengths: {sorted(lengths)}")
     return np.frombuffer("".join(texts).encode("ascii"), dtype=np.uint8).reshape(

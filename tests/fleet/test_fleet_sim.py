@@ -144,11 +144,16 @@ def test_review_reads_the_json_logs_written_before_the_protobuf_log(tmp_path):
     assert "held over the whole run" in proc.stdout
 
 
-@pytest.mark.parametrize("encoding, data, problem", [
-    ("protobuf", b"\xff\xff\xff", "/tf: a message does not decode as foxglove.FrameTransforms"),
-    ("cbor", b"\xa0", "message encoding 'cbor' is neither protobuf nor json"),
+@pytest.mark.parametrize("topic, encoding, data, start, problem", [
+    ("/tf", "protobuf", b"\xff\xff\xff", "0",
+     "/tf: a message does not decode as foxglove.FrameTransforms"),
+    ("/tf", "cbor", b"\xa0", "0", "message encoding 'cbor' is neither protobuf nor json"),
+    ("/plan", "protobuf", b"", "0",
+     "channel /plan: schema 'foxglove.FrameTransforms', expected 'sigma.Plan'"),
+    ("/tf", "protobuf", b"", "soon", "start_time_ns = 'soon' is not an integer"),
 ])
-def test_review_says_where_a_log_does_not_decode(tmp_path, encoding, data, problem):
+def test_review_says_where_a_log_does_not_decode(tmp_path, topic, encoding, data, start,
+                                                 problem):
     from foxglove.messages import FrameTransforms
     from mcap.writer import Writer
 
@@ -156,31 +161,15 @@ def test_review_says_where_a_log_does_not_decode(tmp_path, encoding, data, probl
     with open(path, "wb") as f:
         writer = Writer(f)
         writer.start(profile="sigma-fleet")
+        writer.add_metadata("run", {"start_time_ns": start})
         schema = writer.register_schema("foxglove.FrameTransforms", "protobuf",
                                         FrameTransforms.get_schema().data)
-        channel = writer.register_channel("/tf", encoding, schema)
+        channel = writer.register_channel(topic, encoding, schema)
         writer.add_message(channel, log_time=1, publish_time=1, data=data)
+        writer.add_metadata("summary", {})
         writer.finish()
     log = read_log(path)
     assert not log.complete and problem in log.problem
-
-
-def test_a_killed_run_leaves_its_log_readable_up_to_the_last_flushed_chunk(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--out",
-                             str(tmp_path), "--fidelity", "rollers", "--robots", "8",
-                             "--map-size", "20"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    log_file, deadline = tmp_path / "run.mcap", time.time() + 120
-    # the file past its first flushed chunks: poses are in it
-    while time.time() < deadline and proc.poll() is None and \
-            (not log_file.exists() or log_file.stat().st_size < 40_000):
-        time.sleep(0.05)
-    assert proc.poll() is None, "the run ended before it could be killed"
-    proc.kill()  # SIGKILL: no handler runs, nothing is closed
-    proc.wait(timeout=30)
-    log = read_log(log_file)
-    assert not log.complete and log.plan is not None and log.grid is not None
-    assert len(log.states) > 10 and log.states[-1][0] > 0.5 and log.events
 
 
 def test_a_manufactured_double_booking_is_caught(default_run):
@@ -369,8 +358,9 @@ def test_a_killed_run_leaves_a_log_readable_up_to_its_last_second(tmp_path):
     proc.kill()  # no chance to close the file
     proc.wait(timeout=30)
     log = read_log(tmp_path / "run.mcap")
-    assert not log.complete and log.plan is not None
-    assert log.states and log.states[-1][0] > 0.5  # simulated seconds recovered
+    assert not log.complete and log.plan is not None and log.grid is not None
+    # simulated seconds recovered, on the run's clock (not the wall clock's epoch)
+    assert log.states and 0.5 < log.states[-1][0] < 120 and log.events
 
 
 @pytest.mark.parametrize("fraction", [0.1, 0.35, 0.5, 0.8, 0.97])

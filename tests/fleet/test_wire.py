@@ -141,3 +141,101 @@ def test_a_layout_that_is_not_fixed_is_refused():
     records = Records(_transform, doubles=("x", "y", "qz", "qw"), strings={"child": 8})
     with pytest.raises(ValueError, match="5 slots, 4 columns given"):
         records.encode(1, doubles={"x": [0.0], "y": [0.0], "qz": [0.0], "qw": [1.0]})
+
+
+def test_a_bool_is_found_where_the_record_crosses_128_bytes():
+    from sigma.fleet.logschema import message_class
+
+    frame_cls = message_class("ExecutorEvents")
+
+    def make(v, flags, s):
+        msg = frame_cls()
+        # detail pads the body so that dropping the 2-byte flag moves it under 128 bytes
+        msg.events.add(t=v["t"], kind=s["kind"], detail="d" * 106,
+                       robot=1 if flags["flag"] else 0)
+        return msg.SerializeToString()
+
+    # robot is an int32 varint: 1 when set, absent when 0, the same shape as a bool; the
+    # event's length is 128 with it (a 2-byte length) and 126 without (1 byte)
+    with_flag = make({"t": 0.5}, {"flag": True}, {"kind": "x" * 7})
+    without = make({"t": 0.5}, {"flag": False}, {"kind": "x" * 7})
+    assert (with_flag[1], with_flag[2], without[1]) == (0x80, 0x01, 126)
+    records = Records(make, doubles=("t",), bools=("flag",), strings={"kind": 7})
+    data = records.encode(2, doubles={"t": [0.5, 1.5]}, bools={"flag": [True, False]},
+                          strings={"kind": fixed_strings(["allowed", "arrived"])})
+    got = frame_cls.FromString(data).events
+    assert [(e.t, e.kind, e.robot) for e in got] == [(0.5, "allowed", 1), (1.5, "arrived", 0)]
+
+
+def test_wire_helpers_refuse_what_they_cannot_encode():
+    with pytest.raises(ValueError, match="negative"):
+        varint(-1)
+    with pytest.raises(ValueError, match="one length-delimited field"):
+        unframe(b"\x81\x02" + b"\x00" * 8)  # field 16, wire type 1 (fixed64)
+    assert unframe(frame(b"\x82\x01", b"xy")) == (b"\x82\x01", b"xy")  # field 16, bytes
+    records = Records(_transform, doubles=("x", "y", "qz", "qw"), strings={"child": 8})
+    assert records.encode(0, doubles=np.zeros((0, 4)),
+                          strings={"child": np.zeros((0, 8), np.uint8)}) == b""
+    with pytest.raises(ValueError, match="wall-clock epoch"):
+        Recorder(None, {}, start_ns=0)
+
+
+def test_a_batch_interrupted_by_ctrl_c_is_written_at_close(tmp_path, monkeypatch):
+    from mcap.reader import make_reader
+
+    rec = Recorder(tmp_path / "run.mcap", {})
+    poses = np.zeros((3, 3))
+    for k in range(10):
+        rec.write_transforms(k * 0.1, poses)
+    calls = {"n": 0}
+    monkeypatch.undo()  # the real writer for this test
+
+    original = Recorder._emit
+
+    def flaky(self, topic, ns, data):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        original(self, topic, ns, data)
+
+    monkeypatch.setattr(Recorder, "_emit", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        rec.tick(1.0)
+    rec.close({"sim_s": 1.0})
+    with open(tmp_path / "run.mcap", "rb") as f:
+        reader = make_reader(f)
+        times = [m.log_time for _, _, m in reader.iter_messages(topics=["/tf"])]
+        assert "summary" in {m.name for m in reader.iter_metadata()}
+    assert times == [rec.ns(k * 0.1) for k in range(10)]
+
+
+def test_a_failing_last_batch_still_finishes_the_file(tmp_path, monkeypatch):
+    from sigma.fleet.review import read_log
+
+    monkeypatch.undo()
+    rec = Recorder(tmp_path / "run.mcap", {})
+    rec.log(0.0, "start")
+    rec.tick(2.0)
+    rec.write_transforms(2.1, np.zeros((3, 3)))
+    rec.write_transforms(2.2, np.zeros((4, 3)))  # a new fleet size: the batch is cut there
+
+    def boom(self):
+        raise RuntimeError("encoder failure")
+
+    monkeypatch.setattr(Recorder, "_encode_transforms", boom)
+    with pytest.raises(RuntimeError, match="encoder failure"):
+        rec.close({"sim_s": 2.2})
+    log = read_log(tmp_path / "run.mcap")
+    assert log.complete and [e["message"] for e in log.logs] == ["start"]
+
+
+def test_bridge_traffic_that_does_not_fit_its_schema_is_logged_not_raised():
+    rec = Recorder(None, {}, start_ns=1_797_000_000_000_000_000)
+    rec.traffic(0.5, "/bridge/mocap", {"frame": -7, "ids": np.array([1, 2]),
+                                       "valid": np.array([True, False])})
+    rec.traffic(0.6, "/bridge/commands", {"robots": [-1], "ttl_s": 0.2})  # uint32: no
+    rec._drain(0.6)
+    topics = [topic for _, topic, _ in rec.sent]
+    assert topics == ["/bridge/mocap", "/log"] and rec.traffic_dropped == 1
+    frame_msg = logschema.message_class("MocapFrame").FromString(rec.sent[0][2])
+    assert frame_msg.frame == -7 and list(frame_msg.valid) == [True, False]
