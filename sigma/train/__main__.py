@@ -1,5 +1,5 @@
 """`python -m sigma.train --config FILE [--out DIR] [--backend inline|local|ray] [--resume]
-[--updates N] [--variant V]`
+[--updates N] [--variant V] [--init POLICY]`
 
 Trains SIGMA (or an ablation variant) with the sheaf-informed DQN pipeline. The YAML config
 holds `sigma.train.TrainConfig` keys (unknown keys are rejected). Progress lines go to the
@@ -38,13 +38,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--updates", type=int, help="override total_updates")
     p.add_argument("--variant", choices=tuple(VARIANTS), help="override variant (the ablations: "
                    "es, wp, fi)")
+    p.add_argument("--init", type=Path, help="override init_policy: warm start from this "
+                   "policy checkpoint (say, the policy.pt an earlier run of the recipe left)")
     args = p.parse_args(argv)
     # A scheduler's SIGTERM (or a background job, where SIGINT is ignored) stops training as
     # Ctrl-C does: cleanly, with a final checkpoint.
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         cfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
-        overrides = {"total_updates": args.updates, "variant": args.variant}
+        overrides = {"total_updates": args.updates, "variant": args.variant,
+                     "init_policy": None if args.init is None else str(args.init)}
         overrides = {k: v for k, v in overrides.items() if v is not None}
         if overrides:
             cfg = TrainConfig.from_dict({**cfg.to_dict(), **overrides})

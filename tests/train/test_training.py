@@ -584,3 +584,27 @@ def test_network_keys_live_in_the_network_config_once(tmp_path):
     with pytest.raises(ValueError, match=r"obs_radius, section_weight moved under network: .*"
                                          r"network: \{obs_radius: 3, section_weight: 0.01\}"):
         TrainConfig.from_yaml(tmp_path / "old.yaml")
+
+
+def test_cli_init_warm_starts_from_an_earlier_runs_policy(tmp_path, capsys):
+    from sigma.train.__main__ import main
+    (tmp_path / "c.yaml").write_text("\n".join(f"{k}: {v}" for k, v in {
+        **SMOKE, "variant": "sigma", "learning_starts": 200, "total_updates": 2,
+        "eval_every": 10**9}.items()))
+    first = ["--config", str(tmp_path / "c.yaml"), "--backend", "inline"]
+    assert main([*first, "--out", str(tmp_path / "a")]) == 0
+    earlier = SigmaPolicy.load(tmp_path / "a" / "policy.pt")
+    # a new run (its folder gone, say) starts from the policy the earlier one left
+    assert main([*first, "--out", str(tmp_path / "b"), "--updates", "1",
+                 "--init", str(tmp_path / "a" / "policy.pt")]) == 0
+    again = SigmaPolicy.load(tmp_path / "b" / "policy.pt")
+    assert again.meta["recipe"]["init_policy"] == str(tmp_path / "a" / "policy.pt")
+    # one Adam step away from the earlier weights (a fresh network is nowhere near them)
+    fresh = type(earlier.network)(earlier.network.config).state_dict()
+    for key, value in earlier.network.state_dict().items():
+        if value.is_floating_point() and value.ndim >= 2 and value.numel() > 16:  # weights
+            step = (value - again.network.state_dict()[key]).abs().max()
+            assert step < 0.01 < (value - fresh[key]).abs().max(), key
+    capsys.readouterr()
+    assert main([*first, "--out", str(tmp_path / "c"), "--init", str(tmp_path / "none.pt")]) == 2
+    assert "init_policy: " in capsys.readouterr().err
