@@ -18,6 +18,10 @@ from .graph import SearchSpace
 from .plan import Plan, PlanResult
 
 
+_TIE_RANK = np.array([0.4, 0.0, 0.1, 0.2, 0.3])
+"""`PIBT(fixed_ties=True)`: the tie order of the actions stay, up, down, left, right."""
+
+
 class PIBT:
     """PIBT's state over one instance: priorities carried from step to step.
 
@@ -27,11 +31,17 @@ class PIBT:
     channel) sees what this expert decides by.
     """
 
-    def __init__(self, instance: Instance, seed: int = 0, rotations: bool = True) -> None:
+    def __init__(self, instance: Instance, seed: int = 0, rotations: bool = True,
+                 fixed_ties: bool = False) -> None:
         self.instance = instance
         self.space = SearchSpace(instance, rotations=rotations)
         self.seed = seed
+        self.fixed_ties = bool(fixed_ties)
+        """Candidates at the same distance to goal in a fixed order of direction (up, down,
+        left, right) instead of at random: the expert's choice then depends only on what an
+        agent sees, so a policy can imitate it exactly (the training pipeline's option)."""
         n = instance.n_agents
+        self._rows = np.arange(n)
         self._eps = priority_tiebreaks(self.space.dist[np.arange(n), self.space.starts])
         self.reset()
 
@@ -45,10 +55,25 @@ class PIBT:
         agents planned in priority order; the next configuration."""
         self._update_priorities(q)
         order = np.argsort(-self.priorities, kind="stable").astype(np.int32)
-        q_next = self.space.step(q, order, int(self._rng.integers(2**62)))
+        prefs = self._fixed_order(q) if self.fixed_ties else None
+        q_next = self.space.step(q, order, int(self._rng.integers(2**62)), prefs=prefs)
         if q_next is None:  # impossible without constraints; a failed invariant, not input
             raise RuntimeError("PIBT produced no configuration from an unconstrained state")
         return q_next
+
+    def _fixed_order(self, v: np.ndarray) -> np.ndarray:
+        """Each agent's candidates (its cell and free neighbours) by distance to goal, ties in
+        the order of the actions up, down, left, right (a move and staying never tie on a
+        grid: a step changes the distance by one)."""
+        targets = np.empty((len(v), 5), dtype=np.int32)  # by action: stay, up, down, left, right
+        targets[:, 0] = v
+        targets[:, 1:] = self.space.neighbours[v]
+        valid = targets >= 0
+        dist = self.space.dist[self._rows[:, None], np.where(valid, targets, 0)]
+        key = np.where(valid, dist + _TIE_RANK, np.inf)
+        order = np.argsort(key, axis=1, kind="stable")
+        return np.ascontiguousarray(np.take_along_axis(np.where(valid, targets, -1), order,
+                                                       axis=1), dtype=np.int32)
 
     def next_positions(self, positions: np.ndarray) -> np.ndarray:
         """(n, 2) cells after one PIBT step from `positions` (distinct free cells)."""

@@ -138,3 +138,22 @@ def test_rotation_free_planning():
         assert result.success
         validate_plan(dense, result.plan)
         assert rotations(result.plan.paths) == []
+
+
+def test_pibt_with_fixed_ties_decides_by_the_state_alone_and_breaks_no_rule():
+    inst = sample_instance(room_map(20, np.random.default_rng(3)), 24, np.random.default_rng(4))
+    runs = []
+    for seed in (0, 1, 2):
+        pibt = PIBT(inst, seed=seed, fixed_ties=True)
+        positions, actions = inst.starts.copy(), []
+        for _ in range(30):
+            a = pibt.next_actions(positions)
+            moved, _ = resolve_moves(inst.map, positions, a)
+            assert (moved != positions).any(axis=1).sum() == (a != 0).sum()  # every move legal
+            positions = moved
+            actions.append(a)
+        runs.append(np.array(actions))
+    # the seed does not enter the labels: the same state, the same actions
+    assert all(np.array_equal(runs[0], r) for r in runs[1:])
+    random = [PIBT(inst, seed=s).next_actions(inst.starts) for s in range(8)]
+    assert any(not np.array_equal(random[0], r) for r in random[1:])  # random ties differ
