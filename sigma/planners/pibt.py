@@ -17,7 +17,6 @@ from sigma.grid import Instance, priority_tiebreaks
 from .graph import SearchSpace
 from .plan import Plan, PlanResult
 
-
 _TIE_RANK = np.array([0.4, 0.0, 0.1, 0.2, 0.3])
 """`PIBT(fixed_ties=True)`: the tie order of the actions stay, up, down, left, right."""
 
