@@ -52,7 +52,8 @@ def main() -> None:
     torch.set_num_threads(2)
     path = args.checkpoint or shipped_checkpoint("sigma")
     policy = SigmaPolicy.load(path)
-    print(f"# decision ties: {path}, 40 x 40, first {args.limit}, {time.strftime('%Y-%m-%d')}")
+    shown = args.checkpoint or "the shipped SIGMA"
+    print(f"# decision ties: {shown}, 40 x 40, first {args.limit}, {time.strftime('%Y-%m-%d')}")
     print("| agents | delta | SR | mean steps | decisions with a tie | wall (s) |")
     print("|---|---|---|---|---|---|")
     for n in args.agents:
