@@ -58,7 +58,8 @@ class TrainConfig:
     encoder gets no gradient (R2D2's burn-in); the backward pass then covers the last steps."""
     train_precision: str = "float32"
     """'bfloat16': the learner's convolutional encoder runs in bfloat16 autocast (AMX /
-    AVX-512 BF16 CPUs); parameters, GRU, attention and the loss stay float32."""
+    AVX-512 BF16 CPUs); parameters, GRU, attention and the loss stay float32. 'auto':
+    bfloat16 where the CPU has it natively, else float32 (`sigma.train.learner.uses_bf16`)."""
     train_all_agents: bool = False
     """False: each replayed sequence trains its focus agent only, as DHC and SIGMA do. True:
     every real agent at the sequence's trained step adds its TD (and demonstration) term,
@@ -150,8 +151,8 @@ class TrainConfig:
             (self.preset in PRESETS, "preset", sorted(PRESETS)),
             (self.variant in VARIANTS, "variant", sorted(VARIANTS)),
             (self.map_kind in ("room", "random"), "map_kind", ["room", "random"]),
-            (self.train_precision in ("float32", "bfloat16"), "train_precision",
-             ["bfloat16", "float32"]),
+            (self.train_precision in ("float32", "bfloat16", "auto"), "train_precision",
+             ["auto", "bfloat16", "float32"]),
             (self.objective in ("dqn", "imitation"), "objective", ["dqn", "imitation"]),
         ]
         for ok, key, allowed in checks:

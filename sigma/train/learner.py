@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sigma.policy import SigmaNetwork, fov_mask, section_loss
+from sigma.policy.packed import onednn_available
 
 from .config import TrainConfig
 from .replay import Batch
@@ -69,9 +70,20 @@ def unroll(net: SigmaNetwork, obs: torch.Tensor, pos: torch.Tensor, valid: torch
     return torch.stack(qs, 1), torch.stack(ms, 1)
 
 
+def uses_bf16(train_precision: str) -> bool:
+    """'bfloat16' and 'float32' as they say; 'auto': bfloat16 where the CPU computes it natively
+    (oneDNN's bf16 kernels: AMX or AVX-512 BF16), float32 elsewhere, where emulated bfloat16
+    made training six times slower (the experiments README, 2026-12-18)."""
+    if train_precision == "auto":
+        return onednn_available(torch.bfloat16)
+    return train_precision == "bfloat16"
+
+
 class Learner:
     def __init__(self, cfg: TrainConfig) -> None:
         self.cfg = cfg
+        self.bf16 = uses_bf16(cfg.train_precision)
+        """The encoder in bfloat16 autocast (`train_precision`, 'auto' resolved here)."""
         self.net = build_network(cfg)
         self.target = copy.deepcopy(self.net)
         for p in self.target.parameters():
@@ -90,7 +102,7 @@ class Learner:
         rows = torch.arange(obs.shape[0])
         t_idx, n_idx, action = _tensor(batch.t_index), _tensor(batch.n_index), _tensor(batch.action)
 
-        bf16 = cfg.train_precision == "bfloat16"
+        bf16 = self.bf16
         q_seq, m_seq = unroll(self.net, obs, pos, valid, n_idx,
                               t_idx if cfg.burn_in_no_grad else None, bf16)
         with torch.no_grad():
@@ -149,8 +161,7 @@ class Learner:
         first = torch.where(_tensor(batch.seq_start) == 0, 0,
                             torch.clamp(torch.full_like(t_idx, cfg.imitation_burn_in), max=t_idx))
         q_seq, m_seq = unroll(self.net, obs, pos, valid, t_idx,
-                              first if cfg.burn_in_no_grad else None,
-                              cfg.train_precision == "bfloat16")
+                              first if cfg.burn_in_no_grad else None, self.bf16)
         length = q_seq.shape[1]
         label = _tensor(batch.step_labels)[:, :length]  # (B, L', N)
         steps = torch.arange(length)[None, :, None]

@@ -608,3 +608,22 @@ def test_cli_init_warm_starts_from_an_earlier_runs_policy(tmp_path, capsys):
     capsys.readouterr()
     assert main([*first, "--out", str(tmp_path / "c"), "--init", str(tmp_path / "none.pt")]) == 2
     assert "init_policy: " in capsys.readouterr().err
+
+
+def test_auto_precision_is_bfloat16_only_where_the_cpu_has_it():
+    from sigma.policy.packed import onednn_available
+    from sigma.train.learner import uses_bf16
+
+    assert uses_bf16("bfloat16") and not uses_bf16("float32")
+    assert uses_bf16("auto") == onednn_available(torch.bfloat16)
+    assert Learner(TrainConfig(**SMOKE, train_precision="auto")).bf16 == uses_bf16("auto")
+    with pytest.raises(ValueError, match=r"train_precision = 'half': allowed \['auto'"):
+        TrainConfig(**SMOKE, train_precision="half")
+    from pathlib import Path
+
+    import sigma.train
+
+    recipes = sorted((Path(sigma.train.__file__).parent / "recipes").glob("*.yaml"))
+    assert recipes
+    for recipe in recipes:
+        TrainConfig.from_yaml(recipe)  # every shipped recipe still reads

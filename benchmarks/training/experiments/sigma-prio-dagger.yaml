@@ -18,7 +18,7 @@ batch_size: 32
 lr: 0.0005
 train_all_agents: true
 burn_in_no_grad: true
-train_precision: bfloat16
+train_precision: auto  # bfloat16 where the CPU has it natively, else float32
 num_actors: 0
 demo_actors: 1
 dagger_actors: 2

@@ -11,7 +11,7 @@ lr: 0.0005
 target_update_every: 1000
 train_all_agents: true
 burn_in_no_grad: true
-train_precision: bfloat16
+train_precision: auto  # bfloat16 where the CPU has it natively, else float32
 num_actors: 1
 epsilon_base: 0.2
 demo_actors: 1
