@@ -8,7 +8,7 @@ for a simulated run, elapsed wall time for a hardware one); the start is in the 
 metadata.
 
 Channels are declared when first written, so a log declares only what it holds. The per-tick
-channels (poses, states, events, granted cells) are gathered over 1 s of the run (0.2 s in a
+channels (poses, states, events, granted cells) are gathered over 2 s of the run (0.2 s in a
 run at real time) and then encoded together, in one numpy pass each (`tick`,
 `sigma.fleet.wire`), and written in time order. zstd chunks, closed and flushed to the file
 at least every second of wall time: a killed run loses at most its last batch and second and
@@ -68,10 +68,11 @@ LOG_LEVEL = {"debug": fm.LogLevel.Debug, "info": fm.LogLevel.Info,
              "warning": fm.LogLevel.Warning, "error": fm.LogLevel.Error}
 CHUNK_SIZE = 256 * 1024
 """Uncompressed bytes per MCAP chunk (the default of `Recorder`)."""
-BATCH_S = 1.0
+BATCH_S = 2.0
 """Run seconds of per-tick messages gathered before they are encoded together (`tick`), in a
-run faster than real time: what keeps logging under 3 % of a simulated run's wall time
-(BENCHMARKS.md, "Run log encoding")."""
+run faster than real time (2 s of a simulated run are a tenth of a second of wall time at its
+usual pace): what keeps logging under 3 % of its wall time (BENCHMARKS.md, "Run log
+encoding")."""
 MIN_START_NS = 10**18
 """The earliest start a log takes: its times are the wall clock's (and the recorder's
 encoder finds a timestamp in its prototype by its bytes, which needs a real epoch time)."""
@@ -295,22 +296,18 @@ class Recorder:
 
     # -- occasional messages --------------------------------------------------------------
 
+    @_timed
     def log(self, t: float, message: str, level: str = "info") -> None:
         self.write_bytes("/log", t, fm.Log(timestamp=self.stamp(t), level=LOG_LEVEL[level],
                                            message=message, name="fleet_sim").encode())
 
+    @_timed
     def events(self, t: float, events: list[FleetEvent]) -> None:
         """A control tick's events; a batch's events go out as one message, each event with
         its own time."""
         if events:
             self._events.extend(events)
             self._events_t = t
-
-    def event(self, t: float, kind: str, robot: int, visit: int = -1, cell=(-1, -1),
-              other: int = -1, detail: str = "") -> None:
-        """One event on its own (outside the control loop)."""
-        self.events(t, [FleetEvent(t, kind, robot, visit, (int(cell[0]), int(cell[1])), other,
-                                   detail)])
 
     @_timed
     def traffic(self, t: float, topic: str, fields: dict) -> None:
@@ -430,6 +427,7 @@ class Recorder:
             self._states = None
             self._stopped = np.zeros(n, dtype=bool)
 
+    @_timed
     def write_transforms(self, t: float, poses: np.ndarray) -> None:
         """world -> robot_NN for every robot: what moves the robots in Foxglove's 3D panel."""
         if self._tf_buf and len(poses) != len(self._tf_buf[0][1]):
@@ -493,6 +491,7 @@ class Recorder:
                       "target_x", "target_y", "w0", "w1", "w2", "w3")
     """RobotState's doubles, in its field order: the first 14 columns of a state row."""
 
+    @_timed
     def write_state(self, t: float, poses: np.ndarray, twists: np.ndarray, wheels: np.ndarray,
                     targets: np.ndarray, held_from: np.ndarray, held_to: np.ndarray,
                     arrived: np.ndarray, tracking_error: np.ndarray,
@@ -553,6 +552,7 @@ class Recorder:
                        bools=("arrived", "stopped"),
                        strings={"name": self._names_u8.shape[1]})
 
+    @_timed
     def set_visit_centres(self, centres: np.ndarray, colors: np.ndarray,
                           cell_size: float) -> None:
         """World x, y of every visit of every robot's path, (robots, visits, 2): the cells
@@ -576,6 +576,7 @@ class Recorder:
         self._cube_size, self._visits = records.size, k
         self._cubes = data
 
+    @_timed
     def write_granted(self, t: float, robots: Sequence[int], held_from: np.ndarray,
                       held_to: np.ndarray) -> None:
         """The cells the executor has granted these robots, visits held_from[r] to
