@@ -183,7 +183,7 @@ def test_wire_helpers_refuse_what_they_cannot_encode():
 def test_a_batch_interrupted_by_ctrl_c_is_written_at_close(tmp_path, monkeypatch):
     from mcap.reader import make_reader
 
-    rec = Recorder(tmp_path / "run.mcap", {})
+    rec = Recorder(tmp_path / "run.mcap", {}, batch_s=1.0)
     poses = np.zeros((3, 3))
     for k in range(10):
         rec.write_transforms(k * 0.1, poses)
