@@ -75,7 +75,8 @@ def test_learned_episodes_match_a_direct_rollout(checkpoints):
 def test_classical_plans_counted_within_the_step_limit(name):
     cases = load_suite(["room-20-4"], limit=2)
     insts = load_testset(20, 4)[:2]
-    plans = [make_planner(name).plan(inst, time_limit=10).plan for inst in insts]
+    # a generous limit: the first plan includes compiling PIBT (seconds on a loaded machine)
+    plans = [make_planner(name).plan(inst, time_limit=120).plan for inst in insts]
     full = evaluate(prepare_planner(name), cases)
     assert [e.steps for e in full.episodes] == [p.makespan for p in plans]
     assert all(e.success and e.arrived == 4 and e.status == "solved" for e in full.episodes)
