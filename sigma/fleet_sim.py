@@ -30,7 +30,7 @@ from pathlib import Path
 from sigma.fleet.backend import BackendFactory, MujocoBackend
 from sigma.fleet.live import DEFAULT_PORT
 from sigma.fleet.run import describe, run_fleet
-from sigma.fleet.scenario import FIDELITIES, PLANNERS, SHIELDS, Scenario
+from sigma.fleet.scenario import FIDELITIES, PLANNERS, SHIELDS, TRACKINGS, Scenario
 from sigma.paths import check_output_file
 
 
@@ -65,9 +65,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="when SIGMA/DHC do not solve the instance on the grid: execute LaCAM's "
                         "plan (default) or the learned rollout as it is")
     p.add_argument("--fidelity", choices=FIDELITIES)
+    p.add_argument("--tracking", choices=TRACKINGS,
+                   help="envelope (default: robots drive as fast as they can while able to "
+                        "stop inside their granted cells) or centre (the stop-and-go tracker "
+                        "before it, for comparisons)")
     p.add_argument("--time-limit", type=float, dest="time_limit_s",
-                   help="simulated seconds (default: follows the plan, a margin over its "
-                        "makespan at the robots' speed)")
+                   help="simulated seconds (default: follows the plan, a margin over the "
+                        "least time any execution that keeps cells exclusive needs)")
     p.add_argument("--out", type=Path, help="output folder (default runs/<timestamp>)")
     p.add_argument("--video", action="store_true", default=None, help="also write video.mp4")
     p.add_argument("--summary-json", type=Path, help="write the summary as one JSON object")
@@ -91,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario()
         overrides = {k: getattr(args, k) for k in (
             "map", "map_size", "instance_index", "seed", "robots", "planner", "checkpoint",
-            "shield", "fallback", "fidelity", "time_limit_s", "video")}
+            "shield", "fallback", "fidelity", "tracking", "time_limit_s", "video")}
         scenario = Scenario.from_dict({**scenario.to_dict(),
                                        **{k: v for k, v in overrides.items() if v is not None}},
                                       where="command line")

@@ -28,11 +28,20 @@ class PoseController:
     def __call__(self, poses: np.ndarray, targets: np.ndarray, dt: float) -> np.ndarray:
         """(n, 3) poses and (n, 3) target poses (x, y, yaw) -> (n, 3) body twists."""
         g = self.gains
-        err = targets[:, :2] - poses[:, :2]
-        v = g.position_gain * err
+        v = g.position_gain * (targets[:, :2] - poses[:, :2])
         speed = np.linalg.norm(v, axis=1, keepdims=True)
         v = v * np.minimum(1.0, g.max_linear_speed / np.maximum(speed, 1e-12))
-        wz = np.clip(g.heading_gain * wrap_angle(targets[:, 2] - poses[:, 2]),
+        return self.track(poses, v, targets[:, 2], dt)
+
+    def track(self, poses: np.ndarray, velocity: np.ndarray, yaw: np.ndarray | float,
+              dt: float) -> np.ndarray:
+        """Follow (n, 2) world velocities while turning to heading `yaw` -> (n, 3) body
+        twists, within the same speed and acceleration limits."""
+        g = self.gains
+        v = np.asarray(velocity, dtype=np.float64)
+        speed = np.linalg.norm(v, axis=1, keepdims=True)
+        v = v * np.minimum(1.0, g.max_linear_speed / np.maximum(speed, 1e-12))
+        wz = np.clip(g.heading_gain * wrap_angle(yaw - poses[:, 2]),
                      -g.max_angular_speed, g.max_angular_speed)
         wanted = kinematics.world_to_body(np.column_stack((v, wz)), poses[:, 2])
         # Acceleration limits, in the body frame: linear as a vector, angular on its own.

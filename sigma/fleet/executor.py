@@ -16,6 +16,11 @@ import numpy as np
 
 from sigma.grid.frames import DEFAULT_CELL_SIZE, cell_to_world
 
+FOOTPRINT_HALF = 0.125
+"""m: half the side of the square a robot's footprint is taken to be (the chassis is 0.23 m
+long, so 1 cm of margin): a robot has left a cell once its centre is this far beyond the
+cell's edge."""
+
 
 @dataclass(frozen=True)
 class ActionDependencyGraph:
@@ -70,6 +75,38 @@ class ActionDependencyGraph:
     def n_robots(self) -> int:
         return int(self.cells.shape[0])
 
+    def makespan_bound(self, move_s: float, hop_s: float) -> float:
+        """A lower bound on how long any execution that keeps every cell to one robot takes:
+        the longest path through the graph when a robot needs at least `move_s` to go from
+        one cell's centre to the next, and a robot entering a cell reaches its centre at
+        least `hop_s` after the previous visitor of that cell reached the centre of its next
+        cell (the previous visitor's footprint must leave the cell before the next one's may
+        enter; see `sigma.fleet.tracker.hop_seconds`).
+
+        A train the plan moves in one step (each robot into the cell the one ahead leaves)
+        costs a plan step, but `hop_s` per robot when executed: dense plans are bounded by
+        their trains, not their makespan."""
+        n, k_max = self.cells.shape[:2]
+        valid = (np.arange(k_max)[None, :] < self.lengths[:, None]) & \
+            (np.arange(k_max)[None, :] > 0)
+        prev = np.maximum(self.prev_robot, 0)
+        prev_next = np.minimum(self.prev_visit + 1, self.lengths[prev] - 1)
+        has_prev = self.prev_robot >= 0
+        enter = np.zeros((n, k_max))
+        steps = np.where(valid, self.plan_step, -1)
+        for t in np.unique(steps[steps > 0]):  # over plan steps; robots are vectorized
+            r, k = np.nonzero(steps == t)
+            # A robot can depend on one that moves in the same step (a train): relax until
+            # the train's times settle (at most its length rounds).
+            for _ in range(r.size + 1):
+                own = enter[r, k - 1] + move_s
+                dep = np.where(has_prev[r, k], enter[prev[r, k], prev_next[r, k]] + hop_s, 0.0)
+                new = np.maximum(own, dep)
+                if np.array_equal(new, enter[r, k]):
+                    break
+                enter[r, k] = new
+        return float(enter[np.arange(n), self.lengths - 1].max()) if n else 0.0
+
 
 @dataclass
 class ExecutorEvents:
@@ -92,7 +129,7 @@ class Executor:
     """
 
     def __init__(self, adg: ActionDependencyGraph, height: int,
-                 cell_size: float = DEFAULT_CELL_SIZE, footprint_half: float = 0.125,
+                 cell_size: float = DEFAULT_CELL_SIZE, footprint_half: float = FOOTPRINT_HALF,
                  arrive_tolerance: float = 0.03) -> None:
         self.adg = adg
         self.height = height

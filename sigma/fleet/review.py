@@ -2,7 +2,8 @@
 
 Reviews a run from its log alone (protobuf logs, and the JSON logs written before December
 2026): the summary recomputed from the recorded events, a check
-that no cell was ever held by two robots at once over the whole run, a per-robot table, a plot
+that no cell was ever held by two robots at once over the whole run and that every recorded
+footprint stayed inside the cells its robot held, a per-robot table, a plot
 of the trajectories over the map, and a video re-rendered from the recorded poses (no
 re-simulation). A truncated log (a killed run) is read as far as it goes, and the review says
 what it recovered.
@@ -286,6 +287,73 @@ def exclusivity_violations(log: RunLog) -> list[str]:
     return problems
 
 
+HELD_AT_MOST = 6
+"""Cells a robot holds at once, at most (the executor grants two beyond the one it leaves)."""
+
+
+def footprint_violations(log: RunLog, half_length: float, half_width: float,
+                         limit: int = 20) -> tuple[int, list[str]]:
+    """Poses at which a robot's footprint (a `2 half_length` x `2 half_width` rectangle at its
+    recorded heading) reached into a cell it did not hold, from the recorded poses and the
+    allowed / released events: the physical side of cell exclusivity (the robots stay inside
+    what the executor grants them). Returns the count and the first `limit` described."""
+    if not log.plan or not log.states:
+        return 0, []
+    paths = log.plan["paths"]
+    n = len(paths)
+    height = int(np.asarray(log.grid).shape[0]) if log.grid is not None else None
+    cell = float(json.loads(log.metadata.get("scenario", {}).get("cell_size", "0.3")))
+    if height is None:
+        return 0, []
+    times = np.array([t for t, _ in log.states])
+    pose = np.array([[(r["x"], r["y"], r["yaw"]) for r in robots] for _, robots in log.states
+                     if len(robots) == n])
+    times = times[: len(pose)]
+    # Per robot: its visits' cells and the times each visit was allowed and released.
+    allowed: list[dict[int, float]] = [{0: -np.inf} for _ in range(n)]
+    released: list[dict[int, float]] = [{} for _ in range(n)]
+    cells: list[dict[int, tuple[int, int]]] = [{0: tuple(p[0])} for p in paths]
+    for e in log.events:
+        r = e["robot"]
+        if e["kind"] == "allowed" and 0 <= r < n:
+            allowed[r][e["visit"]] = e["t"]
+            cells[r][e["visit"]] = (e["row"], e["col"])
+        elif e["kind"] == "released" and 0 <= r < n:
+            released[r][e["visit"]] = e["t"]
+    count, problems = 0, []
+    eps = 1e-3  # a footprint touching a cell's edge is not in it
+    for r in range(n):  # a review, once per robot; vectorized over the run's poses
+        visits = sorted(allowed[r])
+        t_allowed = np.array([allowed[r][k] for k in visits])
+        t_released = np.array([released[r].get(k, np.inf) for k in visits])
+        vcells = np.array([cells[r][k] for k in visits])
+        x, y, yaw = pose[:, r, 0], pose[:, r, 1], pose[:, r, 2]
+        c, sn = np.abs(np.cos(yaw)), np.abs(np.sin(yaw))
+        hx = half_length * c + half_width * sn - eps
+        hy = half_length * sn + half_width * c - eps
+        # Visits are allowed and released in order: at each pose, the robot holds visits
+        # first..last (a handful).
+        last = np.searchsorted(t_allowed, times + 1e-9, side="right") - 1
+        first = np.searchsorted(t_released, times - 1e-9, side="right")
+        inside = np.ones(len(times), dtype=bool)
+        for dx, dy in ((-1, -1), (-1, 1), (1, -1), (1, 1)):
+            col = np.floor((x + dx * hx) / cell + 0.5).astype(np.int64)
+            row = height - 1 - np.floor((y + dy * hy) / cell + 0.5).astype(np.int64)
+            found = np.zeros(len(times), dtype=bool)
+            for j in range(HELD_AT_MOST):
+                k = first + j
+                ok = k <= last
+                kc = np.minimum(k, len(visits) - 1)
+                found |= ok & (vcells[kc, 0] == row) & (vcells[kc, 1] == col)
+            inside &= found
+        bad = np.flatnonzero(~inside)
+        count += bad.size
+        for i in bad[: max(0, limit - len(problems))]:
+            problems.append(f"robot {r} at t = {times[i]:.2f} s, ({x[i]:.3f}, {y[i]:.3f}) m: "
+                            f"its footprint reaches a cell it does not hold")
+    return count, problems
+
+
 def summarize_log(log: RunLog) -> dict:
     n = len(log.plan["paths"]) if log.plan else (len(log.states[-1][1]) if log.states else 0)
     arrival = [None] * n
@@ -481,6 +549,15 @@ def main(argv: list[str] | None = None) -> int:
                                   f"{len(violations)} violations"))
     for v in violations[:10]:
         print(f"  {v}")
+    from robots.mecanum.params import RobotParams
+
+    chassis = RobotParams.load().chassis
+    outside, where = footprint_violations(log, chassis.length / 2, chassis.width / 2)
+    summary["footprint_outside_held_cells"] = outside
+    print("footprints: " + (f"inside the held cells at all {len(log.states)} recorded poses"
+                            if not outside else f"{outside} poses outside the held cells"))
+    for v in where[:10]:
+        print(f"  {v}")
     print(" robot  arrival (s)  distance (m)")
     for i, (a, d) in enumerate(zip(summary["arrival_s"], summary["distance_m"], strict=True)):
         print(f" {i:5d}  {'-' if a is None else f'{a:10.2f}':>11}  {d:12.2f}")
@@ -496,7 +573,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.json:
         args.json.write_text(json.dumps(summary, indent=2))
-    return 0 if not violations else 1
+    return 0 if not violations and not outside else 1
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """One fleet run: plan on the grid, build the room scene, execute the plan through the action
 dependency graph with cell tracking on a backend, record everything, and summarize.
 
-    scenario -> Instance -> Planner -> Plan -> Executor (ADG) -> CellTracker -> Backend -> MCAP
+    scenario -> Instance -> Planner -> Plan -> Executor (ADG) -> EnvelopeTracker -> Backend -> MCAP
 """
 
 from __future__ import annotations
@@ -32,10 +32,11 @@ from sigma.planners import Plan, Shield, make_planner, validate_plan
 
 from .backend import Backend, BackendFactory, MujocoBackend
 from .events import FleetEvent
-from .executor import ActionDependencyGraph, Executor
+from .executor import FOOTPRINT_HALF, ActionDependencyGraph, Executor
 from .recorder import BATCH_S, REALTIME_BATCH_S, NullRecorder, Recorder
 from .safety import Safety
 from .scenario import Scenario
+from .tracker import CentreTracker, EnvelopeTracker, hop_seconds, make_tracker
 
 if TYPE_CHECKING:
     from .live import LiveView
@@ -60,21 +61,34 @@ class GridPlan:
     """Share of the policy's greedy actions the shield replaced in the rollout."""
 
 
-TIME_MARGIN = 8.0
-"""The default time limit allows this many times the plan's makespan at the tracker's top
-speed. Measured pace: 0.94 s a step for the 6-robot default (1.25x the top-speed step time),
-3.5 and 4.3 s a step for 128 robots on 40 x 40 (4.7x and 5.7x: robots wait at every cell the
-plan shares)."""
+TIME_MARGIN = 2.0
+"""The default time limit allows this many times the plan's execution bound
+(`ActionDependencyGraph.makespan_bound`). Measured: the envelope tracker takes 1.1 to 1.3
+times the bound (BENCHMARKS.md, "Fleet throughput at scale")."""
 TIME_SLACK_S = 20.0
 
 
-def time_limit_for(makespan: int, cell_size: float, params: RobotParams) -> float:
-    """Simulated seconds a run of a plan may take by default: a margin over the plan's makespan
-    driven at the tracker's top speed (robots accelerate, wait for each other at cells the plan
-    shares, and the slowest one sets the end), plus a fixed slack for the start. A limit, not
-    an estimate: a run ends as soon as every robot has arrived."""
-    step_s = cell_size / params.controller.max_linear_speed
-    return round(TIME_MARGIN * makespan * step_s + TIME_SLACK_S, 1)
+def time_limit_for(bound_s: float, faults: tuple = ()) -> float:
+    """Simulated seconds a run may take by default: a margin over `bound_s`, the least time
+    any execution keeping cells exclusive needs for the plan (`execution_bound`), plus the
+    injected faults' durations and a fixed slack for the start. A limit, not an estimate: a
+    run ends as soon as every robot has arrived."""
+    faults_s = sum(float(f.get("duration_s", 1.0)) + float(f.get("start_s", 0.0))
+                   * (f.get("kind") == "delay") for f in faults)
+    return round(TIME_MARGIN * bound_s + faults_s + TIME_SLACK_S, 1)
+
+
+def execution_bound(adg: ActionDependencyGraph, cell_size: float,
+                    params: RobotParams) -> float:
+    """`ActionDependencyGraph.makespan_bound` for these robots: every train the plan moves in
+    one step is driven robot by robot."""
+    return adg.makespan_bound(*execution_times(cell_size, params))
+
+
+def execution_times(cell_size: float, params: RobotParams) -> tuple[float, float]:
+    """(move_s, hop_s) of `ActionDependencyGraph.makespan_bound` for these robots."""
+    return (cell_size / params.controller.max_linear_speed,
+            hop_seconds(FOOTPRINT_HALF, params.controller))
 
 
 def rotations(paths: np.ndarray) -> list[tuple[int, list[int]]]:
@@ -179,14 +193,6 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
     return GridPlan(result.plan, name, True)
 
 
-def _cross_track(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance of points xy from segments a-b (all (n, 2))."""
-    ab = b - a
-    denom = np.maximum((ab * ab).sum(1), 1e-12)
-    s = np.clip(((xy - a) * ab).sum(1) / denom, 0.0, 1.0)
-    return np.linalg.norm(xy - (a + s[:, None] * ab), axis=1)
-
-
 class Faults:
     """Injected faults: `delay` (a robot starts late), `stop` (halts for a while), `slip`
     (moves at `factor` of what it is commanded for a while)."""
@@ -233,6 +239,7 @@ class _Run:
     safety: Safety
     adg: ActionDependencyGraph
     executor: Executor
+    tracker: EnvelopeTracker | CentreTracker
     controller: PoseController
     faults: Faults
     recorder: Recorder | NullRecorder
@@ -252,6 +259,7 @@ class _Run:
     gather_s: float = 0.0
     colors: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     track_err: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    execution_bound: float = 0.0
 
     def __post_init__(self) -> None:
         hz = self.scenario.control_hz
@@ -334,8 +342,9 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
             and grid_plan.planner not in ("lacam", "pibt") else "")
          + f": {n} robots, makespan {grid_plan.plan.makespan} steps (lower bound "
          f"{inst.makespan_lower_bound}), grid success {grid_plan.grid_success}")
-    time_limit = scenario.time_limit_s or time_limit_for(grid_plan.plan.makespan,
-                                                         scenario.cell_size, params)
+    adg = ActionDependencyGraph.from_paths(paths)
+    bound = execution_bound(adg, scenario.cell_size, params)
+    time_limit = scenario.time_limit_s or time_limit_for(bound, scenario.faults)
     backend = factory(inst, scenario, params)
     try:
         scene = backend.scene()
@@ -366,7 +375,8 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
                     "shield": grid_plan.shield,
                     "shield_changed": "" if grid_plan.shield_changed is None
                     else f"{grid_plan.shield_changed:.6f}",
-                    "time_limit_s": f"{time_limit:g}"},
+                    "time_limit_s": f"{time_limit:g}",
+                    "execution_bound_s": f"{bound:.3f}"},
     }
     colors = np.array([robot_color(i) for i in range(n)])
     video = None
@@ -399,11 +409,12 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
         if video is not None:
             video.close()
         raise
-    adg = ActionDependencyGraph.from_paths(paths)
-    run = _Run(scenario, inst, grid_plan, backend, Safety(limits, n), adg,
-               Executor(adg, h, scenario.cell_size), PoseController(params.controller, n),
+    executor = Executor(adg, h, scenario.cell_size)
+    run = _Run(scenario, inst, grid_plan, backend, Safety(limits, n), adg, executor,
+               make_tracker(scenario.tracking, executor, params.controller),
+               PoseController(params.controller, n),
                Faults(scenario.faults, n), recorder, video, time_limit, estop, emit,
-               colors=colors)
+               colors=colors, execution_bound=bound)
     recorder.set_visit_centres(run.executor.centres, colors, scenario.cell_size)
     _write_granted(run, 0.0, range(n))
     return run
@@ -461,15 +472,16 @@ def _tick(run: _Run) -> bool:
         if watch.stale or watch.recovered or watch.estop:
             _write_alerts(run, t)
         return False
-    targets = executor.targets()
-    twists = run.controller(reading.xyyaw, np.column_stack((targets, np.zeros(n))), run.dt)
+    velocity = run.tracker(xy)
+    targets = run.tracker.stop_points
+    twists = run.controller.track(reading.xyyaw, velocity, 0.0, run.dt)
     twists, faults = run.faults.apply(t, twists)
     for r, what in faults:
         events.append(FleetEvent(t, "fault", r, detail=what))
         recorder.log(t, f"fault: robot {r} {what}", "warning")
     backend.command(run.safety.limit(twists, run.dt))
-    # Cross-track error: distance from the line between the held cells' centres.
-    err = _cross_track(xy, executor.centres[np.arange(n), executor.released], targets)
+    # Cross-track error: distance from the path's centre line.
+    err = run.tracker.cross_track
     run.track_err = err
     run.track_err_sum += float(err.sum())
     run.track_err_max = max(run.track_err_max, float(err.max()))
@@ -534,6 +546,7 @@ def _summarize(run: _Run, wall: float, interrupted: bool, log: str | None) -> di
         "makespan_steps": int(grid_plan.plan.makespan),
         "makespan_lower_bound": int(run.inst.makespan_lower_bound),
         "makespan_s": float(np.nanmax(run.arrival)) if arrived.all() else None,
+        "execution_bound_s": run.execution_bound,
         "arrival_s": [None if np.isnan(a) else round(float(a), 3) for a in run.arrival],
         "tracking_error_mean_m": run.track_err_sum / max(run.track_samples, 1),
         "tracking_error_max_m": run.track_err_max,
@@ -583,7 +596,10 @@ def describe(summary: dict) -> str:
         f"makespan           {summary['makespan_steps']} steps (lower bound "
         f"{summary['makespan_lower_bound']}), "
         + (f"{summary['makespan_s']:.2f} s" if summary["makespan_s"] is not None
-           else "not finished"),
+           else "not finished")
+        + (f" (cells kept exclusive, no execution takes less than "
+           f"{summary['execution_bound_s']:.1f} s)" if summary.get("execution_bound_s")
+           else ""),
         "arrivals (s)       " + " ".join("-" if a is None else f"{a:.1f}"
                                          for a in summary["arrival_s"]),
         f"tracking error     mean {100 * summary['tracking_error_mean_m']:.1f} cm, max "

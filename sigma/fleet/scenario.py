@@ -23,6 +23,7 @@ BOUNDS = {"map_size": 1024, "robots": 4096, "control_hz": 1000.0, "log_hz": 1000
 hostile file must not make the run allocate without bound or never end)."""
 SHIELDS = ("pibt", "none")
 FIDELITIES = ("planar", "rollers")
+TRACKINGS = ("envelope", "centre")
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,10 @@ class Scenario:
     instance: 'lacam' (LaCAM's plan, and the run says so) or 'none' (the rollout as it is)."""
     fidelity: str = "planar"
     cell_size: float = 0.3
+    tracking: str = "envelope"
+    """How robots drive their granted cells (`sigma.fleet.tracker`): 'envelope' (as fast as
+    they can while able to stop inside them) or 'centre' (the stop-and-go tracker before it,
+    for comparisons)."""
     control_hz: float = 50.0
     log_hz: float = 25.0
     """Rate of the robots' poses (/tf) in the log (BENCHMARKS.md, "Run log encoding": the
@@ -76,6 +81,8 @@ class Scenario:
             raise ValueError(f"shield = {self.shield!r}: allowed {list(SHIELDS)}")
         if self.fallback not in ("lacam", "none"):
             raise ValueError(f"fallback = {self.fallback!r}: allowed ['lacam', 'none']")
+        if self.tracking not in TRACKINGS:
+            raise ValueError(f"tracking = {self.tracking!r}: allowed {list(TRACKINGS)}")
         if self.fidelity not in FIDELITIES:
             raise ValueError(f"fidelity = {self.fidelity!r}: allowed {list(FIDELITIES)}")
         for key in ("map_size", "robots", "max_plan_steps", "instance_index"):

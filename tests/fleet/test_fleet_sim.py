@@ -12,9 +12,13 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from robots.mecanum.params import RobotParams
 from sigma.fleet import Scenario, describe, run_fleet
-from sigma.fleet.review import exclusivity_violations, read_log, summarize_log
+from sigma.fleet.review import (
+    exclusivity_violations,
+    footprint_violations,
+    read_log,
+    summarize_log,
+)
 
 from .logcheck import check_log
 
@@ -104,6 +108,7 @@ def test_review_recomputes_the_summary_from_the_log(default_run, tmp_path):
                           text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "held over the whole run" in proc.stdout and (tmp_path / "plot.png").stat().st_size
+    assert "footprints: inside the held cells at all" in proc.stdout
 
 
 def test_review_video_without_mujoco_gl_on_a_machine_without_a_display(default_run, tmp_path):
@@ -172,6 +177,16 @@ def test_review_says_where_a_log_does_not_decode(tmp_path, topic, encoding, data
     assert not log.complete and problem in log.problem
 
 
+def test_a_footprint_outside_its_cells_is_caught(default_run):
+    out, _ = default_run
+    log = read_log(out / "run.mcap")
+    assert footprint_violations(log, 0.115, 0.10) == (0, [])
+    for _, robots in log.states[40:45]:
+        robots[1]["y"] += 0.06  # pushed 6 cm: into a cell it does not hold
+    count, where = footprint_violations(log, 0.115, 0.10)
+    assert count == 5 and where[0].startswith("robot 1 at t = ")
+
+
 def test_a_manufactured_double_booking_is_caught(default_run):
     out, _ = default_run
     log = read_log(out / "run.mcap")
@@ -229,6 +244,7 @@ def test_ctrl_c_sigterm_and_sighup_leave_a_finished_log(tmp_path, signum):
     ("time_limit_s: soon\n", "time_limit_s = 'soon': must be a finite number"),
     ('video: "no"\n', "video = 'no': must be true or false"),
     ("cell_size: .nan\n", "cell_size = nan: must be a finite number"),
+    ("tracking: fast\n", r"tracking = 'fast': allowed \['envelope', 'centre'\]"),
     ("control_hz: 1.0e+9\n", r"control_hz = 1000000000.0: at most 1000"),
     ("log_hz: 100\ncontrol_hz: 50\n", r"log_hz = 100: at most control_hz \(50\)"),
     ("faults: [{kind: stop, robot: 0, duraton_s: 2}]\n",
@@ -503,8 +519,8 @@ def test_the_shield_keeps_a_crowd_moving_and_the_run_says_so(tmp_path):
     assert 0 < summary["shield_changed"] < 0.5
     assert any(line.startswith("sigma planned in the pibt shield, which changed") for line in lines)
     # the default time limit follows the plan
-    assert summary["time_limit_s"] == time_limit_for(summary["makespan_steps"], 0.3,
-                                                     RobotParams.load())
+    assert summary["time_limit_s"] == time_limit_for(summary["execution_bound_s"])
+    assert 0 < summary["execution_bound_s"] < summary["makespan_s"]
     assert summary["makespan_s"] < summary["time_limit_s"]
     meta = read_log(tmp_path / "pibt" / "run.mcap").metadata["planner"]
     assert meta["shield"] == "pibt" and float(meta["shield_changed"]) == pytest.approx(

@@ -1,0 +1,176 @@
+"""Cell tracking inside a braking envelope: robots drive along their planned cells as fast as
+they can while always able to stop inside the cells the executor has granted them.
+
+A robot's path is the polyline through the centres of its cells (`ActionDependencyGraph`).
+Its speed along the path is the largest of which it can still stop at the centre of its last
+granted cell, braking at `brake` m/s^2, and still slow to the speed a turn allows at the next
+turn it is granted through:
+
+    v = min(v_max, sqrt(2 b d_stop), sqrt(v_turn^2 + 2 b d_turn))
+
+so a robot whose next cells are granted before it reaches its braking point never slows down,
+and one whose next cell is not granted stops at the centre of the cell it holds: it never
+leaves the cells it holds (cell exclusivity is the executor's; the envelope keeps the robot
+inside it). A turn of 90 degrees is taken at `turn_speed`, a reversal at rest. Sideways, a
+proportional term holds the robot on its segment's centre line.
+
+The stop-and-go tracker it replaced (`CentreTracker`: drive to the furthest granted cell of
+the straight run with a proportional controller, which slows down on approach) is kept for
+side-by-side benchmarks (`benchmarks/bench_fleet.py --scaling`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from robots.mecanum.params import Controller
+
+from .executor import Executor
+
+
+@dataclass(frozen=True)
+class EnvelopeLimits:
+    max_speed: float
+    """m/s along the path."""
+    brake: float
+    """m/s^2 the envelope assumes for braking: a share of the robot's acceleration limit, so
+    that the rate limiter can always deliver it."""
+    turn_speed: float = 0.15
+    """m/s through a 90-degree turn: slow enough that the robot's footprint stays in the turn's
+    cells while its velocity swings round at the acceleration limit (measured: the footprint
+    stays inside the held cells, tests/fleet/test_tracker.py)."""
+    stop_gain: float = 8.0
+    """1/s: the last centimetres to a stop point are closed proportionally (the square-root
+    profile alone would chatter at the stop point)."""
+    lateral_gain: float = 4.0
+    """1/s, sideways correction towards the segment's centre line."""
+
+    @classmethod
+    def for_robot(cls, gains: Controller, brake_share: float = 0.7) -> EnvelopeLimits:
+        return cls(max_speed=gains.max_linear_speed,
+                   brake=brake_share * gains.max_linear_acceleration)
+
+
+class EnvelopeTracker:
+    """World velocities (n, 2) for the robots of an executor, from their measured positions.
+
+    Each robot tracks which segment of its path it is on (from its k-th cell's centre to the
+    next one); it moves on to the next segment once past the segment's end and granted beyond
+    it. A robot granted no cell ahead of its segment holds the cell it is in."""
+
+    def __init__(self, executor: Executor, limits: EnvelopeLimits) -> None:
+        self.executor = executor
+        self.limits = limits
+        adg = executor.adg
+        n, k_max = adg.cells.shape[:2]
+        self.cell = executor.cell_size
+        self.rows = np.arange(n)
+        self.segment = np.zeros(n, dtype=np.int64)
+        centres = executor.centres
+        self.dirs = np.zeros((n, k_max, 2))
+        step = centres[:, 1:] - centres[:, :-1]
+        self.dirs[:, :-1] = step / np.maximum(np.linalg.norm(step, axis=2, keepdims=True), 1e-12)
+        # Turn speed at each cell (where the direction changes), +inf where it does not:
+        # a 90-degree turn at turn_speed, a reversal at rest.
+        cos_turn = np.ones((n, k_max))
+        cos_turn[:, 1:] = (self.dirs[:, :-1] * self.dirs[:, 1:]).sum(axis=2)
+        inner = (np.arange(k_max)[None, :] >= 1) & \
+                (np.arange(k_max)[None, :] < adg.lengths[:, None] - 1)
+        turn = inner & (cos_turn < 0.999)
+        self.turn_speed = np.where(turn, np.where(cos_turn < -0.5, 0.0, limits.turn_speed),
+                                   np.inf)
+        # next_turn[r, k]: the first turn cell after k (k_max where none).
+        nxt = np.full((n, k_max + 1), k_max, dtype=np.int64)
+        for k in range(k_max - 1, -1, -1):  # once per plan, over the path's length
+            nxt[:, k] = np.where(turn[:, k], k, nxt[:, k + 1])
+        self.next_turn = nxt[:, 1:]
+        self.cross_track = np.zeros(n)
+        """(n,) m from the current segment's centre line, at the last call."""
+        self.stop_points = centres[:, 0].copy()
+        """(n, 2) the centre of each robot's last granted cell: where it would stop."""
+
+    def __call__(self, xy: np.ndarray) -> np.ndarray:
+        lim, ex, rows, cell = self.limits, self.executor, self.rows, self.cell
+        allowed = ex.allowed
+        centres = ex.centres
+        for _ in range(2):  # past a segment's end and granted beyond it: the next segment
+            k = self.segment
+            along = ((xy - centres[rows, k]) * self.dirs[rows, k]).sum(axis=1)
+            self.segment = k + ((along >= cell) & (k + 1 < allowed))
+        k = self.segment
+        start, u = centres[rows, k], self.dirs[rows, k]
+        rel = xy - start
+        along = (rel * u).sum(axis=1)
+        perp = rel - along[:, None] * u
+        d_stop = (allowed - k) * cell - along
+        j = self.next_turn[rows, k]
+        ahead = j < allowed  # a turn before the stop point
+        v_turn = self.turn_speed[rows, np.minimum(j, self.turn_speed.shape[1] - 1)]
+        d_turn = (j - k) * cell - along
+        speed = np.minimum(lim.max_speed, np.sqrt(2 * lim.brake * np.maximum(d_stop, 0.0)))
+        speed = np.where(ahead, np.minimum(speed, np.sqrt(
+            np.square(np.where(ahead, v_turn, 0.0)) + 2 * lim.brake * np.maximum(d_turn, 0.0))),
+            speed)
+        speed = np.minimum(speed, lim.stop_gain * d_stop)  # negative past the stop point: back
+        v = speed[:, None] * u - lim.lateral_gain * perp
+        # Granted nothing ahead: hold the centre of the cell it is in.
+        hold = allowed <= k
+        v = np.where(hold[:, None], lim.stop_gain * (start - xy), v)
+        norm = np.linalg.norm(v, axis=1, keepdims=True)
+        v *= np.minimum(1.0, lim.max_speed / np.maximum(norm, 1e-12))
+        self.cross_track = np.where(hold, np.linalg.norm(start - xy, axis=1),
+                                    np.linalg.norm(perp, axis=1))
+        self.stop_points = centres[rows, allowed]
+        return v
+
+
+class CentreTracker:
+    """The stop-and-go tracker before the envelope: the target is the furthest granted cell
+    of the straight run the robot is on (`Executor.targets`), reached by proportional control
+    that slows down on approach. Kept to benchmark against."""
+
+    def __init__(self, executor: Executor, gains: Controller) -> None:
+        self.executor = executor
+        self.gains = gains
+        n = executor.adg.n_robots
+        self.cross_track = np.zeros(n)
+        self.stop_points = executor.centres[:, 0].copy()
+
+    def __call__(self, xy: np.ndarray) -> np.ndarray:
+        ex, g = self.executor, self.gains
+        rows = np.arange(ex.adg.n_robots)
+        targets = ex.targets()
+        v = g.position_gain * (targets - xy)
+        norm = np.linalg.norm(v, axis=1, keepdims=True)
+        v *= np.minimum(1.0, g.max_linear_speed / np.maximum(norm, 1e-12))
+        a = ex.centres[rows, ex.released]
+        ab = targets - a
+        s = np.clip(((xy - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
+        self.cross_track = np.linalg.norm(xy - (a + s[:, None] * ab), axis=1)
+        self.stop_points = targets
+        return v
+
+
+def hop_seconds(footprint_half: float, gains: Controller) -> float:
+    """The least time from the moment a cell's previous visitor has left it (its centre a
+    footprint half beyond the cell's edge, so at most `cell / 2 - footprint_half` short of its
+    next cell's centre) to the moment the next visitor reaches the cell's centre: that robot
+    was outside the cell, able to stop before it, so it covers `2 * footprint_half` more than
+    the leader's shortfall from rest or its equivalent, at the acceleration and speed limits.
+    """
+    v, a = gains.max_linear_speed, gains.max_linear_acceleration
+    d = 2 * footprint_half
+    return d / v + v / (2 * a) if d >= v * v / (2 * a) else float(np.sqrt(2 * d / a))
+
+
+TRACKERS = ("envelope", "centre")
+
+
+def make_tracker(name: str, executor: Executor, gains: Controller):
+    if name == "envelope":
+        return EnvelopeTracker(executor, EnvelopeLimits.for_robot(gains))
+    if name == "centre":
+        return CentreTracker(executor, gains)
+    raise ValueError(f"tracking = {name!r}: allowed {list(TRACKERS)}")

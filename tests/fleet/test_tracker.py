@@ -1,0 +1,124 @@
+"""The braking-envelope tracker: robots flow along their granted cells, never leave them, and
+the plan's execution bound holds. Robots are moved kinematically here (the commanded velocity,
+through the robot's acceleration limits), at random slowdowns and stops."""
+
+import numpy as np
+import pytest
+
+from robots.mecanum.controller import PoseController
+from robots.mecanum.params import RobotParams
+from sigma.fleet import ActionDependencyGraph, Executor
+from sigma.fleet.run import execution_times
+from sigma.fleet.tracker import CentreTracker, EnvelopeLimits, EnvelopeTracker, hop_seconds
+from sigma.grid import room_map, sample_instance
+from sigma.grid.frames import cell_to_world, world_to_cell
+from sigma.planners import LaCAMPlanner
+
+CELL = 0.3
+P = RobotParams.load()
+HALF = (P.chassis.length / 2, P.chassis.width / 2)  # yaw stays 0
+DT = 0.02
+
+
+def outside_held(ex: Executor, xy: np.ndarray, height: int) -> list[int]:
+    """Robots whose footprint reaches into a cell they do not hold (vectorized over robots:
+    a robot holds visits released..allowed, a few cells)."""
+    cells, rows = ex.adg.cells, np.arange(len(xy))
+    inside = np.ones(len(xy), dtype=bool)
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            corner = world_to_cell(xy + [sx * (HALF[0] - 1e-6), sy * (HALF[1] - 1e-6)], height)
+            found = np.zeros(len(xy), dtype=bool)
+            for j in range(6):
+                k = np.minimum(ex.released + j, cells.shape[1] - 1)
+                found |= (ex.released + j <= ex.allowed) & (cells[rows, k] == corner).all(1)
+            inside &= found
+    return np.flatnonzero(~inside).tolist()
+
+
+def exclusive(ex: Executor) -> bool:
+    """No cell held by two robots."""
+    held = [tuple(c) for cells in ex.held_cells() for c in cells]
+    return len(held) == len(set(held))
+
+
+def drive(paths, height, tracker_cls=EnvelopeTracker, slow=None, rng=None, ticks=40000,
+          check=True):
+    """Execute a plan kinematically; returns (seconds, speeds per tick, executor)."""
+    adg = ActionDependencyGraph.from_paths(paths)
+    ex = Executor(adg, height, CELL)
+    tracker = tracker_cls(ex, EnvelopeLimits.for_robot(P.controller)) \
+        if tracker_cls is EnvelopeTracker else tracker_cls(ex, P.controller)
+    ctl = PoseController(P.controller, adg.n_robots)
+    xy = cell_to_world(paths[0], height, CELL).astype(float)
+    speeds = []
+    for tick in range(ticks):
+        ex.update(xy)
+        if ex.arrived.all():
+            return tick * DT, np.array(speeds), ex
+        v = tracker(xy)
+        twist = ctl.track(np.column_stack((xy, np.zeros(len(xy)))), v, 0.0, DT)
+        factor = np.ones(len(xy)) if slow is None else slow(tick)
+        xy = xy + twist[:, :2] * factor[:, None] * DT
+        speeds.append(np.linalg.norm(twist[:, :2], axis=1))
+        if check:
+            assert outside_held(ex, xy, height) == [], f"tick {tick}: outside held cells"
+            assert exclusive(ex), f"tick {tick}: a cell held by two robots"
+    raise AssertionError("deadlock: not everyone arrived")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_footprints_stay_inside_held_cells_under_random_slowdowns_and_stops(seed):
+    rng = np.random.default_rng(seed)
+    inst = sample_instance(room_map(16, seed=seed), 24, seed=seed)
+    plan = LaCAMPlanner(seed=seed, rotations=False).plan(inst, time_limit=10).plan
+    speed = rng.uniform(0.25, 1.0, inst.n_agents)  # some robots much slower than commanded
+
+    def slow(tick):
+        return np.where(rng.random(inst.n_agents) < 0.2, 0.0, speed)
+
+    drive(plan.paths, inst.shape[0], slow=slow)
+
+
+def train(robots: int, gap: int, length: int = 14) -> tuple[np.ndarray, int]:
+    """`robots` in one row, `gap` cells apart, all driving right `length` cells in step."""
+    starts = np.array([[0, (robots - 1 - i) * gap] for i in range(robots)])
+    paths = np.stack([starts + [0, t] for t in range(length + 1)])
+    return paths, 1
+
+
+def test_a_spaced_train_flows_at_top_speed_and_a_packed_one_goes_robot_by_robot():
+    vmax = P.controller.max_linear_speed
+    # Three cells apart (0.9 m: more than a footprint's 0.55 m plus braking), every robot
+    # reaches top speed and holds it until it brakes for its goal.
+    paths, h = train(4, gap=3)
+    seconds, speeds, _ = drive(paths, h)
+    cruise = speeds[int(1.0 / DT): int((seconds - 1.5) / DT)]
+    assert cruise.min() > 0.97 * vmax
+    # Packed (one cell apart, as plans put trains), each robot waits for the one ahead to
+    # leave its cell: the tail starts a hop per robot later, and no sooner than the bound.
+    packed, h = train(4, gap=1)
+    adg = ActionDependencyGraph.from_paths(packed)
+    move_s, hop_s = execution_times(CELL, P)
+    bound = adg.makespan_bound(move_s, hop_s)
+    assert bound == pytest.approx(14 * move_s + 3 * hop_s)
+    t_packed, _, _ = drive(packed, h)
+    assert bound < t_packed < 1.15 * bound
+    assert t_packed > seconds + 2 * hop_s
+
+
+def test_the_envelope_is_faster_than_stop_and_go_and_no_faster_than_the_bound():
+    inst = sample_instance(room_map(16, seed=3), 24, seed=3)
+    plan = LaCAMPlanner(seed=3, rotations=False).plan(inst, time_limit=10).plan
+    h = inst.shape[0]
+    t_env, _, _ = drive(plan.paths, h, check=False)
+    t_centre, _, _ = drive(plan.paths, h, tracker_cls=CentreTracker, check=False)
+    bound = ActionDependencyGraph.from_paths(plan.paths).makespan_bound(
+        *execution_times(CELL, P))
+    assert bound < t_env < 0.97 * t_centre
+
+
+def test_hop_seconds():
+    g = P.controller  # 0.4 m/s, 1 m/s^2: 0.25 m from rest takes 0.2 s + 0.625 s
+    assert hop_seconds(0.125, g) == pytest.approx(0.25 / 0.4 + 0.4 / 2)
+    assert hop_seconds(0.01, g) == pytest.approx(np.sqrt(2 * 0.02 / 1.0))
