@@ -86,6 +86,9 @@ class EnvelopeTracker:
         for k in range(k_max - 1, -1, -1):  # once per plan, over the path's length
             nxt[:, k] = np.where(turn[:, k], k, nxt[:, k + 1])
         self.next_turn = nxt[:, 1:]
+        self.edge = max(0.0, self.cell / 2 - executor.release_distance + self.cell / 2)
+        """m a robot may go beyond its last granted cell's centre with its footprint inside it:
+        half a cell less the footprint's half (`FOOTPRINT_HALF`, which has a 1 cm margin)."""
         self.cross_track = np.zeros(n)
         """(n,) m from the current segment's centre line, at the last call."""
         self.stop_points = centres[:, 0].copy()
@@ -95,18 +98,23 @@ class EnvelopeTracker:
         lim, ex, rows, cell = self.limits, self.executor, self.rows, self.cell
         allowed = ex.allowed
         centres = ex.centres
-        for _ in range(2):  # past a segment's end and granted beyond it: the next segment
+        # Short of its goal, a robot may drive `edge` beyond its last granted cell's centre
+        # towards the next cell: its footprint then just stays inside (it waits closest).
+        more = allowed < ex.last
+        slack = np.where(more, self.edge, 0.0)
+        for _ in range(2):  # past a segment's end and allowed onto the next one: move on
             k = self.segment
             along = ((xy - centres[rows, k]) * self.dirs[rows, k]).sum(axis=1)
-            self.segment = k + ((along >= cell) & (k + 1 < allowed))
+            onto = (k + 1 < allowed) | ((k + 1 == allowed) & more)
+            self.segment = k + ((along >= cell) & onto)
         k = self.segment
         start, u = centres[rows, k], self.dirs[rows, k]
         rel = xy - start
         along = (rel * u).sum(axis=1)
         perp = rel - along[:, None] * u
-        d_stop = (allowed - k) * cell - along
+        d_stop = (allowed - k) * cell - along + slack
         j = self.next_turn[rows, k]
-        ahead = j < allowed  # a turn before the stop point
+        ahead = (j < allowed) | ((j == allowed) & more)  # a turn before the stop point
         v_turn = self.turn_speed[rows, np.minimum(j, self.turn_speed.shape[1] - 1)]
         d_turn = (j - k) * cell - along
         speed = np.minimum(lim.max_speed, np.sqrt(2 * lim.brake * np.maximum(d_stop, 0.0)))
@@ -115,13 +123,9 @@ class EnvelopeTracker:
             speed)
         speed = np.minimum(speed, lim.stop_gain * d_stop)  # negative past the stop point: back
         v = speed[:, None] * u - lim.lateral_gain * perp
-        # Granted nothing ahead: hold the centre of the cell it is in.
-        hold = allowed <= k
-        v = np.where(hold[:, None], lim.stop_gain * (start - xy), v)
         norm = np.linalg.norm(v, axis=1, keepdims=True)
         v *= np.minimum(1.0, lim.max_speed / np.maximum(norm, 1e-12))
-        self.cross_track = np.where(hold, np.linalg.norm(start - xy, axis=1),
-                                    np.linalg.norm(perp, axis=1))
+        self.cross_track = np.linalg.norm(perp, axis=1)
         self.stop_points = centres[rows, allowed]
         return v
 
