@@ -7,15 +7,17 @@ side by side) and the log's size per robot-minute.
     python benchmarks/bench_fleet.py [--seeds 5] [--robots 32] [--size 40]
 
 `--scaling`: fleet throughput at scale. LaCAM's plans on planar robots, 32 / 128 robots on
-40 x 40 rooms, 256 on 64 x 64, 512 on 80 x 80, executed by the stop-and-go tracker (`centre`,
-before) and the braking-envelope tracker (`envelope`, after), side by side on the same plan.
+40 x 40 rooms, 256 on 64 x 64, 512 on 80 x 80, and 128 on the shipped SIGMA's plan in its
+shield (a LaCAM fallback shows in the planner column), executed by the stop-and-go tracker
+(`centre`, before) and the braking-envelope tracker (`envelope`, after), side by side on the
+same plan.
 Per run: physical makespan, seconds per plan step, the plan's execution bound (the least time
 any execution keeping cells exclusive needs, `ActionDependencyGraph.makespan_bound`, per plan
 step), robot-robot contacts, the review's checks over the whole log (cells held by two robots;
 recorded footprints outside the held cells), wall time, real-time factor and peak memory. Each
 run is a fresh process (peak memory is its own).
 
-    python benchmarks/bench_fleet.py --scaling [--sizes 32:40 128:40 256:64 512:80]
+    python benchmarks/bench_fleet.py --scaling [--sizes 32:40 128:40:sigma 512:80 ...]
         [--trackers centre envelope] [--scaling-time-limit 1200]
 """
 
@@ -44,16 +46,19 @@ def main() -> None:
     p.add_argument("--log-hz", type=float, default=Scenario.log_hz, help="poses in the log")
     p.add_argument("--state-hz", type=float, default=Scenario.state_hz, help="robot states")
     p.add_argument("--scaling", action="store_true", help="the scaling table instead")
-    p.add_argument("--sizes", nargs="+", default=["32:40", "128:40", "256:64", "512:80"],
-                   help="--scaling: ROBOTS:MAP_SIZE")
+    p.add_argument("--sizes", nargs="+",
+                   default=["32:40", "128:40", "128:40:sigma", "256:64", "512:80"],
+                   help="--scaling: ROBOTS:MAP_SIZE[:PLANNER] (default planner lacam; sigma: "
+                        "the shipped SIGMA in its shield)")
     p.add_argument("--trackers", nargs="+", default=["centre", "envelope"])
     p.add_argument("--scaling-time-limit", type=float, default=1200.0, dest="time_limit",
                    help="--scaling: simulated seconds")
-    p.add_argument("--one", nargs=4, metavar=("ROBOTS", "SIZE", "TRACKING", "OUT"),
+    p.add_argument("--one", nargs=5, metavar=("ROBOTS", "SIZE", "TRACKING", "OUT", "PLANNER"),
                    help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.one:
-        one(int(args.one[0]), int(args.one[1]), args.one[2], args.time_limit, args.one[3])
+        one(int(args.one[0]), int(args.one[1]), args.one[2], args.time_limit, args.one[3],
+            args.one[4])
         return
     if args.scaling:
         scaling(args)
@@ -99,13 +104,14 @@ def main() -> None:
           f"log size: median {np.median(sizes):.1f} KiB per robot-minute (simulated)")
 
 
-def one(robots: int, size: int, tracking: str, time_limit: float, out: str) -> None:
+def one(robots: int, size: int, tracking: str, time_limit: float, out: str,
+        planner: str = "lacam") -> None:
     """Child: one run; prints its summary with the review's checks and peak memory."""
     from robots.mecanum.params import RobotParams
     from sigma.fleet import Scenario, run_fleet
     from sigma.fleet.review import exclusivity_violations, footprint_violations, read_log
 
-    scenario = Scenario(map_size=size, robots=robots, seed=0, planner="lacam",
+    scenario = Scenario(map_size=size, robots=robots, seed=0, planner=planner,
                         tracking=tracking, time_limit_s=time_limit)
     s = run_fleet(scenario, out, emit=lambda line: None, progress=False)
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -120,22 +126,24 @@ def one(robots: int, size: int, tracking: str, time_limit: float, out: str) -> N
 
 
 def scaling(args: argparse.Namespace) -> None:
-    print(f"# bench_fleet --scaling: LaCAM plans (seed 0), planar robots, time limit "
+    print(f"# bench_fleet --scaling: seed 0, planar robots, time limit "
           f"{args.time_limit:g} sim s, {time.strftime('%Y-%m-%d')}")
-    print("| robots, room | tracking | plan makespan | physical makespan | s per plan step | "
-          "bound, s per step | robot-robot contacts | exclusivity / footprints | wall | RTF | "
-          "peak memory |")
+    print("| robots, room, planner | tracking | plan makespan | physical makespan | "
+          "s per plan step | bound, s per step | robot-robot contacts | "
+          "exclusivity / footprints | wall | RTF | peak memory |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for spec in args.sizes:
-        robots, size = (int(v) for v in spec.split(":"))
+        robots, size, *rest = spec.split(":")
+        robots, size, planner = int(robots), int(size), rest[0] if rest else "lacam"
         for tracking in args.trackers:
             with tempfile.TemporaryDirectory() as out:
                 proc = subprocess.run(
                     [sys.executable, __file__, "--scaling-time-limit", str(args.time_limit),
-                     "--one", str(robots), str(size), tracking, str(Path(out) / "run")],
+                     "--one", str(robots), str(size), tracking, str(Path(out) / "run"),
+                     planner],
                     capture_output=True, text=True)
             if proc.returncode != 0:
-                print(f"| {robots}, {size} x {size} | {tracking} | failed: "
+                print(f"| {robots}, {size} x {size}, {planner} | {tracking} | failed: "
                       f"{proc.stderr.strip().splitlines()[-1:]} |")
                 continue
             s = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -147,7 +155,8 @@ def scaling(args: argparse.Namespace) -> None:
                 made = f"not finished in {s['sim_s']:.0f} s: {s['arrived']}/{robots} arrived"
                 per = f"> {s['sim_s'] / steps:.2f}"
             checks = f"{s['exclusivity_violations']} / {s['footprint_outside']}"
-            print(f"| {robots}, {size} x {size} | {tracking} | {steps} | {made} | {per} | "
+            used = s["planner"] + (f" ({s['shield']} shield)" if s.get("shield") else "")
+            print(f"| {robots}, {size} x {size}, {used} | {tracking} | {steps} | {made} | {per} | "
                   f"{s['execution_bound_s'] / steps:.2f} | {s['robot_robot_contacts']} | "
                   f"{checks} | {s['wall_s']:.0f} s | {s['realtime_factor']:.1f} | "
                   f"{s['peak_rss_mb']:.0f} MB |", flush=True)

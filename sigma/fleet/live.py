@@ -13,6 +13,7 @@ from __future__ import annotations
 import threading
 
 import foxglove
+from foxglove import Channel
 from foxglove.websocket import ChannelView, Client
 
 DEFAULT_PORT = 8765
@@ -37,8 +38,17 @@ class LiveView:
                  name: str = "sigma-fleet") -> None:
         if not 0 <= port <= 65535:
             raise ValueError(f"--live: port {port} is not in 0..65535")
+        from .recorder import LIVE_TOPICS, make_channel
+
         self.context = foxglove.Context()
         self._subscribed = threading.Event()
+        # Every channel a run writes exists before a viewer can connect, so the viewer sees
+        # them all in its first advertisement: a channel declared while a viewer is connected
+        # can be advertised before the server routes subscriptions to it (measured: "attempted
+        # to subscribe to unknown channel", and /scene never reached the viewer, in 1 of 5
+        # runs).
+        self.channels: dict[str, Channel] = {t: make_channel(t, self.context)
+                                             for t in LIVE_TOPICS}
         try:
             self.server = foxglove.start_server(
                 name=name, host=host, port=port, context=self.context,
@@ -65,3 +75,5 @@ class LiveView:
 
     def close(self) -> None:
         self.server.stop()
+        for ch in self.channels.values():
+            ch.close()

@@ -62,6 +62,9 @@ TOPICS: dict[str, str] = {
     "/bridge/commands": "sigma.RobotCommands",
 }
 STATIC = ("/map", "/scene", "/robots/markers", "/plan")
+LIVE_TOPICS = tuple(t for t in TOPICS if not t.startswith("/bridge/"))
+"""What a live view declares before a viewer can connect (`LiveView`); the bridge's channels
+are declared when a hardware run first writes them."""
 """Written once at the start; sent again to a live viewer that subscribes later."""
 
 LOG_LEVEL = {"debug": fm.LogLevel.Debug, "info": fm.LogLevel.Info,
@@ -85,6 +88,13 @@ def frame_names(n: int) -> list[str]:
     """The robots' frame ids: robot_00 .. robot_NN, zero-padded to one width."""
     width = max(2, len(str(max(n - 1, 0))))
     return [f"robot_{i:0{width}d}" for i in range(n)]
+
+
+def make_channel(topic: str, context) -> Channel:
+    """A protobuf channel of `topic`'s type in a logging context (the file's, or a live
+    view's)."""
+    return Channel(topic, message_encoding="protobuf", schema=_schema(TOPICS[topic]),
+                   context=context)
 
 
 def _schema(name: str) -> Schema:
@@ -165,7 +175,6 @@ class Recorder:
                 self._writer.write_metadata(name, {k: str(v) for k, v in values.items()})
         self.live = live
         self._channels: dict[str, Channel] = {}
-        self._live_channels: dict[str, Channel] = {}
         self._static: dict[str, tuple[int, bytes]] = {}
         self._latched: dict[str, dict] = {"/robots/granted": {}, "/robots/alerts": {}}
         """What a late live viewer is sent again: each robot's granted cells (encoded) and
@@ -208,12 +217,11 @@ class Recorder:
         msg.timestamp.seconds, msg.timestamp.nanos = sec, nsec
 
     def _channel(self, topic: str, live: bool = False) -> Channel:
-        table, context = (self._live_channels, self.live.context) if live else \
+        table, context = (self.live.channels, self.live.context) if live else \
             (self._channels, self._context)
         ch = table.get(topic)
         if ch is None:
-            ch = table[topic] = Channel(topic, message_encoding="protobuf",
-                                        schema=_schema(TOPICS[topic]), context=context)
+            ch = table[topic] = make_channel(topic, context)
         return ch
 
     @_timed
@@ -659,8 +667,8 @@ class Recorder:
                     self._writer.write_metadata(
                         "summary", {k: json.dumps(v) for k, v in summary.items()})
                 self._writer.close()
-            for ch in (*self._channels.values(), *self._live_channels.values()):
-                ch.close()
+            for ch in self._channels.values():
+                ch.close()  # a live view's channels are its own (LiveView.close)
 
 
 class NullRecorder:

@@ -63,9 +63,17 @@ class GridPlan:
 
 TIME_MARGIN = 2.0
 """The default time limit allows this many times the plan's execution bound
-(`ActionDependencyGraph.makespan_bound`). Measured: the envelope tracker takes 1.1 to 1.3
+(`ActionDependencyGraph.makespan_bound`). Measured: the envelope tracker takes 1.10 to 1.17
 times the bound (BENCHMARKS.md, "Fleet throughput at scale")."""
 TIME_SLACK_S = 20.0
+
+
+REAL_ROBOT_MARGIN = 0.02
+"""m added to a real robot's footprint: poses come late (tracking, the link) and stops
+overshoot by up to 2 cm or so (measured on the emulator's robots: without it, a few of 300
+recorded footprints per run reached 1 to 5 mm into a cell not held)."""
+REAL_ROBOT_TURN_SPEED = 0.1
+"""m/s through a turn for real robots (0.15 in simulation)."""
 
 
 def time_limit_for(bound_s: float, faults: tuple = ()) -> float:
@@ -409,9 +417,14 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
         if video is not None:
             video.close()
         raise
-    executor = Executor(adg, h, scenario.cell_size)
+    # Real robots' poses arrive late and their stops overshoot: a wider footprint (released
+    # later, waited for further back) and slower turns keep them inside their cells.
+    real = backend.fidelity is None
+    executor = Executor(adg, h, scenario.cell_size,
+                        footprint_half=FOOTPRINT_HALF + (REAL_ROBOT_MARGIN if real else 0.0))
     run = _Run(scenario, inst, grid_plan, backend, Safety(limits, n), adg, executor,
-               make_tracker(scenario.tracking, executor, params.controller),
+               make_tracker(scenario.tracking, executor, params.controller,
+                            turn_speed=REAL_ROBOT_TURN_SPEED if real else 0.15),
                PoseController(params.controller, n),
                Faults(scenario.faults, n), recorder, video, time_limit, estop, emit,
                colors=colors, execution_bound=bound)

@@ -2,17 +2,19 @@
 they can while always able to stop inside the cells the executor has granted them.
 
 A robot's path is the polyline through the centres of its cells (`ActionDependencyGraph`).
-Its speed along the path is the largest of which it can still stop at the centre of its last
-granted cell, braking at `brake` m/s^2, and still slow to the speed a turn allows at the next
-turn it is granted through:
+Its stop point is the furthest its footprint stays inside its granted cells: `edge` (2.5 cm)
+beyond its last granted cell's centre towards the next cell, or its goal's centre. Its speed
+along the path is the largest from which it can still stop there, braking at `brake` m/s^2,
+and still slow to the speed a turn allows at the next turn it is granted through:
 
     v = min(v_max, sqrt(2 b d_stop), sqrt(v_turn^2 + 2 b d_turn))
 
 so a robot whose next cells are granted before it reaches its braking point never slows down,
-and one whose next cell is not granted stops at the centre of the cell it holds: it never
+and one whose next cell is not granted waits as close to it as its footprint allows: it never
 leaves the cells it holds (cell exclusivity is the executor's; the envelope keeps the robot
-inside it). A turn of 90 degrees is taken at `turn_speed`, a reversal at rest. Sideways, a
-proportional term holds the robot on its segment's centre line.
+inside it, and the review checks every recorded footprint). A turn of 90 degrees is taken at
+`turn_speed`, a reversal at rest. Sideways, a proportional term holds the robot on its
+segment's centre line.
 
 The stop-and-go tracker it replaced (`CentreTracker`: drive to the furthest granted cell of
 the straight run with a proportional controller, which slows down on approach) is kept for
@@ -21,7 +23,7 @@ side-by-side benchmarks (`benchmarks/bench_fleet.py --scaling`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -57,8 +59,8 @@ class EnvelopeTracker:
     """World velocities (n, 2) for the robots of an executor, from their measured positions.
 
     Each robot tracks which segment of its path it is on (from its k-th cell's centre to the
-    next one); it moves on to the next segment once past the segment's end and granted beyond
-    it. A robot granted no cell ahead of its segment holds the cell it is in."""
+    next one); it moves on to the next segment once past the segment's end and allowed onto it
+    (granted its end, or short of its goal: the edge of its last granted cell)."""
 
     def __init__(self, executor: Executor, limits: EnvelopeLimits) -> None:
         self.executor = executor
@@ -172,9 +174,10 @@ def hop_seconds(footprint_half: float, gains: Controller) -> float:
 TRACKERS = ("envelope", "centre")
 
 
-def make_tracker(name: str, executor: Executor, gains: Controller):
+def make_tracker(name: str, executor: Executor, gains: Controller, turn_speed: float = 0.15):
     if name == "envelope":
-        return EnvelopeTracker(executor, EnvelopeLimits.for_robot(gains))
+        return EnvelopeTracker(executor, replace(EnvelopeLimits.for_robot(gains),
+                                                 turn_speed=turn_speed))
     if name == "centre":
         return CentreTracker(executor, gains)
     raise ValueError(f"tracking = {name!r}: allowed {list(TRACKERS)}")

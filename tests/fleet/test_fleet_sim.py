@@ -182,7 +182,8 @@ def test_a_footprint_outside_its_cells_is_caught(default_run):
     log = read_log(out / "run.mcap")
     assert footprint_violations(log, 0.115, 0.10) == (0, [])
     for _, robots in log.states[40:45]:
-        robots[1]["y"] += 0.06  # pushed 6 cm: into a cell it does not hold
+        robots[1]["x"] += 0.9  # three cells over and up: never among the (at most three)
+        robots[1]["y"] += 0.9  # consecutive cells it holds
     count, where = footprint_violations(log, 0.115, 0.10)
     assert count == 5 and where[0].startswith("robot 1 at t = ")
 

@@ -52,8 +52,10 @@ def drive(paths, height, tracker_cls=EnvelopeTracker, slow=None, rng=None, ticks
     ctl = PoseController(P.controller, adg.n_robots)
     xy = cell_to_world(paths[0], height, CELL).astype(float)
     speeds = []
+    drive.arrival = np.full(adg.n_robots, -1)
     for tick in range(ticks):
         ex.update(xy)
+        drive.arrival[ex.arrived & (drive.arrival < 0)] = tick
         if ex.arrived.all():
             return tick * DT, np.array(speeds), ex
         v = tracker(xy)
@@ -122,3 +124,47 @@ def test_hop_seconds():
     g = P.controller  # 0.4 m/s, 1 m/s^2: 0.25 m from rest takes 0.2 s + 0.625 s
     assert hop_seconds(0.125, g) == pytest.approx(0.25 / 0.4 + 0.4 / 2)
     assert hop_seconds(0.01, g) == pytest.approx(np.sqrt(2 * 0.02 / 1.0))
+
+
+def dependents(adg: ActionDependencyGraph, robot: int) -> set[int]:
+    """Robots with a visit that waits, directly or through others, on one of `robot`'s."""
+    n, k_max = adg.cells.shape[:2]
+    hit = np.zeros((n, k_max), dtype=bool)
+    hit[robot] = True
+    valid = np.arange(k_max)[None, :] < adg.lengths[:, None]
+    prev = np.maximum(adg.prev_robot, 0)
+    nxt = np.minimum(adg.prev_visit + 1, adg.lengths[prev] - 1)
+    while True:  # to a fixed point: along each robot's own visits, and across cells
+        new = hit.copy()
+        new[:, 1:] |= hit[:, :-1]
+        new |= (adg.prev_robot >= 0) & hit[prev, np.maximum(nxt, 0)]
+        new &= valid
+        if np.array_equal(new, hit):
+            return set(np.flatnonzero(hit.any(axis=1)).tolist()) - {robot}
+        hit = new
+
+
+def test_a_stopped_robot_delays_only_the_robots_that_depend_on_it():
+    inst = sample_instance(room_map(16, seed=5), 16, seed=5)
+    plan = LaCAMPlanner(seed=5, rotations=False).plan(inst, time_limit=10).plan
+    h = inst.shape[0]
+    drive(plan.paths, h, check=False)
+    free_run = drive.arrival.copy()
+    adg = ActionDependencyGraph.from_paths(plan.paths)
+    # The robot most others wait on, stopped for 8 s from t = 1 s.
+    robot = max(range(inst.n_agents), key=lambda r: len(dependents(adg, r)))
+    waiting = dependents(adg, robot)
+    assert 0 < len(waiting) < inst.n_agents - 1
+
+    def stop(tick):
+        factor = np.ones(inst.n_agents)
+        factor[robot] = 0.0 if 1.0 / DT <= tick < 9.0 / DT else 1.0
+        return factor
+
+    drive(plan.paths, h, slow=stop, check=False)
+    late = set(np.flatnonzero(drive.arrival > free_run).tolist())
+    assert robot in late
+    assert late - {robot} <= waiting  # nobody else waits for it
+    assert late & waiting  # and some of those who do are late
+    for r in set(range(inst.n_agents)) - waiting - {robot}:
+        assert drive.arrival[r] == free_run[r]
