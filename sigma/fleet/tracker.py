@@ -174,10 +174,14 @@ def hop_seconds(footprint_half: float, gains: Controller) -> float:
 TRACKERS = ("envelope", "centre")
 
 
-def make_tracker(name: str, executor: Executor, gains: Controller, turn_speed: float = 0.15):
+def make_tracker(name: str, executor: Executor, gains: Controller,
+                 turn_speed: float | None = None):
+    """The tracker `name` (`TRACKERS`); `turn_speed` replaces the envelope's default."""
     if name == "envelope":
-        return EnvelopeTracker(executor, replace(EnvelopeLimits.for_robot(gains),
-                                                 turn_speed=turn_speed))
+        limits = EnvelopeLimits.for_robot(gains)
+        if turn_speed is not None:
+            limits = replace(limits, turn_speed=turn_speed)
+        return EnvelopeTracker(executor, limits)
     if name == "centre":
         return CentreTracker(executor, gains)
     raise ValueError(f"tracking = {name!r}: allowed {list(TRACKERS)}")
