@@ -141,12 +141,12 @@ class CentreTracker:
         self.executor = executor
         self.gains = gains
         n = executor.adg.n_robots
+        self.rows = np.arange(n)
         self.cross_track = np.zeros(n)
         self.stop_points = executor.centres[:, 0].copy()
 
     def __call__(self, xy: np.ndarray) -> np.ndarray:
-        ex, g = self.executor, self.gains
-        rows = np.arange(ex.adg.n_robots)
+        ex, g, rows = self.executor, self.gains, self.rows
         targets = ex.targets()
         v = g.position_gain * (targets - xy)
         norm = np.linalg.norm(v, axis=1, keepdims=True)
