@@ -10,8 +10,10 @@ Planners: sigma, dhc, es, wp, fi (learned: a checkpoint, by default the one ship
 sigma/policy/weights/<name>.pt), pibt, lacam (classical: --time-limit per instance). Several
 planners share one table; --checkpoint FILE... is given to the learned ones in order.
 Test sets: project .npz files or a shipped set's short name (room-40-8), SIGMA/DHC pickles
-(.pth/.pkl), MovingAI .scen files (with --agents N...: one setting per count); --suite SIZE...
-adds every shipped set of those map sizes (only the --agents counts, if given).
+(.pth/.pkl), MovingAI .scen files (with --agents N...: one setting per count), POGEMA's map
+families pogema-random and pogema-mazes (with --agents N...; extra pogema; their step limit,
+128, is the default there, and the table adds POGEMA's sum of costs); --suite SIZE... adds
+every shipped set of those map sizes (only the --agents counts, if given).
 --limit N keeps the first N instances of each setting. Learned planners roll out --batch B
 episodes of a setting together (one network forward per step for all of them; 1: one episode at
 a time); in float32 the episodes come out as one-episode rollouts, for any --batch and
@@ -45,6 +47,10 @@ from . import (
     to_markdown,
 )
 from .runner import shielded_label
+from .suite import is_pogema_family
+
+POGEMA_STEPS = 128
+"""POGEMA's episode length on its map families (`sigma.interop.pogema_env.FAMILY_STEPS`)."""
 
 
 class _UsageError(Exception):
@@ -76,7 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", type=int, default=DEFAULT_BATCH, metavar="B",
                    help=f"episodes a learned planner rolls out together (default "
                         f"{DEFAULT_BATCH}; 1: one at a time)")
-    p.add_argument("--max-steps", type=int, default=512, help="episode step limit (default 512)")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="episode step limit (default 512; 128 when every test set is a POGEMA "
+                        "family, as POGEMA's protocol)")
     p.add_argument("--time-limit", type=float, default=10.0,
                    help="seconds per instance for classical planners (default 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of the planners and of torch")
@@ -125,6 +133,10 @@ def main(argv: list[str] | None = None) -> int:
             raise EvalError(f"--workers must be >= 1, got {args.workers}")
         if args.batch < 1:
             raise EvalError(f"--batch must be >= 1, got {args.batch}")
+        if args.max_steps is None:
+            only_pogema = bool(args.testset) and not args.suite and all(
+                is_pogema_family(t) for t in args.testset)
+            args.max_steps = POGEMA_STEPS if only_pogema else 512
         if args.max_steps < 1:
             raise EvalError(f"--max-steps must be >= 1, got {args.max_steps}")
         if args.seed < 0:

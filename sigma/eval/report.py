@@ -28,6 +28,9 @@ from .suite import EvalError, SettingKey
 
 JSON_FORMAT = "sigma-eval/1"
 METRICS = ("EL", "AR", "SR")
+SOC = "SoC"
+"""The extra column group: mean sum of costs (shown for POGEMA's map families, whose protocol
+reports it, or when asked for)."""
 LOWER_BOUND_ROW = "makespan LB"
 
 
@@ -52,7 +55,16 @@ def _labels(reports: Sequence[EvalReport]) -> list[str]:
     return [f"{lab} #{i + 1}" if labels.count(lab) > 1 else lab for i, lab in enumerate(labels)]
 
 
-def _table(reports: Sequence[EvalReport]) -> tuple[list[int], list[tuple[str, object]]]:
+def metrics_of(reports: Sequence[EvalReport], sum_of_costs: bool | None = None) -> tuple[str, ...]:
+    """The column groups: EL, AR, SR, and SoC where asked for (`None`: where any setting is on
+    one of POGEMA's map families)."""
+    if sum_of_costs is None:
+        sum_of_costs = any(s.maps.startswith("POGEMA") for r in reports for s in r.settings)
+    return METRICS + ((SOC,) if sum_of_costs else ())
+
+
+def _table(reports: Sequence[EvalReport], metrics: Sequence[str] = METRICS,
+           ) -> tuple[list[int], list[tuple[str, object]]]:
     """The agent columns and the rows: ("block", title) or ("row", [label, *cells])."""
     if not reports:
         raise ValueError("no reports to tabulate")
@@ -72,7 +84,7 @@ def _table(reports: Sequence[EvalReport]) -> tuple[list[int], list[tuple[str, ob
                               f"agents ({each})"))
         for label, summ in zip(_labels(reports), summaries, strict=True):
             cells = [label]
-            for metric in ("EL", "AR", "SR"):
+            for metric in metrics:
                 for n in counts:
                     m = summ.get(by_n[n]) if n in by_n else None
                     cells.append(_cell(metric, m))
@@ -81,7 +93,7 @@ def _table(reports: Sequence[EvalReport]) -> tuple[list[int], list[tuple[str, ob
         for n in counts:
             m = next((summ[by_n[n]] for summ in summaries if n in by_n and by_n[n] in summ), None)
             lb.append("-" if m is None else f"{m.makespan_lower_bound:.2f}")
-        lb += ["-"] * (2 * len(counts))
+        lb += ["-"] * ((len(metrics) - 1) * len(counts))
         rows.append(("row", lb))
     return counts, rows
 
@@ -93,16 +105,28 @@ def _cell(metric: str, m: Metrics | None) -> str:
         return f"{m.episode_length:.2f}"
     if metric == "AR":
         return _pct(m.arrival_rate, 2)
+    if metric == SOC:
+        return "-" if m.sum_of_costs is None else f"{m.sum_of_costs:.1f}"
     return _pct(m.success_rate, 0)
 
 
-def notes(reports: Sequence[EvalReport]) -> list[str]:
+def notes(reports: Sequence[EvalReport], metrics: Sequence[str] = METRICS) -> list[str]:
     """What a reader of the table must know: the protocol, and AR counted without data."""
     first = reports[0]
     out = [f"EL (lower is better): episode length in steps, {first.max_steps} for an unsolved "
            f"episode; AR (higher is better): fraction of agents on their goals at the end; SR "
            f"(higher is better): fraction of episodes solved within {first.max_steps} steps; "
            f"{LOWER_BOUND_ROW}: mean longest shortest path (no plan can finish sooner)."]
+    if SOC in metrics:
+        out.append(f"SoC (lower is better): mean sum of costs, each agent's last arrival on its "
+                   f"goal or {first.max_steps} if it is not there at the end; POGEMA's SoC "
+                   f"except that an agent starting on its goal costs 0 here, 1 there. SR is "
+                   f"POGEMA's CSR and AR its ISR.")
+        for label, r in zip(_labels(reports), reports, strict=True):
+            unknown = sum(e.sum_of_costs is None for e in r.episodes)
+            if unknown:
+                out.append(f"{label}: {unknown} of {len(r.episodes)} episodes have no plan to "
+                           f"cost; SoC is the mean over the others.")
     for label, r in zip(_labels(reports), reports, strict=True):
         unknown = [e for e in r.episodes if not e.arrived_known]
         if unknown:
@@ -113,24 +137,27 @@ def notes(reports: Sequence[EvalReport]) -> list[str]:
     return out
 
 
-def format_table(reports: Sequence[EvalReport]) -> str:
-    """The results table as aligned plain text."""
-    counts, rows = _table(reports)
+def format_table(reports: Sequence[EvalReport], sum_of_costs: bool | None = None) -> str:
+    """The results table as aligned plain text (`sum_of_costs`: as `metrics_of`)."""
+    metrics = metrics_of(reports, sum_of_costs)
+    g_n = len(metrics)
+    counts, rows = _table(reports, metrics)
     cells = [body for kind, body in rows if kind == "row"]
     k = len(counts)
     label_w = max(len("Method"), *(len(c[0]) for c in cells))
-    col_w = [max(len(str(counts[j % k])), *(len(c[1 + j]) for c in cells)) for j in range(3 * k)]
-    group_w = [sum(col_w[g * k:(g + 1) * k]) + 2 * (k - 1) for g in range(3)]
+    col_w = [max(len(str(counts[j % k])), *(len(c[1 + j]) for c in cells))
+             for j in range(g_n * k)]
+    group_w = [sum(col_w[g * k:(g + 1) * k]) + 2 * (k - 1) for g in range(g_n)]
 
     def line(first: str, parts: Sequence[str]) -> str:
         return f"{first:<{label_w}} | " + " || ".join(
             "  ".join(f"{p:>{w}}" for p, w in zip(parts[g * k:(g + 1) * k],
                                                   col_w[g * k:(g + 1) * k], strict=True))
-            for g in range(3))
+            for g in range(g_n))
 
     header1 = f"{'':<{label_w}} | " + " || ".join(
-        metric.center(w) for metric, w in zip(METRICS, group_w, strict=True))
-    header2 = line("Method", [str(n) for n in counts] * 3)
+        metric.center(w) for metric, w in zip(metrics, group_w, strict=True))
+    header2 = line("Method", [str(n) for n in counts] * g_n)
     width = len(header2)
     out = [header1.rstrip(), header2]
     for kind, body in rows:
@@ -139,20 +166,23 @@ def format_table(reports: Sequence[EvalReport]) -> str:
         else:
             out.append(line(body[0], body[1:]))
     out.append("=" * width)
-    return "\n".join(out + notes(reports)) + "\n"
+    return "\n".join(out + notes(reports, metrics)) + "\n"
 
 
-def to_markdown(reports: Sequence[EvalReport]) -> str:
+def to_markdown(reports: Sequence[EvalReport], sum_of_costs: bool | None = None) -> str:
     """The results table as a markdown table, a bold row opening each map-size block."""
-    counts, rows = _table(reports)
-    head = ["Method"] + [f"{metric} {n}" for metric in METRICS for n in counts]
-    out = ["| " + " | ".join(head) + " |", "|:---|" + "---:|" * (3 * len(counts))]
+    metrics = metrics_of(reports, sum_of_costs)
+    counts, rows = _table(reports, metrics)
+    cols = len(metrics) * len(counts)
+    head = ["Method"] + [f"{metric} {n}" for metric in metrics for n in counts]
+    out = ["| " + " | ".join(head) + " |", "|:---|" + "---:|" * cols]
     for kind, body in rows:
         if kind == "block":
-            out.append(f"| **{body}** |" + " |" * (3 * len(counts)))
+            out.append(f"| **{body}** |" + " |" * cols)
         else:
             out.append("| " + " | ".join(body) + " |")
-    return "\n".join(out) + "\n\n" + "\n".join(f"- {n}" for n in notes(reports)) + "\n"
+    return ("\n".join(out) + "\n\n" + "\n".join(f"- {n}" for n in notes(reports, metrics))
+            + "\n")
 
 
 def check_output(path: Path | None, option: str) -> None:
@@ -207,7 +237,8 @@ def report_dict(report: EvalReport) -> dict:
              "arrival_rate": e.result.arrival_rate, "max_steps": e.max_steps,
              "makespan_lower_bound": e.makespan_lower_bound, "status": e.status,
              "makespan": e.makespan, "arrived_known": e.arrived_known, "message": e.message,
-             "shield_changed": e.shield_changed, "wall_s": round(e.wall_s, 4)}
+             "shield_changed": e.shield_changed, "sum_of_costs": e.sum_of_costs,
+             "wall_s": round(e.wall_s, 4)}
             for e in report.episodes
         ],
     }

@@ -61,6 +61,7 @@ from sigma.grid.metrics import EpisodeResult, Metrics, summarize
 from sigma.planners import (
     PLANNERS,
     SHIELD_MODES,
+    Plan,
     PlanViolation,
     Shield,
     make_planner,
@@ -193,11 +194,14 @@ class EpisodeRecord:
     shield_changed: float | None = None
     """A shielded learned planner: the share of the policy's greedy actions the shield
     replaced in this episode; None without a shield."""
+    sum_of_costs: int | None = None
+    """`EpisodeResult.sum_of_costs` of the executed episode (a classical plan run to the step
+    limit); None where a classical planner returned no plan."""
 
     @property
     def result(self) -> EpisodeResult:
         return EpisodeResult(self.success, self.steps, self.arrived, self.n_agents,
-                             self.max_steps, self.makespan_lower_bound)
+                             self.max_steps, self.makespan_lower_bound, self.sum_of_costs)
 
     @property
     def episode_length(self) -> int:
@@ -397,9 +401,13 @@ class EpisodeRunner:
                 return {"success": False, "steps": limit, "arrived": 0, "status": "invalid",
                         "arrived_known": False, "message": f"invalid plan: {exc}"}
             t = min(plan.makespan, limit)
-            arrived = int(np.all(plan.paths[t] == inst.goals, axis=1).sum())
+            there = np.all(plan.paths[t] == inst.goals, axis=1)
+            arrived = int(there.sum())
             ok = plan.makespan <= limit
+            # The plan executed up to the step limit, costed as `GridEnv.sum_of_costs`.
+            soc = int(np.where(there, Plan(plan.paths[:t + 1]).arrival_times(), t).sum())
             return {"success": ok, "steps": t, "arrived": arrived, "makespan": plan.makespan,
+                    "sum_of_costs": soc,
                     "status": "solved" if ok else "step_limit",
                     "message": "" if ok else f"plan makespan {plan.makespan} > {limit} steps"}
         arrived = (result.stats or {}).get("arrived")
@@ -425,7 +433,8 @@ def _result_fields(env: GridEnv, shield: Shield | None = None) -> dict:
     r = EpisodeResult.from_env(env)
     return {"success": r.success, "steps": r.steps, "arrived": r.arrived,
             "status": "solved" if r.success else "step_limit",
-            "shield_changed": None if shield is None else shield.changed}
+            "shield_changed": None if shield is None else shield.changed,
+            "sum_of_costs": r.sum_of_costs}
 
 
 # --------------------------------------------------------------------------------------------

@@ -2,8 +2,10 @@
 settings (map kind and size, agent count) as the paper's results table groups them.
 
 A test set is named by a path (project `.npz`, SIGMA/DHC `.pth`/`.pkl`/`.pickle`, MovingAI
-`.scen`) or by the short name of a shipped set (`room-40-8`); `suite_paths([20, 40])` lists the
-shipped sets of those map sizes. Bad input raises `EvalError`, one line naming the file.
+`.scen`), by the short name of a shipped set (`room-40-8`), or by one of POGEMA's map families
+(`pogema-random`, `pogema-mazes`: 128 maps each, the agents placed by POGEMA's own generator;
+extra `pogema`); `suite_paths([20, 40])` lists the shipped sets of those map sizes. Bad input
+raises `EvalError`, one line naming the file.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 INSTANCE_SUFFIXES = (".npz", ".pth", ".pkl", ".pickle", ".scen")
 _SHORT_NAME = re.compile(r"^room-(\d+)-(\d+)(?:\.npz)?$")
 _SCEN_SUFFIX = re.compile(r"-(?:random|even)-\d+$")
+_POGEMA_FAMILY = re.compile(r"^pogema-(random|mazes)$")
 
 
 class EvalError(ValueError):
@@ -35,6 +38,7 @@ class SettingKey:
     """One column of the results table: map size and kind, and agent count."""
 
     height: int
+    """0 (as `width`) for a family of maps of several sizes; `maps` then says the sizes."""
     width: int
     maps: str
     """What the maps are: `room` for the project's room sets, the MovingAI map name for a
@@ -44,6 +48,8 @@ class SettingKey:
     @property
     def group(self) -> str:
         """The table block this setting belongs to (one map size and kind)."""
+        if self.height == 0:
+            return self.maps
         return f"{self.height} x {self.width} {self.maps}"
 
     def __str__(self) -> str:
@@ -111,6 +117,33 @@ def suite_paths(sizes: Iterable[int], agent_counts: Sequence[int] | None = None)
     return paths
 
 
+def is_pogema_family(spec: str | Path) -> bool:
+    """Whether a test-set argument names one of POGEMA's map families (`pogema-mazes`)."""
+    return bool(_POGEMA_FAMILY.match(str(spec)))
+
+
+def pogema_family_cases(spec: str, n_agents: int,
+                        ) -> tuple[SettingKey, list[Case]]:
+    """The setting and cases of a POGEMA map family with `n_agents` agents per map."""
+    from sigma.interop import MissingExtraError
+
+    family = _POGEMA_FAMILY.match(spec).group(1)
+    try:
+        from sigma.interop.pogema_env import FAMILY_SEED, family_instances
+
+        found = family_instances(family, n_agents)
+    except MissingExtraError as exc:
+        raise EvalError(f"{spec}: {exc}") from None
+    except InstanceError as exc:
+        raise EvalError(str(exc)) from None
+    hs = sorted({c.instance.shape[0] for c in found})
+    ws = sorted({c.instance.shape[1] for c in found})
+    kind = f"POGEMA {family} ({hs[0]}-{hs[-1]} x {ws[0]}-{ws[-1]})"
+    cases = [Case(c.instance, spec, i, f"{spec}/{c.map_name} (seed {FAMILY_SEED})")
+             for i, c in enumerate(found)]
+    return SettingKey(0, 0, kind, n_agents), cases
+
+
 def _read(path: Path, n_agents: int | None) -> tuple[str, list[Instance]]:
     """(maps kind, instances) of one file."""
     suffix = path.suffix.lower()
@@ -164,11 +197,21 @@ def load_suite(
         raise EvalError(f"--limit must be >= 1, got {limit}")
     if agents is not None and any(n < 1 for n in agents):
         raise EvalError(f"--agents must be >= 1, got {list(agents)}")
-    paths = [resolve_testset(t) for t in testsets] + suite_paths(suite, agents)
-    if not paths:
+    testsets = list(testsets)
+    families = list(dict.fromkeys(str(t) for t in testsets if is_pogema_family(t)))
+    paths = [resolve_testset(t) for t in testsets if not is_pogema_family(t)] \
+        + suite_paths(suite, agents)
+    if not paths and not families:
         raise EvalError("no test set: pass --testset PATH... or --suite SIZE...")
+    if families and not agents:
+        raise EvalError(f"{families[0]}: a POGEMA map family needs --agents N... (how many "
+                        f"agents per map)")
     seen: set[Path] = set()
     by_setting: dict[SettingKey, list[Case]] = {}
+    for family in families:
+        for n in agents or ():
+            key, cases = pogema_family_cases(family, n)
+            by_setting[key] = cases
     for path in paths:
         if path.resolve() in seen:
             continue
@@ -181,6 +224,7 @@ def load_suite(
                 h, w = case.instance.shape
                 key = SettingKey(h, w, kind, case.instance.n_agents)
                 by_setting.setdefault(key, []).append(case)
-    if agents and not suite and not any(p.suffix.lower() == ".scen" for p in paths):
-        raise EvalError("--agents applies to .scen test sets and --suite only")
+    if agents and not suite and not families \
+            and not any(p.suffix.lower() == ".scen" for p in paths):
+        raise EvalError("--agents applies to .scen test sets, POGEMA families and --suite only")
     return {key: (cases[:limit] if limit else cases) for key, cases in sorted(by_setting.items())}

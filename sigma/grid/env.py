@@ -139,6 +139,19 @@ class GridEnv:
         return self._tiebreak + self._since_goal
 
     @property
+    def arrival_steps(self) -> np.ndarray:
+        """(n,) the step count at which each agent last stepped onto its goal (0: it started
+        there and never left); meaningful for the agents now on their goals."""
+        return self._arrived_at.copy()
+
+    @property
+    def sum_of_costs(self) -> int:
+        """The episode's sum of costs so far: for each agent, the step it reached its goal for
+        good (its last arrival) if it stands there now, otherwise the steps taken. An agent
+        that starts on its goal and stays costs 0."""
+        return int(np.where(self.on_goal, self._arrived_at, self.steps).sum())
+
+    @property
     def ranks(self) -> np.ndarray:
         """(n,) each agent's place in PIBT's order by `priorities` (0 goes first)."""
         order = np.argsort(-self.priorities, kind="stable")
@@ -152,6 +165,7 @@ class GridEnv:
         self.steps = 0
         self._done = False
         self._since_goal = (~self.on_goal).astype(np.int64)
+        self._arrived_at = np.zeros(self.n_agents, dtype=np.int64)
         return self.observe()
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
@@ -173,6 +187,48 @@ class GridEnv:
             self._rank_padded[rows + r, cols + r] = self.n_agents
         return obs.copy(), self._positions.copy()
 
+    def advance_to(self, positions: object) -> tuple[np.ndarray, np.ndarray]:
+        """Take one step whose outcome another simulator decided (POGEMA, a fleet): every agent
+        is now at `positions` (n, 2), one move or a stay from where it was. The step count, goal
+        bookkeeping and `done` advance as in `step`, with no rewards; returns `observe()`.
+        Positions that no step of this grid can reach (off the map, on an obstacle, two agents
+        in one cell, a jump of more than one cell) raise ValueError naming the agent."""
+        if self._done:
+            raise RuntimeError("advance_to() called on a finished episode; call reset() first")
+        pos = np.asarray(positions)
+        n = self.n_agents
+        if pos.shape != (n, 2) or not np.issubdtype(pos.dtype, np.integer):
+            raise ValueError(f"expected ({n}, 2) integer cells, got shape {pos.shape} "
+                             f"dtype {pos.dtype}")
+        pos = pos.astype(np.int64)
+        h, w = self.instance.shape
+        inside = (pos[:, 0] >= 0) & (pos[:, 0] < h) & (pos[:, 1] >= 0) & (pos[:, 1] < w)
+        bad = ~inside
+        bad[inside] = self.instance.map[pos[inside, 0], pos[inside, 1]] != 0
+        jump = np.abs(pos - self._positions).sum(axis=1) > 1
+        cells = pos[:, 0] * w + pos[:, 1]
+        order = np.argsort(cells, kind="stable")
+        shared = np.zeros(n, dtype=bool)
+        shared[order[1:][cells[order[1:]] == cells[order[:-1]]]] = True
+        problem = bad | jump | shared
+        if problem.any():
+            i = int(np.argmax(problem))
+            where = f"agent {i}: {tuple(int(v) for v in pos[i])}"
+            if bad[i]:
+                raise ValueError(f"{where} is off the {h} x {w} map or on an obstacle")
+            if jump[i]:
+                raise ValueError(f"{where} is more than one move from "
+                                 f"{tuple(int(v) for v in self._positions[i])}")
+            raise ValueError(f"{where} is also the cell of an agent before it")
+        was_on_goal = self.on_goal
+        self._positions = pos
+        self.steps += 1
+        on_goal = self.on_goal
+        self._arrived_at[on_goal & ~was_on_goal] = self.steps
+        self._since_goal = np.where(on_goal, 0, self._since_goal + 1)
+        self._done = bool(on_goal.all()) or self.steps >= self.max_steps
+        return self.observe()
+
     def step(
         self, actions: object
     ) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray, bool, StepInfo]:
@@ -185,6 +241,7 @@ class GridEnv:
                                                  self.rotations)
         self.steps += 1
         on_goal = self.on_goal
+        self._arrived_at[on_goal & ~was_on_goal] = self.steps
         self._since_goal = np.where(on_goal, 0, self._since_goal + 1)
         success = bool(on_goal.all())
         timeout = not success and self.steps >= self.max_steps

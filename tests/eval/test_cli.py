@@ -15,7 +15,7 @@ from sigma.grid.metrics import EpisodeResult, summarize
 EPISODE_KEYS = {"testset", "index", "instance", "group", "maps", "height", "width", "n_agents",
                 "success", "steps", "episode_length", "arrived", "arrival_rate", "max_steps",
                 "makespan_lower_bound", "status", "makespan", "arrived_known", "message",
-                "shield_changed", "wall_s"}
+                "shield_changed", "sum_of_costs", "wall_s"}
 SETTING_KEYS = ("maps", "height", "width", "n_agents")
 
 
@@ -173,13 +173,15 @@ def _bad_inputs(tmp_path, checkpoints):
         "bad batch": (["--planner", "pibt", "--testset", f"{t}/ok.pth", "--batch", "0"], "--batch must be >= 1"),
         "json folder missing": (["--planner", "pibt", "--testset", f"{t}/ok.pth", "--json", f"{t}/no/x.json"], "does not exist"),
         "negative seed": (["--planner", "pibt", "--testset", f"{t}/ok.pth", "--seed", "-1"], "--seed must be >= 0"),
+        "pogema without agents": (["--planner", "pibt", "--testset", "pogema-mazes"], "pogema-mazes: a POGEMA map family needs --agents"),
     }
 
 
 BAD = ["missing file", "malformed npz", "malformed pickle", "scen without agents",
        "scen too few agents", "agents without scen", "unknown planner", "variant mismatch",
        "corrupt checkpoint", "checkpoint count", "no test set", "unknown size", "folder",
-       "bad option value", "bad limit", "bad batch", "json folder missing", "negative seed"]
+       "bad option value", "bad limit", "bad batch", "json folder missing", "negative seed",
+       "pogema without agents"]
 
 
 @pytest.mark.parametrize("case", BAD)

@@ -182,3 +182,53 @@ def test_priorities_follow_pibts_rule_and_the_priority_channel_shows_who_outrank
     assert seen_outranked > 100
     on_goal = env.on_goal
     np.testing.assert_array_less(env.priorities[on_goal], 1.0)  # eps alone on the goal
+
+
+# --------------------------------------------------------------------------------------------
+# Sum of costs and advance_to (steps decided by another simulator).
+
+
+def _corridor() -> Instance:
+    grid = np.ones((3, 6), dtype=np.int8)
+    grid[1, :] = 0
+    return Instance(grid, np.array([[1, 0], [1, 5]]), np.array([[1, 2], [1, 5]]))
+
+
+def test_sum_of_costs_counts_last_arrivals_and_unarrived_agents_at_the_steps_taken():
+    env = GridEnv(_corridor(), max_steps=10)
+    assert env.sum_of_costs == 0  # agent 1 starts on its goal: costs 0
+    env.step([4, 0])
+    assert env.sum_of_costs == 1  # agent 0 is not there yet: costs the steps taken
+    env.step([4, 3])              # agent 0 arrives at step 2, agent 1 leaves its goal
+    assert env.arrival_steps[0] == 2 and env.sum_of_costs == 2 + 2
+    env.step([0, 4])              # agent 1 back at step 3: its last arrival counts
+    assert env.done and env.sum_of_costs == 2 + 3
+
+
+def test_advance_to_follows_steps_and_observes_as_step_does():
+    inst = sample_instance(room_map(16, seed=3), 6, seed=3)
+    stepped, followed = GridEnv(inst, max_steps=30), GridEnv(inst, max_steps=30)
+    rng = np.random.default_rng(0)
+    while not stepped.done:
+        (obs, pos), _, done, _ = stepped.step(rng.integers(0, 5, inst.n_agents))
+        obs2, pos2 = followed.advance_to(pos)
+        assert np.array_equal(obs, obs2) and np.array_equal(pos, pos2)
+        assert followed.done == done and followed.sum_of_costs == stepped.sum_of_costs
+    with pytest.raises(RuntimeError, match="finished episode"):
+        followed.advance_to(pos)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda p: p[:1], r"expected \(2, 2\) integer cells"),
+    (lambda p: p.astype(float), "integer cells"),
+    (lambda p: np.array([[0, 0], p[1]]), r"agent 0: \(0, 0\) is off the 3 x 6 map or on an obstacle"),
+    (lambda p: np.array([[1, 2], p[1]]), r"agent 0: \(1, 2\) is more than one move from \(1, 0\)"),
+    (lambda p: np.array([[1, 1], [1, 1]]), r"agent 1: \(1, 1\) is also the cell of an agent"),
+])
+def test_advance_to_refuses_positions_no_step_reaches(change, message):
+    env = GridEnv(_corridor())
+    for _ in range(3):
+        env.step([0, 3])  # agent 1 to (1, 2)
+    with pytest.raises(ValueError, match=message):
+        env.advance_to(change(np.array([[1, 0], [1, 2]])))
+    assert env.steps == 3  # nothing changed
