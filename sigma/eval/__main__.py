@@ -19,7 +19,8 @@ episodes of a setting together (one network forward per step for all of them; 1:
 a time); in float32 the episodes come out as one-episode rollouts, for any --batch and
 --workers (how far that is guaranteed: sigma.eval.runner). --shield pibt runs the learned
 planners inside the collision shield (sigma.planners.Shield; the rows are then named
-"sigma + pibt shield"); the default, none, is the paper's protocol. Progress goes to stderr.
+"sigma + pibt shield"); the default, none, is the paper's protocol; --shield none pibt runs
+each learned planner both ways, side by side. Progress goes to stderr.
 Exit status: 0 done, 2 bad input (a one-line message on stderr).
 """
 
@@ -92,10 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="learned policies' encoder precision (default float32, in which batched "
                         "episodes equal one-by-one ones; auto: bfloat16 where the CPU runs it "
                         "natively, as the fleet decides)")
-    p.add_argument("--shield", choices=SHIELD_MODES, default="none",
+    p.add_argument("--shield", nargs="+", choices=SHIELD_MODES, default=["none"],
+                   metavar="MODE",
                    help="learned planners' collision shield: none (default, the paper's "
                         "protocol) or pibt (PIBT with the policy's preferences; "
-                        "sigma.planners.Shield)")
+                        "sigma.planners.Shield); several (none pibt): each learned planner "
+                        "once in each, side by side")
     p.add_argument("--json", type=Path, metavar="OUT", help="write the full report as JSON")
     p.add_argument("--markdown", type=Path, metavar="OUT", help="write the table as markdown")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -114,14 +117,16 @@ def _prepare(args: argparse.Namespace) -> list:
     checkpoints = iter(args.checkpoint)
     repeated = {n for n, c in Counter(args.planner).items() if c > 1}
     specs = []
+    shields = list(dict.fromkeys(args.shield))
     for name in args.planner:
         ckpt = next(checkpoints, None) if name in LEARNED else None
-        label = shielded_label(name, args.shield) if name in LEARNED else name
-        if name in repeated and ckpt is not None:
-            label = f"{label} ({ckpt.stem})"
-        specs.append(prepare_planner(name, ckpt, precision=args.precision,
-                                     time_limit=args.time_limit, label=label,
-                                     shield=args.shield if name in LEARNED else "none"))
+        for shield in shields if name in LEARNED else ["none"]:
+            label = shielded_label(name, shield) if name in LEARNED else name
+            if name in repeated and ckpt is not None:
+                label = f"{label} ({ckpt.stem})"
+            specs.append(prepare_planner(name, ckpt, precision=args.precision,
+                                         time_limit=args.time_limit, label=label,
+                                         shield=shield if name in LEARNED else "none"))
     return specs
 
 
@@ -187,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         "time_limit_s": args.time_limit,
         "seed": args.seed,
         "precision": args.precision,
-        "shield": args.shield,
+        "shield": args.shield[0] if len(args.shield) == 1 else args.shield,
     }
     try:
         if args.json:

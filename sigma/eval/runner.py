@@ -410,10 +410,13 @@ class EpisodeRunner:
                     "sum_of_costs": soc,
                     "status": "solved" if ok else "step_limit",
                     "message": "" if ok else f"plan makespan {plan.makespan} > {limit} steps"}
-        arrived = (result.stats or {}).get("arrived")
+        stats = result.stats or {}
+        arrived = stats.get("arrived")
         known = arrived is not None
+        soc = stats.get("sum_of_costs")  # a rollout that ran out of steps (PIBT) has one
         return {"success": False, "steps": limit, "arrived": int(arrived) if known else 0,
-                "status": result.status, "arrived_known": known, "message": result.message}
+                "status": result.status, "arrived_known": known, "message": result.message,
+                "sum_of_costs": None if soc is None else int(soc)}
 
 
 @dataclass

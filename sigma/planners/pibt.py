@@ -119,11 +119,17 @@ class PIBTPlanner:
             configs.append(q)
         elapsed = time.perf_counter() - t0
         if not np.array_equal(configs[-1], goals):
-            arrived = int((configs[-1] == goals).sum())
+            there = configs[-1] == goals
+            arrived = int(there.sum())
+            # the rollout as executed: an agent on its goal costs its last arrival, the others
+            # the steps taken (GridEnv.sum_of_costs)
+            ran = Plan(pibt.space.to_cells(np.stack(configs)))
+            soc = int(np.where(there, ran.arrival_times(), ran.makespan).sum())
             return PlanResult("failed", None, elapsed, self.name,
                               f"{arrived}/{instance.n_agents} agents on goal after "
                               f"{self.max_steps} steps",
-                              {"steps": self.max_steps, "arrived": arrived})
+                              {"steps": self.max_steps, "arrived": arrived,
+                               "sum_of_costs": soc})
         paths = pibt.space.to_cells(np.stack(configs))
         return PlanResult("solved", Plan(paths), elapsed, self.name,
                           stats={"steps": len(configs) - 1})

@@ -83,3 +83,17 @@ def test_a_bad_shield_is_refused(capsys):
                       "room-20-4"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: argument --shield: invalid choice: 'sometimes'")
+
+
+def test_several_shield_modes_put_each_learned_planner_in_each_side_by_side(
+        checkpoints, tmp_path, capsys):
+    out_json = tmp_path / "both.json"
+    assert eval_main(["--planner", "sigma", "pibt", "--checkpoint", str(checkpoints["sigma"]),
+                      "--testset", "room-20-8", "--limit", "2", "--max-steps", "48",
+                      "--shield", "none", "pibt", "--quiet", "--json", str(out_json)]) == 0
+    out = capsys.readouterr().out
+    data = json.loads(out_json.read_text())
+    assert [r["label"] for r in data["reports"]] == ["sigma", "sigma + pibt shield", "pibt"]
+    assert [r["shield"] for r in data["reports"]] == ["none", "pibt", None]
+    assert data["config"]["shield"] == ["none", "pibt"]
+    assert "sigma + pibt shield |" in out and "\nsigma " in out

@@ -157,3 +157,17 @@ def test_pibt_with_fixed_ties_decides_by_the_state_alone_and_breaks_no_rule():
     assert all(np.array_equal(runs[0], r) for r in runs[1:])
     random = [PIBT(inst, seed=s).next_actions(inst.starts) for s in range(8)]
     assert any(not np.array_equal(random[0], r) for r in random[1:])  # random ties differ
+
+
+def test_a_pibt_rollout_that_runs_out_of_steps_reports_its_sum_of_costs_as_executed():
+    from sigma.grid.formats import read_testset
+    from sigma.grid.testsets import shipped_path
+
+    inst = read_testset(shipped_path(20, 32))[0][0]
+    full = PIBTPlanner(max_steps=512).plan(inst).plan
+    cut = PIBTPlanner(max_steps=6).plan(inst)
+    assert cut.status == "failed" and full.makespan > 6
+    env = GridEnv(inst, max_steps=6)  # PIBT's first six steps, replayed under DHC's rules
+    for t in range(6):
+        env.advance_to(full.paths[t + 1])
+    assert cut.stats["sum_of_costs"] == env.sum_of_costs
