@@ -24,10 +24,12 @@ without it.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
-from importlib import resources
+from importlib import import_module, resources
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -36,7 +38,7 @@ import yaml
 
 from sigma.grid import GridEnv, Instance, InstanceError
 
-from . import require
+from . import MissingExtraError, require
 
 POGEMA_RULES = {"on_target": "nothing", "collision_system": "soft"}
 """The GridConfig settings under which POGEMA's step is ours."""
@@ -50,8 +52,29 @@ FAMILY_SEED = 0
 """The GridConfig seed that places the agents on every map (as those configs do)."""
 
 
-def _pogema():
-    return require("pogema", "pogema")
+def load_pogema() -> ModuleType:
+    """Import pogema. pogema 1.4 is written against pydantic 1 and pins it, but Ray (the `ray`
+    extra) refuses pydantic 1; pydantic 2 ships the pydantic 1 API as `pydantic.v1`, so with
+    pydantic 2 installed pogema is imported with that API in `pydantic`'s place (only while its
+    modules load; its models are then pydantic-1 models). `MissingExtraError` when absent."""
+    if "pogema" in sys.modules:
+        return sys.modules["pogema"]
+    pydantic = require("pydantic", "pogema")
+    if int(str(pydantic.VERSION).split(".")[0]) < 2:
+        return require("pogema", "pogema")
+    saved = sys.modules["pydantic"]
+    sys.modules["pydantic"] = import_module("pydantic.v1")
+    try:
+        return require("pogema", "pogema")
+    except MissingExtraError:
+        for name in [m for m in sys.modules if m == "pogema" or m.startswith("pogema.")]:
+            del sys.modules[name]  # a half-imported package must not shadow a later try
+        raise
+    finally:
+        sys.modules["pydantic"] = saved
+
+
+_pogema = load_pogema
 
 
 def to_grid_config(inst: Instance, *, max_episode_steps: int = 512, obs_radius: int = 5,

@@ -2,37 +2,40 @@
 positions in both environments step for step on the shipped test sets, the shipped SIGMA acting
 in a POGEMA env as in ours, POGEMA's metrics against ours, and its map families."""
 
-import warnings
-
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-pytest.importorskip("pogema")
-
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-from pogema import GridConfig  # noqa: E402
-
-from sigma.grid import GridEnv, InstanceError  # noqa: E402
-from sigma.grid.formats import read_testset  # noqa: E402
-from sigma.grid.rules import ACTION_DELTAS  # noqa: E402
-from sigma.grid.testsets import AGENT_COUNTS  # noqa: E402
+from sigma.grid import GridEnv, Instance, InstanceError
+from sigma.grid.formats import read_testset
+from sigma.grid.rules import ACTION_DELTAS
+from sigma.grid.testsets import AGENT_COUNTS
 from sigma.grid.testsets import settings as shipped_settings
-from sigma.interop.pogema_env import (  # noqa: E402
+from sigma.interop.pogema_env import (
     FAMILIES,
     PogemaSigmaAgent,
     family_instances,
     family_maps,
     from_grid_config,
     instance_of_env,
+    load_pogema,
     make_env,
     positions,
     to_grid_config,
 )
-from sigma.planners import Shield  # noqa: E402
-from sigma.policy import SigmaPolicy  # noqa: E402
+from sigma.planners import Shield, make_planner
+from sigma.policy import SigmaPolicy
 
-warnings.filterwarnings("ignore", category=DeprecationWarning)
+try:  # pogema through the adapter's loader (pydantic 2's v1 API where pydantic 2 is installed)
+    pogema = load_pogema()
+except ImportError as exc:
+    pytest.skip(f"pogema is not installed ({exc})", allow_module_level=True)
+GridConfig = pogema.GridConfig
+
+# pogema 1.4 reads attributes through gymnasium wrappers, which gymnasium 0.29 warns about
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning",
+                                        "ignore:.*to get variables from other wrappers")
 
 SHIPPED = [s.path for s in shipped_settings([20, 40, 60], AGENT_COUNTS) if s.path.is_file()]
 _SETS: dict = {}
@@ -91,8 +94,6 @@ def test_random_action_sequences_agree_step_for_step(path, index, seed, greedy, 
 
 def test_contention_cases_resolve_alike():
     """Hand-made cases where the rules have most to decide, each one step in both envs."""
-    from sigma.grid import Instance
-
     grid = np.zeros((5, 5), dtype=np.int8)
     cases = {
         # two movers into one free cell: the lower-numbered goes
@@ -176,7 +177,7 @@ def test_map_families_are_pogemas_validation_maps_with_pogemas_agent_placement()
             assert 17 <= h <= 21 and 17 <= w <= 21 and case.instance.n_agents == 32
             config = GridConfig(map=maps[case.map_name], num_agents=32, seed=0,
                                 on_target="nothing", collision_system="soft")
-            env = __import__("pogema").pogema_v0(grid_config=config)
+            env = pogema.pogema_v0(grid_config=config)
             env.reset()
             assert np.array_equal(positions(env), case.instance.starts)
 
@@ -219,8 +220,6 @@ def test_sigma_eval_takes_pogemas_families_with_pogemas_step_limit_and_sum_of_co
             assert e["testset"] in ("pogema-random", "pogema-mazes")
             assert e["success"] and e["sum_of_costs"] >= e["makespan_lower_bound"]
     # the planners' SoC as POGEMA counts it: replay PIBT's plan in POGEMA
-    from sigma.planners import make_planner
-
     case = family_instances("random", 8, limit=1)[0]
     plan = make_planner("pibt").plan(case.instance, time_limit=10).plan
     env = make_env(case.instance, max_episode_steps=128)
