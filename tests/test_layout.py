@@ -5,7 +5,7 @@ import importlib
 import pytest
 
 
-@pytest.mark.parametrize("name", ["sigma", "sigma.grid", "robots", "robots.mecanum", "scenes",
+@pytest.mark.parametrize("name", ["sigma", "sigma.grid", "sigma.interop", "robots", "robots.mecanum", "scenes",
                                   "hw_bridge"])
 def test_packages_import_and_say_what_they_are(name):
     module = importlib.import_module(name)
