@@ -139,9 +139,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.batch < 1:
             raise EvalError(f"--batch must be >= 1, got {args.batch}")
         if args.max_steps is None:
-            only_pogema = bool(args.testset) and not args.suite and all(
-                is_pogema_family(t) for t in args.testset)
-            args.max_steps = POGEMA_STEPS if only_pogema else 512
+            families = [t for t in args.testset if is_pogema_family(t)]
+            if families and (args.suite or len(families) < len(args.testset)):
+                raise EvalError(f"{families[0]} runs {POGEMA_STEPS} steps (POGEMA's protocol), "
+                                f"the other test sets 512: give --max-steps for all of them, or "
+                                f"evaluate them apart")
+            args.max_steps = POGEMA_STEPS if families else 512
         if args.max_steps < 1:
             raise EvalError(f"--max-steps must be >= 1, got {args.max_steps}")
         if args.seed < 0:

@@ -115,9 +115,13 @@ def _episode_error(where: str, record: object) -> str | None:
     for key in ("index", "episode_length", "makespan_lower_bound"):
         if record[key] < 0:
             return f"{where}: {key!r} is negative ({record[key]!r})"
-    for key in ("n_agents", "height", "width", "max_steps"):
+    for key in ("n_agents", "max_steps"):
         if record[key] < 1:
             return f"{where}: {key!r} should be >= 1, got {record[key]!r}"
+    for key in ("height", "width"):  # 0 and 0: a family of maps of several sizes (SettingKey)
+        if record[key] < 0 or (record[key] == 0) != (record["height"] == record["width"] == 0):
+            return (f"{where}: {key!r} should be >= 1 (or 0 with the other one, for a family "
+                    f"of map sizes), got {record[key]!r}")
     if not 0.0 <= record["arrival_rate"] <= 1.0:
         return f"{where}: 'arrival_rate' {record['arrival_rate']!r} is outside [0, 1]"
     if record["success"] and record["arrival_rate"] != 1.0:

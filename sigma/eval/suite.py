@@ -122,22 +122,24 @@ def is_pogema_family(spec: str | Path) -> bool:
     return bool(_POGEMA_FAMILY.match(str(spec)))
 
 
-def pogema_family_cases(spec: str, n_agents: int,
+def pogema_family_cases(spec: str, n_agents: int, limit: int | None = None,
                         ) -> tuple[SettingKey, list[Case]]:
-    """The setting and cases of a POGEMA map family with `n_agents` agents per map."""
+    """The setting and cases of a POGEMA map family with `n_agents` agents per map (its first
+    `limit` maps)."""
     from sigma.interop import MissingExtraError
 
     family = _POGEMA_FAMILY.match(spec).group(1)
     try:
-        from sigma.interop.pogema_env import FAMILY_SEED, family_instances
+        from sigma.interop.pogema_env import FAMILY_SEED, family_instances, family_maps
 
-        found = family_instances(family, n_agents)
+        found = family_instances(family, n_agents, limit=limit)
     except MissingExtraError as exc:
         raise EvalError(f"{spec}: {exc}") from None
     except InstanceError as exc:
         raise EvalError(str(exc)) from None
-    hs = sorted({c.instance.shape[0] for c in found})
-    ws = sorted({c.instance.shape[1] for c in found})
+    rows = [grid.split() for grid in family_maps(family).values()]  # the family, not the subset
+    hs = sorted({len(r) for r in rows})
+    ws = sorted({len(r[0]) for r in rows})
     kind = f"POGEMA {family} ({hs[0]}-{hs[-1]} x {ws[0]}-{ws[-1]})"
     cases = [Case(c.instance, spec, i, f"{spec}/{c.map_name} (seed {FAMILY_SEED})")
              for i, c in enumerate(found)]
@@ -210,7 +212,7 @@ def load_suite(
     by_setting: dict[SettingKey, list[Case]] = {}
     for family in families:
         for n in agents or ():
-            key, cases = pogema_family_cases(family, n)
+            key, cases = pogema_family_cases(family, n, limit)
             by_setting[key] = cases
     for path in paths:
         if path.resolve() in seen:

@@ -192,7 +192,8 @@ class GridEnv:
         is now at `positions` (n, 2), one move or a stay from where it was. The step count, goal
         bookkeeping and `done` advance as in `step`, with no rewards; returns `observe()`.
         Positions that no step of this grid can reach (off the map, on an obstacle, two agents
-        in one cell, a jump of more than one cell) raise ValueError naming the agent."""
+        in one cell, a jump of more than one cell, two agents swapping cells) raise ValueError
+        naming the agent."""
         if self._done:
             raise RuntimeError("advance_to() called on a finished episode; call reset() first")
         pos = np.asarray(positions)
@@ -209,8 +210,18 @@ class GridEnv:
         cells = pos[:, 0] * w + pos[:, 1]
         order = np.argsort(cells, kind="stable")
         shared = np.zeros(n, dtype=bool)
-        shared[order[1:][cells[order[1:]] == cells[order[:-1]]]] = True
-        problem = bad | jump | shared
+        same = cells[order[1:]] == cells[order[:-1]]
+        shared[order[1:][same]] = True
+        first = np.full(n, -1, dtype=np.int64)  # for a shared cell: the agent listed before
+        first[order[1:][same]] = order[:-1][same]
+        # a swap: the agent whose old cell I entered entered mine
+        old = self._positions[:, 0] * w + self._positions[:, 1]
+        holder = np.full(h * w, -1, dtype=np.int64)
+        holder[old] = np.arange(n)
+        moved = (cells != old) & ~bad & ~jump
+        other = np.where(moved, holder[np.where(moved, cells, 0)], -1)
+        swap = (other >= 0) & (cells[np.maximum(other, 0)] == old)
+        problem = bad | jump | shared | swap
         if problem.any():
             i = int(np.argmax(problem))
             where = f"agent {i}: {tuple(int(v) for v in pos[i])}"
@@ -219,7 +230,10 @@ class GridEnv:
             if jump[i]:
                 raise ValueError(f"{where} is more than one move from "
                                  f"{tuple(int(v) for v in self._positions[i])}")
-            raise ValueError(f"{where} is also the cell of an agent before it")
+            if shared[i]:
+                raise ValueError(f"{where} is also agent {int(first[i])}'s cell")
+            raise ValueError(f"{where}: agent {i} and agent {int(other[i])} swapped cells, "
+                             f"which the rules cancel")
         was_on_goal = self.on_goal
         self._positions = pos
         self.steps += 1

@@ -16,11 +16,11 @@ class MissingExtraError(ImportError):
     """An optional dependency is not installed; the message names the extra that brings it."""
 
 
-def require(module: str, extra: str) -> ModuleType:
-    """Import `module`, or raise `MissingExtraError` saying how to install it."""
+def require(module: str, extra: str, then: str = "") -> ModuleType:
+    """Import `module`, or raise `MissingExtraError` saying how to install it (`then`: a command
+    to run after the extra's install)."""
     try:
         return import_module(module)
     except ImportError as exc:
-        raise MissingExtraError(
-            f"{module} is not installed ({exc}); install the extra: "
-            f"pip install -e \".[{extra}]\"") from exc
+        how = f"pip install -e \".[{extra}]\"" + (f" && {then}" if then else "")
+        raise MissingExtraError(f"{module} is not installed ({exc}); install it: {how}") from exc

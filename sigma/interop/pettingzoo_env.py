@@ -118,9 +118,12 @@ class SigmaGridParallelEnv(_pz.ParallelEnv):
             self._rng = np.random.default_rng(seed)
         inst = (options or {}).get("instance")
         if inst is not None:
-            if not isinstance(inst, Instance) or inst.n_agents != len(self.possible_agents):
+            h, w = self.state_space.shape[1:]
+            if not isinstance(inst, Instance) or inst.n_agents != len(self.possible_agents) \
+                    or inst.shape[0] > h or inst.shape[1] > w:
                 raise ValueError(f"options['instance']: a sigma.grid.Instance with "
-                                 f"{len(self.possible_agents)} agents, got {inst!r}")
+                                 f"{len(self.possible_agents)} agents on at most {h} x {w} "
+                                 f"cells (the env's spaces), got {inst!r}")
         elif self.instances is not None:
             inst = self.instances[int(self._rng.integers(len(self.instances)))]
         else:
@@ -145,14 +148,19 @@ class SigmaGridParallelEnv(_pz.ParallelEnv):
             raise ValueError("actions: one per live agent; "
                              + (f"unknown {unknown[:3]} " if unknown else "")
                              + (f"missing {missing[:3]}" if missing else ""))
+        names = list(actions)
+        given = [actions[a] for a in names]
+        ok = np.array([np.ndim(v) == 0 and np.issubdtype(np.asarray(v).dtype, np.integer)
+                       for v in given], dtype=bool)
+        values = np.array([int(v) if good else -1 for v, good in zip(given, ok, strict=True)],
+                          dtype=np.int64)
+        bad = ~ok | (values < 0) | (values >= len(ACTION_NAMES))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"actions[{names[i]!r}]: {given[i]!r} is not an action 0..4 "
+                             f"({', '.join(ACTION_NAMES)})")
         joint = np.zeros(len(self.possible_agents), dtype=np.int64)
-        for agent, action in actions.items():
-            value = np.asarray(action)
-            if value.shape != () or not np.issubdtype(value.dtype, np.integer) \
-                    or not 0 <= int(value) < len(ACTION_NAMES):
-                raise ValueError(f"actions[{agent!r}]: {action!r} is not an action 0..4 "
-                                 f"({', '.join(ACTION_NAMES)})")
-            joint[self._index[agent]] = int(value)
+        joint[[self._index[a] for a in names]] = values
         (obs, pos), rewards, done, info = self.env.step(joint)
         agents = self.agents
         observations = self._observations(obs, pos)
@@ -183,10 +191,12 @@ class SigmaGridParallelEnv(_pz.ParallelEnv):
                 np.stack([r["position"] for r in rows]).astype(np.int64))
 
     def state(self) -> np.ndarray:
-        """(3, H, W) int8: obstacles, agents, goals (zero-padded to the largest map)."""
+        """(3, H, W) int8: obstacles, agents, goals; a map smaller than the env's largest is
+        padded with obstacles."""
         if self.env is None:
             raise RuntimeError("state() before reset()")
         out = np.zeros(self.state_space.shape, dtype=np.int8)
+        out[0] = 1
         h, w = self.env.instance.shape
         out[0, :h, :w] = self.env.instance.map
         pos, goals = self.env.positions, self.env.goals

@@ -42,6 +42,8 @@ from . import MissingExtraError, require
 
 POGEMA_RULES = {"on_target": "nothing", "collision_system": "soft"}
 """The GridConfig settings under which POGEMA's step is ours."""
+POGEMA_INSTALL = "pip install --no-deps pogema==1.4.0"
+"""The second install step of the `pogema` extra (pogema without its pins)."""
 
 FAMILIES = ("random", "mazes")
 """POGEMA's evaluation map families shipped in `sigma/interop/maps/` (MAPF-GPT's validation
@@ -57,15 +59,22 @@ def load_pogema() -> ModuleType:
     extra) refuses pydantic 1; pydantic 2 ships the pydantic 1 API as `pydantic.v1`, so with
     pydantic 2 installed pogema is imported with that API in `pydantic`'s place (only while its
     modules load; its models are then pydantic-1 models). `MissingExtraError` when absent."""
-    if "pogema" in sys.modules:
-        return sys.modules["pogema"]
-    pydantic = require("pydantic", "pogema")
-    if int(str(pydantic.VERSION).split(".")[0]) < 2:
-        return require("pogema", "pogema")
+    pydantic = require("pydantic", "pogema", POGEMA_INSTALL)
+    v1 = int(str(pydantic.VERSION).split(".")[0]) < 2
+    base = pydantic.BaseModel if v1 else import_module("pydantic.v1").BaseModel
+    loaded = sys.modules.get("pogema")
+    if loaded is not None and issubclass(getattr(loaded, "GridConfig", object), base):
+        return loaded
+    # Not imported, or imported against the wrong pydantic (a plain `import pogema` under
+    # pydantic 2 fails half-way and leaves modules whose models never validate): start over.
+    for name in [m for m in sys.modules if m == "pogema" or m.startswith("pogema.")]:
+        del sys.modules[name]
+    if v1:
+        return require("pogema", "pogema", POGEMA_INSTALL)
     saved = sys.modules["pydantic"]
     sys.modules["pydantic"] = import_module("pydantic.v1")
     try:
-        return require("pogema", "pogema")
+        return require("pogema", "pogema", POGEMA_INSTALL)
     except MissingExtraError:
         for name in [m for m in sys.modules if m == "pogema" or m.startswith("pogema.")]:
             del sys.modules[name]  # a half-imported package must not shadow a later try
@@ -78,7 +87,7 @@ _pogema = load_pogema
 
 
 def to_grid_config(inst: Instance, *, max_episode_steps: int = 512, obs_radius: int = 5,
-                   seed: int | None = None, **settings: Any):
+                   seed: int | None = None, **settings: Any) -> Any:
     """A POGEMA `GridConfig` of `inst`: its map, starts and goals, under `POGEMA_RULES` (unless
     `settings` override them) and POGEMA's MAPF observations."""
     if not isinstance(inst, Instance):
@@ -92,7 +101,7 @@ def to_grid_config(inst: Instance, *, max_episode_steps: int = 512, obs_radius: 
         obs_radius=int(obs_radius), seed=seed, **fields)
 
 
-def from_grid_config(config, name: str = "") -> Instance:
+def from_grid_config(config: Any, name: str = "") -> Instance:
     """Our `Instance` of a POGEMA `GridConfig`: its map (a list, a map string, or a registered
     `map_name`) and its agents, as given or as POGEMA's own generator places them for the
     config's seed and `num_agents`. A start or goal on an obstacle is an `InstanceError` (POGEMA
@@ -120,7 +129,7 @@ def from_grid_config(config, name: str = "") -> Instance:
     return _instance_of(grid, grid.get_agents_xy(ignore_borders=True), name)
 
 
-def _instance_of(grid, starts, name: str) -> Instance:
+def _instance_of(grid: Any, starts: Any, name: str) -> Instance:
     obstacles = np.asarray(grid.get_obstacles(ignore_borders=True))
     return Instance(map=(obstacles != 0).astype(np.int8),
                     starts=np.asarray(starts, dtype=np.int64).reshape(-1, 2),
@@ -130,20 +139,20 @@ def _instance_of(grid, starts, name: str) -> Instance:
 
 
 def make_env(inst: Instance, *, max_episode_steps: int = 512, obs_radius: int = 5,
-             **settings: Any):
+             **settings: Any) -> Any:
     """`pogema.pogema_v0` on `inst` (`to_grid_config`'s arguments)."""
     config = to_grid_config(inst, max_episode_steps=max_episode_steps, obs_radius=obs_radius,
                             **settings)
     return _pogema().pogema_v0(grid_config=config)
 
 
-def positions(env) -> np.ndarray:
+def positions(env: Any) -> np.ndarray:
     """(n, 2) int64: the agents' cells in a POGEMA env (border removed)."""
     return np.asarray(env.unwrapped.get_agents_xy(ignore_borders=True),
                       dtype=np.int64).reshape(-1, 2)
 
 
-def instance_of_env(env, name: str = "") -> Instance:
+def instance_of_env(env: Any, name: str = "") -> Instance:
     """The instance a POGEMA env is in now: its map, its agents' cells as starts, their
     targets as goals."""
     return _instance_of(env.unwrapped.grid, positions(env), name)
@@ -157,7 +166,7 @@ class PogemaSigmaAgent:
     `sigma.eval --shield pibt` do. Greedy, no randomness: the same env gives the same actions.
     """
 
-    def __init__(self, policy=None, shield: str = "none", seed: int = 0) -> None:
+    def __init__(self, policy: Any = None, shield: str = "none", seed: int = 0) -> None:
         from sigma.planners import SHIELD_MODES
         from sigma.policy import SigmaPolicy
 
@@ -171,10 +180,17 @@ class PogemaSigmaAgent:
         self._obs: tuple[np.ndarray, np.ndarray] | None = None
         self._acted = False
 
-    def reset(self, env) -> None:
+    def reset(self, env: Any) -> None:
         """Start an episode on `env` (just reset, or in any state: its cells are the starts)."""
         from sigma.planners import Shield
 
+        config = env.unwrapped.grid_config
+        other = {k: getattr(config, k) for k, v in POGEMA_RULES.items()
+                 if getattr(config, k) != v}
+        if other:
+            raise ValueError(f"PogemaSigmaAgent acts under POGEMA_RULES {POGEMA_RULES}; this "
+                             f"env has {other} (its steps would not be the ones the policy "
+                             f"was trained for)")
         inst = instance_of_env(env, "pogema env")
         self.mirror = GridEnv(inst, max_steps=10**9, **self.policy.env_options())
         self.policy.reset()
@@ -184,8 +200,9 @@ class PogemaSigmaAgent:
         self._acted = False
         torch.manual_seed(self.seed)
 
-    def act(self, env) -> list[int]:
-        """The actions for POGEMA's next step, from the env's current state."""
+    def act(self, env: Any) -> list[int]:
+        """The actions for POGEMA's next step, from the env's current state: call it once per
+        `env.step` (the policy's memory advances one step per call)."""
         if self.mirror is None:
             raise RuntimeError("PogemaSigmaAgent.act before reset(env)")
         if self._acted:  # POGEMA took a step since the last call: follow it
@@ -195,7 +212,7 @@ class PogemaSigmaAgent:
         actions = self.policy.act(obs, pos)
         if self._shield is not None:
             actions = self._shield.correct(self.policy.last_q, pos)
-        return [int(a) for a in actions]
+        return np.asarray(actions, dtype=np.int64).tolist()
 
 
 # --------------------------------------------------------------------------------------------
@@ -227,7 +244,9 @@ def family_instances(family: str, n_agents: int, seed: int = FAMILY_SEED,
     (`GridConfig(map=..., num_agents=n_agents, seed=seed)`), as MAPF-GPT's evaluation does."""
     pogema = _pogema()
     maps = family_maps(family)
-    names: Sequence[str] = list(maps)[:limit] if limit else list(maps)
+    if limit is not None and limit < 1:
+        raise ValueError(f"limit must be >= 1 (or None: every map), got {limit}")
+    names: Sequence[str] = list(maps)[:limit]
     out = []
     for name in names:
         config = pogema.GridConfig(map=maps[name], num_agents=int(n_agents), seed=seed,

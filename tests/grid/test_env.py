@@ -223,7 +223,7 @@ def test_advance_to_follows_steps_and_observes_as_step_does():
     (lambda p: p.astype(float), "integer cells"),
     (lambda p: np.array([[0, 0], p[1]]), r"agent 0: \(0, 0\) is off the 3 x 6 map or on an obstacle"),
     (lambda p: np.array([[1, 2], p[1]]), r"agent 0: \(1, 2\) is more than one move from \(1, 0\)"),
-    (lambda p: np.array([[1, 1], [1, 1]]), r"agent 1: \(1, 1\) is also the cell of an agent"),
+    (lambda p: np.array([[1, 1], [1, 1]]), r"agent 1: \(1, 1\) is also agent 0's cell"),
 ])
 def test_advance_to_refuses_positions_no_step_reaches(change, message):
     env = GridEnv(_corridor())
@@ -232,3 +232,13 @@ def test_advance_to_refuses_positions_no_step_reaches(change, message):
     with pytest.raises(ValueError, match=message):
         env.advance_to(change(np.array([[1, 0], [1, 2]])))
     assert env.steps == 3  # nothing changed
+
+
+def test_advance_to_refuses_a_swap():
+    env = GridEnv(_corridor())
+    for _ in range(3):
+        env.step([4, 3])  # agent 0 to (1, 2)... and back: they meet
+    pos = env.positions
+    assert abs(pos[0, 1] - pos[1, 1]) == 1
+    with pytest.raises(ValueError, match="agent 0 and agent 1 swapped cells"):
+        env.advance_to(pos[::-1])

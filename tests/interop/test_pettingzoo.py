@@ -95,4 +95,6 @@ def test_bad_input_is_refused_with_what_and_where():
         env.action_space("agent_3")
     with pytest.raises(ValueError, match="options\\['instance'\\]"):
         env.reset(options={"instance": sample_instance(room_map(12, seed=0), 5, seed=0)})
+    with pytest.raises(ValueError, match="at most 12 x 12 cells"):
+        env.reset(options={"instance": sample_instance(room_map(16, seed=0), 3, seed=0)})
     assert env.env.steps == 0  # the refused steps changed nothing

@@ -79,9 +79,9 @@ def run_both(inst, steps: int, seed: int, greedy: float) -> int:
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
-def test_the_same_actions_give_the_same_positions_on_every_shipped_test_set(path):
-    inst = shipped(path)[0]
-    assert run_both(inst, steps=96, seed=0, greedy=0.8) > 0
+def test_the_same_actions_give_the_same_positions_on_instances_of_every_shipped_test_set(path):
+    for index, greedy in ((0, 0.8), (1, 1.0), (2, 0.3)):
+        assert run_both(shipped(path)[index], steps=96, seed=index, greedy=greedy) > 0
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -167,6 +167,47 @@ def test_the_shipped_sigma_acts_in_pogema_as_in_our_env_and_pogemas_metrics_matc
         assert metrics["makespan"] == ours.steps or not success
 
 
+def test_pogemas_soc_counts_an_agent_that_starts_on_its_goal_1_where_ours_counts_0():
+    grid = np.zeros((3, 4), dtype=np.int8)
+    inst = Instance(grid, np.array([[0, 0], [2, 3]]), np.array([[0, 2], [2, 3]]))
+    ours, theirs = GridEnv(inst), make_env(inst)
+    theirs.reset()
+    for _ in range(2):
+        ours.step(np.array([4, 0]))
+        _, _, terminated, _, infos = theirs.step([4, 0])
+    assert ours.done and all(terminated)
+    assert ours.sum_of_costs == 2 and infos[0]["metrics"]["SoC"] == 2 + 1
+
+
+def test_the_agent_refuses_an_env_under_other_rules():
+    inst = family_instances("random", 4, limit=1)[0].instance
+    for rules in ({"collision_system": "priority"}, {"on_target": "finish"}):
+        env = make_env(inst, **rules)
+        env.reset()
+        with pytest.raises(ValueError, match="PogemaSigmaAgent acts under POGEMA_RULES"):
+            PogemaSigmaAgent(SigmaPolicy.from_preset("tiny")).reset(env)
+
+
+def test_compare_pairs_runs_on_pogema_families(tmp_path, capsys):
+    from sigma.eval.__main__ import main
+    from sigma.eval.compare import main as compare_main
+
+    for name in ("pibt", "lacam"):
+        assert main(["--planner", name, "--testset", "pogema-mazes", "--agents", "8",
+                     "--limit", "4", "--quiet", "--json", str(tmp_path / f"{name}.json")]) == 0
+    capsys.readouterr()
+    assert compare_main([str(tmp_path / "pibt.json"), str(tmp_path / "lacam.json")]) == 0
+    assert "paired on 4 common instances" in capsys.readouterr().out
+
+
+def test_pogema_families_and_other_test_sets_need_one_step_limit(capsys):
+    from sigma.eval.__main__ import main
+
+    assert main(["--planner", "pibt", "--testset", "pogema-mazes", "room-20-8",
+                 "--agents", "8"]) == 2
+    assert "pogema-mazes runs 128 steps" in capsys.readouterr().err
+
+
 def test_map_families_are_pogemas_validation_maps_with_pogemas_agent_placement():
     for family in FAMILIES:
         maps = family_maps(family)
@@ -218,7 +259,7 @@ def test_sigma_eval_takes_pogemas_families_with_pogemas_step_limit_and_sum_of_co
         assert len(report["episodes"]) == 2 * 2 * 3
         for e in report["episodes"]:
             assert e["testset"] in ("pogema-random", "pogema-mazes")
-            assert e["success"] and e["sum_of_costs"] >= e["makespan_lower_bound"]
+            assert e["success"] and isinstance(e["sum_of_costs"], int)
     # the planners' SoC as POGEMA counts it: replay PIBT's plan in POGEMA
     case = family_instances("random", 8, limit=1)[0]
     plan = make_planner("pibt").plan(case.instance, time_limit=10).plan

@@ -167,7 +167,7 @@ def test_a_pibt_rollout_that_runs_out_of_steps_reports_its_sum_of_costs_as_execu
     full = PIBTPlanner(max_steps=512).plan(inst).plan
     cut = PIBTPlanner(max_steps=6).plan(inst)
     assert cut.status == "failed" and full.makespan > 6
-    env = GridEnv(inst, max_steps=6)  # PIBT's first six steps, replayed under DHC's rules
+    env = GridEnv(inst, max_steps=6)  # PIBT's first six steps, followed in GridEnv
     for t in range(6):
         env.advance_to(full.paths[t + 1])
     assert cut.stats["sum_of_costs"] == env.sum_of_costs
