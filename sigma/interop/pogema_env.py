@@ -67,8 +67,7 @@ def load_pogema() -> ModuleType:
         return loaded
     # Not imported, or imported against the wrong pydantic (a plain `import pogema` under
     # pydantic 2 fails half-way and leaves modules whose models never validate): start over.
-    for name in [m for m in sys.modules if m == "pogema" or m.startswith("pogema.")]:
-        del sys.modules[name]
+    _forget_pogema()
     if v1:
         return require("pogema", "pogema", POGEMA_INSTALL)
     saved = sys.modules["pydantic"]
@@ -76,14 +75,15 @@ def load_pogema() -> ModuleType:
     try:
         return require("pogema", "pogema", POGEMA_INSTALL)
     except MissingExtraError:
-        for name in [m for m in sys.modules if m == "pogema" or m.startswith("pogema.")]:
-            del sys.modules[name]  # a half-imported package must not shadow a later try
+        _forget_pogema()  # a half-imported package must not shadow a later try
         raise
     finally:
         sys.modules["pydantic"] = saved
 
 
-_pogema = load_pogema
+def _forget_pogema() -> None:
+    for name in [m for m in sys.modules if m == "pogema" or m.startswith("pogema.")]:
+        del sys.modules[name]
 
 
 def to_grid_config(inst: Instance, *, max_episode_steps: int = 512, obs_radius: int = 5,
@@ -93,7 +93,7 @@ def to_grid_config(inst: Instance, *, max_episode_steps: int = 512, obs_radius: 
     if not isinstance(inst, Instance):
         raise TypeError(f"to_grid_config needs a sigma.grid.Instance, got {type(inst).__name__}")
     fields = {**POGEMA_RULES, "observation_type": "MAPF", **settings}
-    return _pogema().GridConfig(
+    return load_pogema().GridConfig(
         map=inst.map.astype(int).tolist(),
         agents_xy=[[int(r), int(c)] for r, c in inst.starts],
         targets_xy=[[int(r), int(c)] for r, c in inst.goals],
@@ -106,21 +106,24 @@ def from_grid_config(config: Any, name: str = "") -> Instance:
     `map_name`) and its agents, as given or as POGEMA's own generator places them for the
     config's seed and `num_agents`. A start or goal on an obstacle is an `InstanceError` (POGEMA
     would clear the obstacle with a warning)."""
-    pogema = _pogema()
+    pogema = load_pogema()
     if not isinstance(config, pogema.GridConfig):
         raise TypeError(f"from_grid_config needs a pogema.GridConfig, got "
                         f"{type(config).__name__}")
     where = name or "GridConfig"
     if config.map is not None and config.agents_xy and config.targets_xy:
         grid = np.asarray(config.map)
-        for what, cells in (("start", config.agents_xy), ("goal", config.targets_xy)):
-            for i, (r, c) in enumerate(cells[:config.num_agents]):
-                if not (0 <= r < grid.shape[0] and 0 <= c < grid.shape[1]):
-                    raise InstanceError(f"{where}: agent {i}'s {what} ({r}, {c}) is off the "
-                                        f"{grid.shape[0]} x {grid.shape[1]} map")
-                if grid[r, c] != 0:
-                    raise InstanceError(f"{where}: agent {i}'s {what} ({r}, {c}) is on an "
-                                        f"obstacle")
+        h, w = grid.shape
+        for what, given in (("start", config.agents_xy), ("goal", config.targets_xy)):
+            cells = np.asarray(given[:config.num_agents], dtype=np.int64).reshape(-1, 2)
+            r, c = cells[:, 0], cells[:, 1]
+            off = (r < 0) | (r >= h) | (c < 0) | (c >= w)
+            blocked = ~off
+            blocked[~off] = grid[r[~off], c[~off]] != 0
+            if (off | blocked).any():
+                i = int(np.argmax(off | blocked))
+                why = f"is off the {h} x {w} map" if off[i] else "is on an obstacle"
+                raise InstanceError(f"{where}: agent {i}'s {what} ({r[i]}, {c[i]}) {why}")
     try:
         grid = pogema.grid.Grid(grid_config=config)
     except (OverflowError, IndexError, ValueError, KeyError) as exc:
@@ -143,7 +146,7 @@ def make_env(inst: Instance, *, max_episode_steps: int = 512, obs_radius: int = 
     """`pogema.pogema_v0` on `inst` (`to_grid_config`'s arguments)."""
     config = to_grid_config(inst, max_episode_steps=max_episode_steps, obs_radius=obs_radius,
                             **settings)
-    return _pogema().pogema_v0(grid_config=config)
+    return load_pogema().pogema_v0(grid_config=config)
 
 
 def positions(env: Any) -> np.ndarray:
@@ -242,7 +245,7 @@ def family_instances(family: str, n_agents: int, seed: int = FAMILY_SEED,
                      limit: int | None = None) -> list[FamilyCase]:
     """One instance per map of the family: `n_agents` placed by POGEMA's own generator
     (`GridConfig(map=..., num_agents=n_agents, seed=seed)`), as MAPF-GPT's evaluation does."""
-    pogema = _pogema()
+    pogema = load_pogema()
     maps = family_maps(family)
     if limit is not None and limit < 1:
         raise ValueError(f"limit must be >= 1 (or None: every map), got {limit}")
