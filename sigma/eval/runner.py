@@ -401,11 +401,9 @@ class EpisodeRunner:
                 return {"success": False, "steps": limit, "arrived": 0, "status": "invalid",
                         "arrived_known": False, "message": f"invalid plan: {exc}"}
             t = min(plan.makespan, limit)
-            there = np.all(plan.paths[t] == inst.goals, axis=1)
-            arrived = int(there.sum())
+            arrived = int(np.all(plan.paths[t] == inst.goals, axis=1).sum())
             ok = plan.makespan <= limit
-            # The plan executed up to the step limit, costed as `GridEnv.sum_of_costs`.
-            soc = int(np.where(there, Plan(plan.paths[:t + 1]).arrival_times(), t).sum())
+            soc = Plan(plan.paths[:t + 1]).executed_sum_of_costs(inst.goals)  # run to the limit
             return {"success": ok, "steps": t, "arrived": arrived, "makespan": plan.makespan,
                     "sum_of_costs": soc,
                     "status": "solved" if ok else "step_limit",

@@ -119,12 +119,9 @@ class PIBTPlanner:
             configs.append(q)
         elapsed = time.perf_counter() - t0
         if not np.array_equal(configs[-1], goals):
-            there = configs[-1] == goals
-            arrived = int(there.sum())
-            # the rollout as executed: an agent on its goal costs its last arrival, the others
-            # the steps taken (GridEnv.sum_of_costs)
-            ran = Plan(pibt.space.to_cells(np.stack(configs)))
-            soc = int(np.where(there, ran.arrival_times(), ran.makespan).sum())
+            arrived = int((configs[-1] == goals).sum())
+            soc = Plan(pibt.space.to_cells(np.stack(configs))).executed_sum_of_costs(
+                instance.goals)
             return PlanResult("failed", None, elapsed, self.name,
                               f"{arrived}/{instance.n_agents} agents on goal after "
                               f"{self.max_steps} steps",

@@ -61,6 +61,12 @@ class Plan:
     def sum_of_costs(self) -> int:
         return int(self.arrival_times().sum())
 
+    def executed_sum_of_costs(self, goals: np.ndarray) -> int:
+        """The sum of costs of these steps as an episode that stops here: an agent on its goal
+        at the end costs its last arrival, any other the steps taken (`GridEnv.sum_of_costs`)."""
+        there = np.all(self.paths[-1] == np.asarray(goals), axis=1)
+        return int(np.where(there, self.arrival_times(), self.makespan).sum())
+
     def actions(self) -> np.ndarray:
         """(T, n) action ids (0 stay, 1 up, 2 down, 3 left, 4 right) that replay the plan."""
         delta = self.paths[1:] - self.paths[:-1]
