@@ -354,6 +354,28 @@ def footprint_violations(log: RunLog, half_length: float, half_width: float,
     return count, problems
 
 
+def footprint_margin(log: RunLog, half_length: float, half_width: float,
+                     tolerance: float = 1e-4) -> float | None:
+    """How close the recorded footprints came to a cell their robots did not hold: the
+    largest growth of every footprint's half-sizes (m) at which `footprint_violations` still
+    finds none (negative where the real footprints already reach one), to `tolerance`, within
+    +- 0.1 m. None where the log has no poses to check."""
+    if not log.plan or not log.states or log.grid is None:
+        return None
+    lo, hi = -0.1, 0.1
+    if footprint_violations(log, half_length + lo, half_width + lo, limit=0)[0]:
+        return lo
+    if not footprint_violations(log, half_length + hi, half_width + hi, limit=0)[0]:
+        return hi
+    while hi - lo > tolerance:  # violations only grow with the footprint: bisect
+        mid = (lo + hi) / 2
+        if footprint_violations(log, half_length + mid, half_width + mid, limit=0)[0]:
+            hi = mid
+        else:
+            lo = mid
+    return lo
+
+
 def summarize_log(log: RunLog) -> dict:
     n = len(log.plan["paths"]) if log.plan else (len(log.states[-1][1]) if log.states else 0)
     arrival = [None] * n
@@ -554,8 +576,13 @@ def main(argv: list[str] | None = None) -> int:
     chassis = RobotParams.load().chassis
     outside, where = footprint_violations(log, chassis.length / 2, chassis.width / 2)
     summary["footprint_outside_held_cells"] = outside
+    margin = footprint_margin(log, chassis.length / 2, chassis.width / 2)
+    summary["footprint_margin_m"] = margin
     print("footprints: " + (f"inside the held cells at all {len(log.states)} recorded poses"
-                            if not outside else f"{outside} poses outside the held cells"))
+                            if not outside else f"{outside} poses outside the held cells")
+          + ("" if margin is None else
+             f" (closest: {margin * 1000:.1f} mm from a cell not held)" if margin >= 0 else
+             f" (deepest: {-margin * 1000:.1f} mm into a cell not held)"))
     for v in where[:10]:
         print(f"  {v}")
     print(" robot  arrival (s)  distance (m)")

@@ -74,6 +74,9 @@ overshoot by up to 2 cm or so (measured on the emulator's robots: without it, a 
 recorded footprints per run reached 1 to 5 mm into a cell not held)."""
 REAL_ROBOT_TURN_SPEED = 0.1
 """m/s through a turn for real robots (simulated ones: `EnvelopeLimits.turn_speed`)."""
+REAL_ROBOT_BRAKE_SHARE = 0.4
+"""Share of the acceleration limit the envelope plans a real robot's braking with (simulated
+ones: 0.7, `EnvelopeLimits.for_robot`)."""
 
 
 def time_limit_for(bound_s: float, faults: tuple = ()) -> float:
@@ -424,7 +427,8 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
                         footprint_half=FOOTPRINT_HALF + (REAL_ROBOT_MARGIN if real else 0.0))
     run = _Run(scenario, inst, grid_plan, backend, Safety(limits, n), adg, executor,
                make_tracker(scenario.tracking, executor, params.controller,
-                            turn_speed=REAL_ROBOT_TURN_SPEED if real else None),
+                            turn_speed=REAL_ROBOT_TURN_SPEED if real else None,
+                            brake_share=REAL_ROBOT_BRAKE_SHARE if real else None),
                PoseController(params.controller, n),
                Faults(scenario.faults, n), recorder, video, time_limit, estop, emit,
                colors=colors, execution_bound=bound)

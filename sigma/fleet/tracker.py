@@ -175,10 +175,12 @@ TRACKERS = ("envelope", "centre")
 
 
 def make_tracker(name: str, executor: Executor, gains: Controller,
-                 turn_speed: float | None = None):
-    """The tracker `name` (`TRACKERS`); `turn_speed` replaces the envelope's default."""
+                 turn_speed: float | None = None, brake_share: float | None = None):
+    """The tracker `name` (`TRACKERS`); `turn_speed` and `brake_share` replace the envelope's
+    defaults."""
     if name == "envelope":
-        limits = EnvelopeLimits.for_robot(gains)
+        limits = EnvelopeLimits.for_robot(gains) if brake_share is None else \
+            EnvelopeLimits.for_robot(gains, brake_share)
         if turn_speed is not None:
             limits = replace(limits, turn_speed=turn_speed)
         return EnvelopeTracker(executor, limits)

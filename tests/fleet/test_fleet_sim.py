@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 from sigma.fleet import Scenario, describe, run_fleet
 from sigma.fleet.review import (
     exclusivity_violations,
+    footprint_margin,
     footprint_violations,
     read_log,
     summarize_log,
@@ -186,6 +187,22 @@ def test_a_footprint_outside_its_cells_is_caught(default_run):
         robots[1]["y"] += 0.9  # consecutive cells it holds
     count, where = footprint_violations(log, 0.115, 0.10)
     assert count == 5 and where[0].startswith("robot 1 at t = ")
+
+
+def test_the_footprint_margin_is_how_far_the_footprints_could_grow_without_a_violation(
+        default_run):
+    out, _ = default_run
+    log = read_log(out / "run.mcap")
+    margin = footprint_margin(log, 0.115, 0.10)
+    assert 0 < margin < 0.1  # simulated robots: inside, and within a few cm somewhere
+    assert footprint_violations(log, 0.115 + margin, 0.10 + margin)[0] == 0
+    assert footprint_violations(log, 0.115 + margin + 2e-4, 0.10 + margin + 2e-4)[0] > 0
+    # the margin is measured on the footprint given: 1 cm larger, 1 cm less margin
+    assert footprint_margin(log, 0.125, 0.11) == pytest.approx(margin - 0.01, abs=2e-4)
+    for _, robots in log.states[40:45]:  # far outside its cells: the margin is negative
+        robots[1]["x"] += 0.9
+        robots[1]["y"] += 0.9
+    assert footprint_margin(log, 0.115, 0.10) < 0
 
 
 def test_a_manufactured_double_booking_is_caught(default_run):
