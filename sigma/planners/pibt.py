@@ -21,6 +21,14 @@ _TIE_RANK = np.array([0.4, 0.0, 0.1, 0.2, 0.3])
 """`PIBT(fixed_ties=True)`: the tie order of the actions stay, up, down, left, right."""
 
 
+def _actions(delta: np.ndarray) -> np.ndarray:
+    """(n,) action ids (0 stay, 1 up, 2 down, 3 left, 4 right) of one-cell moves (n, 2)."""
+    return np.select(
+        [delta[:, 0] == -1, delta[:, 0] == 1, delta[:, 1] == -1, delta[:, 1] == 1],
+        [1, 2, 3, 4], default=0,
+    )
+
+
 class PIBT:
     """PIBT's state over one instance: priorities carried from step to step.
 
@@ -81,11 +89,45 @@ class PIBT:
     def next_actions(self, positions: np.ndarray) -> np.ndarray:
         """(n,) action ids (0 stay, 1 up, 2 down, 3 left, 4 right) for the grid env."""
         positions = np.asarray(positions, dtype=np.int64)
-        delta = self.next_positions(positions) - positions
-        return np.select(
-            [delta[:, 0] == -1, delta[:, 0] == 1, delta[:, 1] == -1, delta[:, 1] == 1],
-            [1, 2, 3, 4], default=0,
-        )
+        return _actions(self.next_positions(positions) - positions)
+
+    def next_actions_and_ties(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`next_actions`, and with them (n,) uint8 bit masks (bit a: action a) of the actions
+        as right as PIBT's for each agent (the training pipeline's set-valued labels; see
+        `tied_actions`)."""
+        positions = np.asarray(positions, dtype=np.int64)
+        v = self.space.to_vertices(positions)
+        v_next = self.step_vertices(v)
+        actions = _actions(self.space.to_cells(v_next) - positions)
+        return actions, self.tied_actions(v, v_next)
+
+    def tied_actions(self, v: np.ndarray, v_next: np.ndarray) -> np.ndarray:
+        """(n,) uint8 bit masks (bit a: action a; 0 stay, 1 up, 2 down, 3 left, 4 right) of
+        the moves from configuration `v` as right as PIBT's step to `v_next`: each agent's own
+        move, and every other move to a cell at the same distance to its goal that no other
+        agent enters in that step and that swaps with nobody. Another order of PIBT's random
+        ties could have chosen any of them with the rest of the step unchanged, so a label
+        that singles one out teaches noise; a set-valued loss lets the policy pick any one."""
+        v, v_next = np.asarray(v, dtype=np.int64), np.asarray(v_next, dtype=np.int64)
+        n, rows = len(v), self._rows[: len(v)]
+        targets = np.empty((n, 5), dtype=np.int64)  # by action: stay, up, down, left, right
+        targets[:, 0] = v
+        targets[:, 1:] = self.space.neighbours[v]
+        valid = targets >= 0
+        cells = np.where(valid, targets, 0)
+        dist = self.space.dist[rows[:, None], cells]
+        entering = np.full(self.space.neighbours.shape[0], -1, dtype=np.int64)
+        entering[v_next] = rows
+        here = np.full_like(entering, -1)
+        here[v] = rows
+        by = entering[cells]  # who enters the cell in PIBT's step
+        other = here[cells]  # who is there now
+        swaps = (other >= 0) & (other != rows[:, None]) \
+            & (v_next[np.maximum(other, 0)] == v[:, None])
+        tied = valid & (dist == self.space.dist[rows, v_next][:, None]) \
+            & ((by < 0) | (by == rows[:, None])) & ~swaps
+        tied |= targets == v_next[:, None]  # PIBT's own move, always
+        return (tied * (1 << np.arange(5))).sum(axis=1).astype(np.uint8)
 
     def _update_priorities(self, q: np.ndarray) -> None:
         on_goal = q == self.space.goals

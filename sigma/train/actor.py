@@ -141,13 +141,19 @@ class Actor:
         n = env.n_agents
         obs, pos = env.observe()
         obs_buf, pos_buf, act_buf, rew_buf, label_buf = [obs], [pos], [], [], []
+        ties = self.cfg.imitation_ties
+        tie_buf = []
         expert = (PIBT(env.instance, seed=int(self.rng.integers(2**31)))
                   if self.role != "explore" else None)
         hidden = None
         done, info = False, None
         while not done:
             if self.demo:
-                actions = expert.next_actions(pos)
+                if ties:
+                    actions, tied = expert.next_actions_and_ties(pos)
+                    tie_buf.append(tied)
+                else:
+                    actions = expert.next_actions(pos)
             else:
                 q, hidden, _, _ = self.network.step(
                     torch.from_numpy(obs).float()[None], torch.from_numpy(pos)[None], hidden)
@@ -157,7 +163,11 @@ class Actor:
                     if self.role == "explore" and not self.cfg.explore_all_agents:
                         explore[1:] = False
                     actions = np.where(explore, self.rng.integers(0, 5, n), actions)
-                if expert is not None:  # DAgger: what the expert would do here
+                if expert is not None and ties:  # DAgger: what the expert would do here
+                    label, tied = expert.next_actions_and_ties(pos)
+                    label_buf.append(label.astype(np.uint8))
+                    tie_buf.append(tied)
+                elif expert is not None:
                     label_buf.append(expert.next_actions(pos).astype(np.uint8))
             (obs, pos), rewards, done, info = env.step(actions)
             obs_buf.append(obs)
@@ -169,4 +179,5 @@ class Actor:
                        actions=np.stack(act_buf), rewards=np.stack(rew_buf).astype(np.float32),
                        success=bool(info.success), demo=self.demo, setting=setting,
                        actor=self.index,
-                       expert=np.stack(label_buf) if self.role == "dagger" else None)
+                       expert=np.stack(label_buf) if self.role == "dagger" else None,
+                       ties=np.stack(tie_buf) if tie_buf else None)

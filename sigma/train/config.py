@@ -37,6 +37,11 @@ class TrainConfig:
     """Imitation trains every labelled step of a replayed sequence up to its sampled step,
     except the first this many of a sequence that does not begin at the episode's start (they
     only warm up the GRU): several labelled steps per encoded sequence instead of one."""
+    imitation_ties: bool = False
+    """Set-valued labels: the expert also marks the moves as right as its own (PIBT's random
+    ties: the same distance to goal into a cell nobody else enters, `PIBT.tied_actions`), and
+    the cross-entropy is on the set's probability, -log sum_{a in ties} p(a), so that the
+    policy may settle on any one of them instead of learning the expert's coin flips."""
 
     # --- DQN ---
     gamma: float = 0.99
@@ -193,6 +198,9 @@ class TrainConfig:
             raise ValueError("objective 'imitation' learns from expert labels only: it needs "
                              "demo_actors or dagger_actors and no exploring actors "
                              "(num_actors: 0), whose episodes carry no labels")
+        if self.imitation_ties and self.objective != "imitation":
+            raise ValueError("imitation_ties: true is a loss of objective 'imitation' "
+                             f"(objective = {self.objective!r})")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma = {self.gamma}: must be in (0, 1]")
 

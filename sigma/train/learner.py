@@ -8,7 +8,9 @@ L_E   max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E), on transitions with an 
       (the expert's own episodes, and the states DAgger actors visited)
 
 With `objective: imitation` the update is `Learner.imitate` instead: cross-entropy of the
-Q-head (as logits) against the expert's labels, plus Lambda * l_sec; no TD term.
+Q-head (as logits) against the expert's labels, plus Lambda * l_sec; no TD term. With
+`imitation_ties` a label is a set (the expert's tied moves) and the term is -log of its
+probability, -log sum_{a in set} softmax(Q)_a.
 
 The trained transitions are each sample's focus agent (the authors' way) or, with
 `train_all_agents`, every real agent at the sample's trained step.
@@ -169,16 +171,25 @@ class Learner:
         trained &= valid[:, None, :]
         if not cfg.train_all_agents:
             trained &= (torch.arange(valid.shape[1]) == 0)[None, None]
-        ce = F.cross_entropy(q_seq.reshape(-1, 5), label.clamp(min=0).reshape(-1),
-                             reduction="none").view(label.shape)
+        right = F.one_hot(label.clamp(min=0), 5).bool()  # (B, L', N, 5): the accepted actions
+        if cfg.imitation_ties and batch.step_ties is not None:
+            ties = _tensor(batch.step_ties)[:, :length]
+            right |= ((ties[..., None] >> torch.arange(5)) & 1).bool()
+        # -log of the accepted actions' probability: the cross-entropy where the label is alone
+        log_p = F.log_softmax(q_seq.float(), dim=-1)
+        ce = -torch.logsumexp(log_p.masked_fill(~right, float("-inf")), dim=-1)
         loss_e = ce[trained].mean() if trained.any() else q_seq.sum() * 0.0
         l_sec, loss = self._with_section_loss(loss_e, m_seq[rows, t_idx], pos[rows, t_idx], valid)
         grad_norm = self._step(loss)
         with torch.no_grad():
-            agree = (q_seq.argmax(-1) == label)[trained].float().mean() if trained.any() \
+            best = q_seq.argmax(-1)
+            agree = (best == label)[trained].float().mean() if trained.any() \
                 else torch.zeros(())
+            agree_set = right.gather(-1, best[..., None])[..., 0][trained].float().mean() \
+                if trained.any() else torch.zeros(())
         stats = {"loss": loss.item(), "loss_demo": loss_e.item(), "l_sec": l_sec.item(),
                  "agree": agree.item(), "labels": int(trained.sum()),
+                 **({"agree_ties": agree_set.item()} if cfg.imitation_ties else {}),
                  "grad_norm": float(grad_norm)}
         return ce[rows, t_idx, 0].detach().numpy(), stats
 

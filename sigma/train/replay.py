@@ -35,11 +35,24 @@ class Episode:
     actor: int = -1
     expert: np.ndarray | None = None
     """(T, n) uint8: the expert's action in each visited state (DAgger actors), else None."""
+    ties: np.ndarray | None = None
+    """(T, n) uint8 bit masks (bit a: action a) of the actions as right as the expert's label
+    (`PIBT.tied_actions`; the label's own bit included), where the recipe asks for them."""
 
     def __post_init__(self) -> None:
         if self.expert is not None and self.expert.shape != self.actions.shape:
             raise ValueError(f"expert labels {self.expert.shape} do not match actions "
                              f"{self.actions.shape}")
+        if self.ties is not None:
+            if not self.labelled:
+                raise ValueError("tie masks on an episode without expert labels")
+            if self.ties.shape != self.actions.shape:
+                raise ValueError(f"tie masks {self.ties.shape} do not match actions "
+                                 f"{self.actions.shape}")
+            label = self.actions if self.expert is None else self.expert
+            if ((self.ties >> np.minimum(label, 7)) & 1 == 0).any() or (self.ties >= 32).any():
+                raise ValueError("tie masks must hold their label's bit and only bits 0..4 "
+                                 "(the five actions)")
 
     @property
     def labelled(self) -> bool:
@@ -97,6 +110,9 @@ class Batch:
     there is none (unlabelled episodes, padding, steps past the episode's end)."""
     seq_start: np.ndarray | None = None
     """(B,) the episode step at sequence index 0 (0: the GRU's zero start is the episode's)."""
+    step_ties: np.ndarray | None = None
+    """(B, L, N) bit masks of the actions as right as `step_labels` (`Episode.ties`); 0 where
+    there are none (episodes without tie masks included: their label stands alone)."""
 
 
 class SumTree:
@@ -239,6 +255,7 @@ class SequenceReplay:
         returns = np.zeros((batch_size, max_agents), dtype=np.float32)
         labels = np.zeros((batch_size, max_agents), dtype=np.int64)
         step_labels = np.full((batch_size, length, max_agents), -1, dtype=np.int64)
+        step_ties = np.zeros((batch_size, length, max_agents), dtype=np.int64)
         seq_start = np.zeros(batch_size, dtype=np.int64)
         for b, slot in enumerate(slots):  # one small copy per sequence, not per agent
             ep, packed, _ = self.episodes[int(self.slot_episode[slot])]
@@ -270,10 +287,12 @@ class SequenceReplay:
                 labels[b, :n] = expert[t, order]
                 acted = min(stop, ep.steps)  # the last observation has no action
                 step_labels[b, : acted - start, :n] = expert[start:acted][:, order]
+                if ep.ties is not None:
+                    step_ties[b, : acted - start, :n] = ep.ties[start:acted][:, order]
         return Batch(obs=obs, pos=pos, valid=valid, t_index=t_index, n_index=n_index,
                      action=action, ret=ret, discount=discount, demo=demo, weights=weights,
                      labels=labels, actions=actions, returns=returns, slots=slots,
-                     step_labels=step_labels, seq_start=seq_start)
+                     step_labels=step_labels, seq_start=seq_start, step_ties=step_ties)
 
     def update_priorities(self, slots: np.ndarray, td_errors: np.ndarray) -> None:
         slots = np.asarray(slots)

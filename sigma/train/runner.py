@@ -74,6 +74,7 @@ class Progress:
                 + (f"loss {mean['loss']:.4f} l_sec {mean['l_sec']:.5f} " if mean else "")
                 + (f"q {mean['q']:.2f} " if "q" in mean else "")
                 + (f"agree {mean['agree']:.3f} " if "agree" in mean else "")
+                + (f"(ties {mean['agree_ties']:.3f}) " if "agree_ties" in mean else "")
                 + f"curriculum {curriculum}" + (f" {extra}" if extra else ""))
         self.emit(line)
         self.log.write(line + "\n")

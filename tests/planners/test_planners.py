@@ -116,6 +116,39 @@ def test_pibt_acts_from_any_state_with_moves_the_env_accepts():
         assert (actions != 0).mean() > 0.3
 
 
+def test_pibt_ties_are_moves_as_good_as_its_own_that_break_no_rule_beside_the_others():
+    rng = np.random.default_rng(1)
+    inst = sample_instance(room_map(20, seed=1), 60, seed=1)
+    pibt = PIBT(inst, seed=0)
+    free = np.argwhere(inst.map == 0)
+    dist = pibt.space.dist
+    alternatives = 0
+    for _ in range(30):
+        state = free[rng.choice(len(free), inst.n_agents, replace=False)]
+        actions, ties = pibt.next_actions_and_ties(state)
+        assert ties.dtype == np.uint8 and ties.shape == actions.shape
+        assert ((ties >> actions) & 1).all()  # PIBT's own move is always in the set
+        chosen, _ = resolve_moves(inst.map, state, actions)
+        for i, a in zip(*np.nonzero((ties[:, None] >> np.arange(5)) & 1), strict=True):
+            if a == actions[i]:
+                continue
+            alternatives += 1
+            other = actions.copy()
+            other[i] = a
+            moved, collided = resolve_moves(inst.map, state, other)
+            assert not collided.any()  # the others' moves stand, and so does this one
+            assert (moved != state).any(axis=1).sum() == (other != 0).sum()
+            v = pibt.space.to_vertices(np.stack([moved[i], chosen[i]]))
+            assert dist[i, v[0]] == dist[i, v[1]]  # as close to the goal as PIBT's
+    assert alternatives > 20  # ties are common in a crowd
+    # the labelled actions are next_actions' own, from the same random stream
+    labelled, plain = PIBT(inst, seed=0), PIBT(inst, seed=0)
+    for _ in range(5):
+        state = free[rng.choice(len(free), inst.n_agents, replace=False)]
+        a, _ = labelled.next_actions_and_ties(state)
+        assert np.array_equal(a, plain.next_actions(state))
+
+
 def test_planners_follow_the_protocol_and_registry():
     assert isinstance(make_planner("lacam"), Planner)
     assert isinstance(make_planner("pibt", max_steps=10), Planner)

@@ -147,6 +147,48 @@ def test_expert_labels_travel_with_their_samples_in_the_focus_agents_order():
     assert dagger.labelled and not dagger.counts_for_curriculum and not dagger.demo
 
 
+def test_tie_masks_travel_with_their_labels_and_are_checked():
+    replay = SequenceReplay(1000, seq_len=4, n_step=2, gamma=0.5, seed=0)
+    plain, dagger, expert = episode(steps=6, n=3), episode(steps=5, n=3), \
+        episode(steps=4, n=2, demo=True)
+    dagger.expert = (dagger.actions + 1) % 5
+    dagger.ties = ((1 << dagger.expert) | (1 << ((dagger.expert + 2) % 5))).astype(np.uint8)
+    expert.ties = ((1 << expert.actions) | 1).astype(np.uint8)
+    for ep in (plain, dagger, expert):
+        ep.__post_init__()  # the masks hold their labels' bits
+        replay.add(ep)
+    batch = replay.sample(256, max_agents=4)
+    for b in range(256):
+        slot = batch.slots[b]
+        eid, t, a = replay.slot_episode[slot], replay.slot_step[slot], replay.slot_agent[slot]
+        ep = replay.episodes[int(eid)][0]
+        n = ep.n_agents
+        order = np.concatenate(([a], np.delete(np.arange(n), a)))
+        start = t - batch.t_index[b]
+        steps = np.arange(start, min(t + 3, ep.steps))
+        if ep is plain:
+            assert not batch.step_ties[b].any()
+            continue
+        np.testing.assert_array_equal(batch.step_ties[b, : steps.size, :n],
+                                      ep.ties[steps][:, order])
+        assert not batch.step_ties[b, steps.size :].any() and not batch.step_ties[b, :, n:].any()
+        labels = batch.step_labels[b, : steps.size, :n]
+        assert ((batch.step_ties[b, : steps.size, :n] >> labels) & 1).all()
+    ep = episode(steps=6, n=3)
+    with pytest.raises(ValueError, match="tie masks on an episode without expert labels"):
+        Episode(obs=ep.obs, pos=ep.pos, actions=ep.actions, rewards=ep.rewards, success=True,
+                ties=np.ones_like(ep.actions))
+    with pytest.raises(ValueError, match=r"tie masks \(6, 2\) do not match actions"):
+        Episode(obs=ep.obs, pos=ep.pos, actions=ep.actions, rewards=ep.rewards, success=True,
+                demo=True, ties=(1 << ep.actions[:, :2]).astype(np.uint8))
+    with pytest.raises(ValueError, match="must hold their label's bit"):
+        Episode(obs=ep.obs, pos=ep.pos, actions=ep.actions, rewards=ep.rewards, success=True,
+                demo=True, ties=(1 << ((ep.actions + 1) % 5)).astype(np.uint8))
+    with pytest.raises(ValueError, match="only bits 0..4"):
+        Episode(obs=ep.obs, pos=ep.pos, actions=ep.actions, rewards=ep.rewards, success=True,
+                demo=True, ties=((1 << ep.actions) | 32).astype(np.uint8))
+
+
 def test_expert_labels_must_match_the_actions():
     ep = episode(steps=6, n=3)
     with pytest.raises(ValueError, match=r"expert labels \(6, 2\) do not match actions"):

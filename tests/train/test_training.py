@@ -540,6 +540,66 @@ def test_imitation_objective_is_cross_entropy_on_the_labels_and_learns_them():
         TrainConfig(**{**SMOKE, "objective": "imitation"})  # SMOKE has an exploring actor
 
 
+def test_tied_labels_make_the_loss_the_sets_probability():
+    import dataclasses
+
+    import torch.nn.functional as F
+
+    from sigma.train.learner import unroll
+
+    base = {**SMOKE, "objective": "imitation", "train_all_agents": True, "seq_len": 6,
+            "imitation_burn_in": 2, "num_actors": 0}
+    cfg = TrainConfig(**base, imitation_ties=True)
+    batch = _batch(cfg, demo=True)
+    labels = batch.step_labels.clip(min=0)
+    alone = dataclasses.replace(batch, step_ties=np.where(batch.step_labels >= 0, 1 << labels, 0))
+    # With every tie set only its label, the loss is the plain cross-entropy's.
+    torch.manual_seed(0)
+    plain = Learner(TrainConfig(**base)).update(batch)[1]
+    torch.manual_seed(0)
+    single = Learner(cfg).update(alone)[1]
+    assert single["loss_demo"] == pytest.approx(plain["loss_demo"], rel=1e-5)
+    assert single["agree_ties"] == pytest.approx(single["agree"])
+    # Every action accepted: nothing to learn, and the greedy action always agrees.
+    everything = dataclasses.replace(batch, step_ties=np.where(batch.step_labels >= 0, 31, 0))
+    stats = Learner(cfg).update(everything)[1]
+    assert abs(stats["loss_demo"]) < 1e-5 and stats["agree_ties"] == 1.0
+    # Label and one other: -log(p(label) + p(other)), agent-step by agent-step.
+    other = (labels + 1) % 5
+    pair = dataclasses.replace(batch, step_ties=np.where(batch.step_labels >= 0,
+                                                         (1 << labels) | (1 << other), 0))
+    torch.manual_seed(0)
+    learner = Learner(cfg)
+    with torch.no_grad():
+        q_seq, _ = unroll(learner.net, torch.from_numpy(pair.obs), torch.from_numpy(pair.pos),
+                          torch.from_numpy(pair.valid), torch.from_numpy(pair.t_index))
+    p = F.softmax(q_seq, dim=-1)
+    terms = []
+    for b in range(cfg.batch_size):
+        first = 0 if pair.seq_start[b] == 0 else min(2, int(pair.t_index[b]))
+        for s in range(first, int(pair.t_index[b]) + 1):
+            for a in np.flatnonzero(pair.valid[b]):
+                if pair.step_labels[b, s, a] >= 0:
+                    terms.append(-torch.log(p[b, s, a, labels[b, s, a]]
+                                            + p[b, s, a, other[b, s, a]]))
+    assert learner.update(pair)[1]["loss_demo"] == pytest.approx(
+        float(torch.stack(terms).mean()), rel=1e-4)
+    with pytest.raises(ValueError, match="imitation_ties: true is a loss of objective"):
+        TrainConfig(**SMOKE, imitation_ties=True)
+
+
+def test_actors_label_ties_where_the_recipe_asks():
+    cfg = TrainConfig(**{**SMOKE, "max_episode_steps": 40, "objective": "imitation",
+                         "num_actors": 0, "imitation_ties": True}, dagger_actors=1)
+    torch.manual_seed(0)
+    dagger = Actor(cfg, 1, build_network(cfg), role="dagger", seed=3).play((3, 10))
+    demo = Actor(cfg, 0, None, role="expert", seed=4).play((3, 10))
+    for ep, label in ((dagger, dagger.expert), (demo, demo.actions)):
+        assert ep.ties is not None and ep.ties.shape == ep.actions.shape
+        assert ((ep.ties >> label) & 1).all()
+    assert not Actor(TrainConfig(**SMOKE), 0, None, role="expert", seed=4).play((3, 10)).ties
+
+
 def test_priority_channel_recipe_widens_a_six_channel_policy_and_trains_on_seven(tmp_path):
     from sigma.grid import room_map, sample_instance
     from sigma.policy import load_checkpoint
