@@ -75,7 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--suite", nargs="+", type=int, default=[], metavar="SIZE",
                    help="every shipped room test set of these map sizes (20, 40, 60)")
     p.add_argument("--agents", nargs="+", type=int, default=None, metavar="N",
-                   help="agent counts: of each .scen (required for them); filters --suite")
+                   help="agent counts: of each .scen and POGEMA family (required for them); "
+                        "filters --suite; must include the count of any other set given")
     p.add_argument("--limit", type=int, default=None, metavar="N",
                    help="first N instances per setting")
     p.add_argument("--workers", type=int, default=1, metavar="K",

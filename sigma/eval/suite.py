@@ -209,6 +209,7 @@ def load_suite(
         raise EvalError(f"{families[0]}: a POGEMA map family needs --agents N... (how many "
                         f"agents per map)")
     seen: set[Path] = set()
+    left_out: list[str] = []  # fixed-count sets --agents would have skipped
     by_setting: dict[SettingKey, list[Case]] = {}
     for family in families:
         for n in agents or ():
@@ -226,7 +227,13 @@ def load_suite(
                 h, w = case.instance.shape
                 key = SettingKey(h, w, kind, case.instance.n_agents)
                 by_setting.setdefault(key, []).append(case)
+            fixed = sorted({c.instance.n_agents for c in cases} - set(agents or ()))
+            if agents and n is None and fixed:
+                left_out.append(f"{path.name} ({', '.join(map(str, fixed))} agents)")
     if agents and not suite and not families \
             and not any(p.suffix.lower() == ".scen" for p in paths):
         raise EvalError("--agents applies to .scen test sets, POGEMA families and --suite only")
+    if left_out:
+        raise EvalError(f"--agents {' '.join(map(str, agents))} leaves out the instances of "
+                        f"{', '.join(left_out)}: add their counts to --agents or drop the sets")
     return {key: (cases[:limit] if limit else cases) for key, cases in sorted(by_setting.items())}

@@ -206,6 +206,11 @@ def test_pogema_families_and_other_test_sets_need_one_step_limit(capsys):
     assert main(["--planner", "pibt", "--testset", "pogema-mazes", "room-20-8",
                  "--agents", "8"]) == 2
     assert "pogema-mazes runs 128 steps" in capsys.readouterr().err
+    # A set of another agent count beside a family is refused, not silently run at its own
+    assert main(["--planner", "pibt", "--testset", "pogema-mazes", "room-20-16",
+                 "--agents", "8", "--max-steps", "128"]) == 2
+    assert ("--agents 8 leaves out the instances of room-20-16.npz (16 agents)"
+            in capsys.readouterr().err)
 
 
 def test_map_families_are_pogemas_validation_maps_with_pogemas_agent_placement():
