@@ -84,6 +84,13 @@ class HardwareBackend:
         self.commands_sent = 0
         self.guard_stops = 0
         """Robots the guard thread stopped before the fleet loop did."""
+        self.ticks = 0
+        self.late_ticks = 0
+        """Control ticks whose work ended past the next tick's time: the robots kept their last
+        twist meanwhile (a busy CPU, a slow planner step). Real robots' margins pay for it."""
+        self.max_late_s = 0.0
+        self.max_late_at = float("nan")
+        """Run time (s, the backend's clock) of the latest tick."""
         self._lock = threading.RLock()
         self._guard_stop = threading.Event()
         self._guard: threading.Thread | None = None
@@ -213,6 +220,13 @@ class HardwareBackend:
     def advance(self, dt: float) -> None:
         """Wait for the next control tick (drift-free; a late tick does not pile up)."""
         now = time.monotonic()
+        if self._next_tick is not None:
+            self.ticks += 1
+            late = now - (self._next_tick + dt)
+            if late > 0:
+                self.late_ticks += 1
+                if late > self.max_late_s:
+                    self.max_late_s, self.max_late_at = late, self.clock.now()
         self._next_tick = now + dt if self._next_tick is None else \
             max(self._next_tick + dt, now)
         delay = self._next_tick - time.monotonic()
@@ -278,7 +292,11 @@ class HardwareBackend:
                 "signed": self.sender.signed,
                 "guard_stops": self.guard_stops,
                 "send_errors": self.sender.send_errors,
-                "natnet": dict(self.client.stats)}
+                "natnet": dict(self.client.stats),
+                "loop": {"ticks": self.ticks, "late_ticks": self.late_ticks,
+                         "max_late_ms": round(self.max_late_s * 1000, 1),
+                         "max_late_at_s": None if self.late_ticks == 0
+                         else round(self.max_late_at, 2)}}
 
     def close(self) -> None:
         self._guard_stop.set()

@@ -6,6 +6,7 @@ dependency graph with cell tracking on a backend, record everything, and summari
 
 from __future__ import annotations
 
+import gc
 import importlib.metadata
 import json
 import platform
@@ -305,6 +306,11 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
     summary: dict | None = None
     bar = tqdm(total=run.time_limit, unit="sim s", disable=not progress,
                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}<{remaining}]")
+    # What setup built (the policy, torch, the scene) stays: out of the collector's sight, so
+    # that a full collection in the loop scans only the loop's own objects. Measured on the
+    # bridge's demo: a full collection took 200 to 260 ms, a control tick 0.3 s late.
+    gc.collect()
+    gc.freeze()
     try:
         try:
             t_start = time.perf_counter()
@@ -323,6 +329,7 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
         summary = _summarize(run, time.perf_counter() - t_wall, interrupted,
                              str(out_dir / "run.mcap") if record else None)
     finally:  # also when a tick raised: the robots' links, ffmpeg and the log are closed
+        gc.unfreeze()
         run.backend.close()
         if run.video is not None:
             run.video.close()
@@ -638,6 +645,12 @@ def describe(summary: dict) -> str:
                      f"{link['commands_sent']} {signed} commands out, "
                      f"{link['send_errors']} send errors"
                      + (f"; NatNet: {natnet}" if natnet else ""))
+        if "loop" in link:
+            loop = link["loop"]
+            lines.append(f"control loop       {loop['late_ticks']} of {loop['ticks']} ticks late"
+                         + (f" (at most {loop['max_late_ms']:.1f} ms, at t = "
+                            f"{loop['max_late_at_s']:.2f} s): the robots kept their last command "
+                            f"meanwhile" if loop["late_ticks"] else ""))
     if "video" in summary:
         lines.append(f"video              {summary['video']}")
     return "\n".join(lines)

@@ -243,6 +243,24 @@ def test_the_guard_thread_stops_a_lost_robot_while_the_fleet_loop_is_stalled():
     assert not [r for r, t in stopped if r != 1 and t < t_lost + 0.4]  # the others kept going
 
 
+def test_late_control_ticks_are_counted_with_how_late_the_worst_was():
+    with Running(EmulatorOptions()) as run:
+        backend = HardwareBackend(run.config, 3)
+        try:
+            backend.connect()
+            for _ in range(5):  # on time
+                backend.advance(0.02)
+            stalled = time.monotonic()
+            time.sleep(0.07)  # one tick's work takes 70 ms: it ends 50 ms past the next tick
+            backend.advance(0.02)
+            backend.advance(0.02)
+            loop = backend.link_stats()["loop"]
+        finally:
+            backend.close()
+    assert loop["ticks"] == 6 and 1 <= loop["late_ticks"] <= 6  # more where the CPU is busy
+    assert 40 <= loop["max_late_ms"] <= (time.monotonic() - stalled) * 1000
+
+
 def test_dropped_frames_stop_every_robot_within_150_ms_and_they_resume():
     dark_at, dark_for = 1.0, 0.5
     run, ticks = drive_emulated(
@@ -488,6 +506,7 @@ def test_demo_runs_both_sides_as_processes_survives_a_lost_body_and_logs_like_a_
     assert summary["robot_robot_contacts"] == 0 and summary["estop"] is None
     assert summary["link"]["frames_received"] > 100
     assert summary["link"]["signed"] is True  # the demo's link runs signed end to end
+    assert summary["link"]["loop"]["ticks"] > 100 and "control loop " in proc.stdout
     # every message against the published schema of its type, as for a simulated run
     by_topic = check_log(out / "run.mcap")
     assert {"/tf", "/scene", "/map", "/log", "/plan", "/robots/state", "/executor/events",
