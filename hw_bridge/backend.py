@@ -90,7 +90,7 @@ class HardwareBackend:
         twist meanwhile (a busy CPU, a slow planner step). Real robots' margins pay for it."""
         self.max_late_s = 0.0
         self.max_late_at = float("nan")
-        """Run time (s, the backend's clock) at which the latest of the late ticks ended."""
+        """Run time (s, the backend's clock) at which the worst of the late ticks ended."""
         self._lock = threading.RLock()
         self._guard_stop = threading.Event()
         self._guard: threading.Thread | None = None
