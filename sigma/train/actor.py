@@ -149,11 +149,8 @@ class Actor:
         done, info = False, None
         while not done:
             if self.demo:
-                if ties:
-                    actions, tied = expert.next_actions_and_ties(pos)
-                    tie_buf.append(tied)
-                else:
-                    actions = expert.next_actions(pos)
+                actions, tied = _expert_step(expert, pos, ties)
+                tie_buf += [tied] if ties else []
             else:
                 q, hidden, _, _ = self.network.step(
                     torch.from_numpy(obs).float()[None], torch.from_numpy(pos)[None], hidden)
@@ -163,12 +160,10 @@ class Actor:
                     if self.role == "explore" and not self.cfg.explore_all_agents:
                         explore[1:] = False
                     actions = np.where(explore, self.rng.integers(0, 5, n), actions)
-                if expert is not None and ties:  # DAgger: what the expert would do here
-                    label, tied = expert.next_actions_and_ties(pos)
+                if expert is not None:  # DAgger: what the expert would do here
+                    label, tied = _expert_step(expert, pos, ties)
                     label_buf.append(label.astype(np.uint8))
-                    tie_buf.append(tied)
-                elif expert is not None:
-                    label_buf.append(expert.next_actions(pos).astype(np.uint8))
+                    tie_buf += [tied] if ties else []
             (obs, pos), rewards, done, info = env.step(actions)
             obs_buf.append(obs)
             pos_buf.append(pos)
@@ -181,3 +176,8 @@ class Actor:
                        actor=self.index,
                        expert=np.stack(label_buf) if self.role == "dagger" else None,
                        ties=np.stack(tie_buf) if tie_buf else None)
+
+
+def _expert_step(expert: PIBT, pos: np.ndarray, ties: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """The expert's actions from `pos`, and its tie masks where the recipe asks for them."""
+    return expert.next_actions_and_ties(pos) if ties else (expert.next_actions(pos), None)
