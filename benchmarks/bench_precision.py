@@ -36,7 +36,7 @@ def agreement(instances: int) -> tuple[int, int]:
     same = total = 0
     for n in (16, 32, 64, 128):
         for inst in load_testset(40, n)[:instances]:
-            env = GridEnv(inst, max_steps=150)
+            env = GridEnv(inst, max_steps=150, **f32.env_options())
             shield = Shield(f32, inst)
             bf16.reset()
             obs, pos = env.observe()
@@ -120,7 +120,7 @@ def main() -> None:
     same, total = agreement(args.instances)
     print(f"bfloat16 greedy actions equal float32's on {100 * same / total:.3f} % of {total} "
           f"agent-steps ({total - same} differ)")
-    obs, pos = GridEnv(load_testset(40, 128)[0]).observe()
+    inst = load_testset(40, 128)[0]
     shipped = SigmaPolicy.load(precision="float32")
     torch.manual_seed(0)
     paper = SigmaPolicy.from_preset("paper")
@@ -129,6 +129,7 @@ def main() -> None:
     for name, base in (("paper preset (random weights)", paper), ("shipped small", shipped)):
         f32 = SigmaPolicy(base.network, precision="float32")
         auto = SigmaPolicy(base.network, precision="auto")
+        obs, pos = GridEnv(inst, **f32.env_options()).observe()
         for policy in (f32, auto):
             step_ms(policy, obs, pos, 3)
         runs: dict[str, list[float]] = {"f32": [], "auto": []}

@@ -45,7 +45,7 @@ def rules_at(rev: str) -> types.ModuleType:
 def record(n_agents: int, steps: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     policy = SigmaPolicy.load()
     inst = load_testset(40, n_agents)[0]
-    env = GridEnv(inst)
+    env = GridEnv(inst, **policy.env_options())
     policy.reset()
     obs, pos = env.observe()
     states = []

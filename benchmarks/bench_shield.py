@@ -61,7 +61,7 @@ def main() -> None:
     for n in args.agents:
         forward, shield_ms, cand, core, share = [], [], [], [], []
         for inst in load_testset(40, n)[: args.instances]:
-            env = GridEnv(inst, max_steps=args.steps)
+            env = GridEnv(inst, max_steps=args.steps, **policy.env_options())
             shield = TimedShield(policy, inst)
             obs, pos = env.observe()
             done = False

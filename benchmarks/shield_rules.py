@@ -66,7 +66,7 @@ def main() -> None:
         for n, insts in sets.items():
             sr, el, changed = [], [], []
             for k, inst in enumerate(insts):
-                env = GridEnv(inst, max_steps=512)
+                env = GridEnv(inst, max_steps=512, **policy.env_options())
                 shield = Shield(policy, inst, **kwargs)
                 obs, pos = env.observe()
                 done = bool(env.on_goal.all())

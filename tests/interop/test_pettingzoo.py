@@ -50,8 +50,8 @@ def test_observations_lie_in_their_spaces_and_match_gridenv():
 
 def test_the_shipped_sigma_solves_an_instance_through_the_parallel_api():
     inst = sample_instance(room_map(16, seed=2), 4, seed=2)
-    env = SigmaGridParallelEnv(inst, max_steps=64, render_mode="ansi")
     policy = SigmaPolicy.load(precision="float32")
+    env = SigmaGridParallelEnv(inst, max_steps=64, render_mode="ansi", **policy.env_options())
     policy.reset()
     obs, _ = env.reset(seed=0)
     assert "#" in env.render() and env.state().shape == (3, 16, 16)

@@ -19,7 +19,7 @@ def recorded_agent_steps():
     episodes = []
     for size, agents, count in ((40, 32, 2), (20, 16, 2), (40, 64, 1)):
         for inst in load_testset(size, agents)[:count]:
-            env = GridEnv(inst, max_steps=120)
+            env = GridEnv(inst, max_steps=120, **policy.env_options())
             shield = Shield(policy, inst)
             obs, pos = env.observe()
             steps, done = [], False
