@@ -13,7 +13,14 @@ policy's greedy action first and the rest by distance to goal:
   has waited longest go first), ties broken by the initial distance to goal;
 - the swap operation of "Engineering LaCAM*" (Okumura, AAMAS 2024): an agent that would push
   another along a corridor which the other must come back through backs away with it instead,
-  so that the two pass at the next branch;
+  so that the two pass at the next branch. It applies only to agents whose first candidate is
+  a move along a shortest path, as in PIBT, where the operation was defined: for an agent whose
+  policy steps aside (a yield), backing away turns its order upside down and sends it the
+  farthest way, and two agents with neighbouring goals can then chase each other round the
+  same four cells forever (a SIGMA trained to yield failed 26 of 1200 40 x 40 instances so);
+- an agent on its goal stays there unless another agent pushes it, as in PIBT: a policy that
+  walks an agent off its goal and back (a SIGMA trained by imitation does, now and then) makes
+  a cycle that the stuck rule does not see, since the agent is on its goal once a cycle;
 - stuck rule: an agent that has come no closer to its goal for `stuck_after` steps drops the
   policy's greedy action and tries the cells by distance only, until it gets closer than
   ever (a policy that oscillates, or wanders, moves without progress: counting steps without
@@ -169,7 +176,7 @@ class Shield:
         # Both draws every step, so that the random stream does not depend on the state.
         seed = int(self._rng.integers(2**62))
         drop = self._rng.random(n) < self.swap_drop_p
-        swap_agents = ~(drop & (self.stuck >= self.swap_drop_after))
+        swap_agents = ~(drop & (self.stuck >= self.swap_drop_after)) & self._heading(v, prefs)
         order = np.argsort(-self.priorities, kind="stable").astype(np.int32)
         nxt = space.step(v, order, seed, prefs=prefs, swap_agents=swap_agents)
         if nxt is None:  # impossible without fixed agents: a broken invariant, not bad input
@@ -177,6 +184,14 @@ class Shield:
         actions = vertex_actions(space, v, nxt)
         self.overridden += int((actions != greedy).sum())
         return actions
+
+    def _heading(self, v: np.ndarray, prefs: np.ndarray) -> np.ndarray:
+        """(n,) bool: each agent's first candidate is as close to its goal as any cell it can
+        reach this step (its own included)."""
+        space = self.space
+        reach = np.concatenate([v[:, None], space.neighbours[v]], axis=1)
+        dist = space.dist[self._rows[:, None], np.where(reach >= 0, reach, v[:, None])]
+        return space.dist[self._rows, prefs[:, 0]] == dist.min(1)
 
     def _count_stuck(self, v: np.ndarray) -> None:
         """Advance priorities (steps since last on goal) and stuck counters to state v."""
@@ -197,9 +212,9 @@ class Shield:
 
     def candidates(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Each agent's candidate vertices in order, (n, 5) int32 with -1 after the last: the
-        greedy action first (unless the agent is stuck or near a jam), then by distance to
-        goal, ties by Q-value. A greedy move into a wall or off the map gives way to the best
-        legal one."""
+        greedy action first (unless the agent is on its goal, stuck or near a jam), then by
+        distance to goal, ties by Q-value. A greedy move into a wall or off the map gives way to
+        the best legal one."""
         space = self.space
         targets = np.empty((len(v), 5), dtype=np.int32)  # by action: stay, up, down, left, right
         targets[:, 0] = v
@@ -208,7 +223,7 @@ class Shield:
         dist = space.dist[self._rows[:, None], np.where(valid, targets, 0)].astype(np.float64)
         q = np.where(valid, q, -np.inf)
         q_rank = np.argsort(np.argsort(-q, axis=1, kind="stable"), axis=1)  # 0: the best
-        first = self.stuck < self.stuck_after
+        first = (self.stuck < self.stuck_after) & (v != space.goals)
         jammed = self.stuck >= self.spread_after if self.spread_after else None
         if jammed is not None and jammed.any():  # (n, jammed) Chebyshev distances
             cells = space.to_cells(v)

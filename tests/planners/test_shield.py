@@ -67,7 +67,7 @@ def test_never_a_conflict_under_the_grid_rules(seed, size, density, crowd, rotat
         pos = nxt
 
 
-def test_a_lone_agent_keeps_every_greedy_move_that_stays_on_the_map():
+def test_a_lone_agent_keeps_every_greedy_move_that_stays_on_the_map_and_stays_on_its_goal():
     grid = np.zeros((5, 5), dtype=np.uint8)
     grid[2, 1:4] = 1
     inst = Instance(grid, [(0, 0)], [(4, 4)])
@@ -80,7 +80,9 @@ def test_a_lone_agent_keeps_every_greedy_move_that_stays_on_the_map():
         target = pos[0] + ACTION_DELTAS[greedy]
         inside = (0 <= target).all() and (target < 5).all() and grid[tuple(target)] == 0
         action = int(shield.correct(q, pos)[0])
-        if inside:
+        if (pos[0] == inst.goals[0]).all():
+            assert action == 0  # nobody pushes it: PIBT's goal-sitter stays
+        elif inside:
             assert action == greedy
         else:  # a move into a wall or off the map: the best move that is not
             legal = [a for a in range(5) if (0 <= pos[0] + ACTION_DELTAS[a]).all()
@@ -231,3 +233,35 @@ def test_agents_near_a_jam_follow_the_distance_order():
     assert jam[1, 0] == v[1] - 12  # up: its goal
     assert jam[2, 0] == v[2] - 12  # greedy kept far from the jam
     assert jam[0, 0] == v[0] - 1  # the stuck one itself: distance order
+
+
+@pytest.mark.parametrize("yielder", [0, 1])
+def test_a_pushed_agent_that_steps_aside_keeps_its_move(yielder):
+    """An agent pushed along an open row by one heading for its cell, its policy stepping aside
+    (up): the swap operation, meant for agents on a shortest path, must not turn its order
+    round and send it along the row ahead of the pusher (the chase that kept a yielding SIGMA
+    from its goal in the shield)."""
+    grid = np.array([[0] * 8, [0] * 8, [1] * 8], dtype=np.uint8)
+    pusher = 1 - yielder
+    starts, goals = [None, None], [None, None]
+    starts[yielder], goals[yielder] = (1, 4), (1, 5)
+    starts[pusher], goals[pusher] = (1, 5), (1, 4)
+    shield = Shield(None, Instance(grid, starts, goals))
+    wants = np.array([0, 0])
+    wants[yielder], wants[pusher] = 1, 3  # up; left, into the yielder's cell
+    actions = shield.correct(q_preferring(wants) + 0.01 * np.arange(5), np.array(starts))
+    assert actions[yielder] == 1 and actions[pusher] == 3
+
+
+def test_an_agent_on_its_goal_stays_unless_pushed():
+    """A policy that walks an agent off its goal with nobody in its way (a SIGMA trained by
+    imitation does, now and then, and comes back: a four-step cycle the stuck rule does not
+    see, as the agent is on its goal once in every cycle): the shield keeps it there, as PIBT
+    does, and moves it only to make way for another agent."""
+    grid = np.zeros((1, 6), dtype=np.uint8)
+    shield = Shield(None, Instance(grid, [(0, 2)], [(0, 2)]))
+    for _ in range(5):
+        assert shield.correct(q_preferring([4]), np.array([[0, 2]]))[0] == 0
+    two = Shield(None, Instance(grid, [(0, 2), (0, 3)], [(0, 2), (0, 0)]))
+    actions = two.correct(q_preferring([4, 3]), np.array([[0, 2], [0, 3]]))
+    assert actions.tolist() == [3, 3]  # pushed along by the agent heading past it
