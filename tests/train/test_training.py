@@ -478,9 +478,13 @@ def test_every_shipped_recipe_is_a_valid_config():
 
     recipes = sorted((Path(sigma.train.__file__).parent / "recipes").glob("*.yaml"))
     assert len(recipes) >= 8
+    root = Path(sigma.train.__file__).resolve().parents[2]
     for path in recipes:
         cfg = TrainConfig.from_yaml(path)
         assert cfg.variant in path.name.split("-")[0], path.name
+        # a warm start names a file the repository keeps, not one that later moves under it
+        assert not cfg.init_policy or (root / cfg.init_policy).is_file(), path.name
+        assert cfg.init_policy != "sigma/policy/weights/sigma.pt", path.name
     dagger = TrainConfig.from_yaml(recipes[0].parent / "sigma-small-dagger.yaml")
     assert dagger.dagger_actors == 1 and dagger.total_updates == 17000
     crowd = TrainConfig.from_yaml(recipes[0].parent / "sigma-small-crowd.yaml")

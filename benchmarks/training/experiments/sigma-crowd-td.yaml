@@ -7,7 +7,7 @@
 #   python -m sigma.train --config benchmarks/training/experiments/sigma-crowd-td.yaml --backend inline --out RUN
 preset: small
 variant: sigma
-init_policy: sigma/policy/weights/sigma.pt
+init_policy: benchmarks/training/sigma-small-crowd/policy-22000.pt  # stage 4, the SIGMA shipped when it ran
 seq_len: 12
 batch_size: 32
 lr: 0.0005

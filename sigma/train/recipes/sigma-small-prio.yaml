@@ -1,17 +1,18 @@
-# Experiment (issue: a SIGMA that yields on its own): imitation of PIBT with the priority
+# CPU recipe, the priority stage of the shipped SIGMA checkpoint (after stage 4): imitation of PIBT with the priority
 # channel. The network also sees which agents in view outrank it by PIBT's priority rule (steps
 # since last on the goal, ties by start distance), the rule the expert's labels follow, so that
 # two agents in mirror positions no longer get opposite labels for the same input. Pure
 # imitation (cross-entropy on the labels, no TD, no target network): one expert actor plays
 # PIBT, two DAgger actors play the policy and label every state with PIBT's action there, on
-# crowds of 8 to 64 agents. Warm start from the shipped SIGMA, its first convolution widened
-# with zero weights for the new channel.
-#   python -m sigma.train --config benchmarks/training/experiments/sigma-prio-dagger.yaml --backend inline --out RUN
+# crowds of 8 to 64 agents. Warm start from stage 4 (sigma-small-crowd at 22000 updates), its
+# first convolution widened with zero weights for the new channel.
+#   python -m sigma.train --config sigma/train/recipes/sigma-small-prio.yaml --backend inline --out RUN
+# The run behind the shipped checkpoint, in four parts: benchmarks/training/sigma-small-prio/.
 preset: small
 variant: sigma
 network: {priority_channel: true}
 objective: imitation
-init_policy: sigma/policy/weights/sigma.pt
+init_policy: benchmarks/training/sigma-small-crowd/policy-22000.pt
 seq_len: 8
 n_step: 1
 batch_size: 32
