@@ -11,7 +11,8 @@ Wall time per update comes from RUN/train.log (its clock restarts at every resum
 are added up), CPU-hours are that times the run's `threads_per_process`.
 
 Writes OUT.json (every point) and OUT.md (the table); OUT.png as well where matplotlib is
-installed (`pip install matplotlib`; not a project dependency).
+installed (`pip install matplotlib`; not a project dependency). `--replot OUT.json` draws
+OUT.png from a saved curve without evaluating again (it needs matplotlib, not the project).
 """
 
 from __future__ import annotations
@@ -22,8 +23,6 @@ import re
 import sys
 import time
 from pathlib import Path
-
-from sigma.eval import evaluate, load_suite, prepare_planner
 
 LOG_LINE = re.compile(r"^\[\s*(\d+)s\] updates (\d+)/")
 
@@ -61,6 +60,36 @@ def snapshots(run: Path) -> list[tuple[int, Path]]:
     return sorted(found)
 
 
+def plot(rows: list[dict], agents: list[int], limit: int, title: str, png: Path) -> None:
+    """SR against updates and against CPU-hours, one line per agent count, into `png`."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print(f"(matplotlib not installed: no {png})")
+        return
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    for n in agents:
+        ys = [r["sr"][str(n)] for r in rows]
+        axes[0].plot([r["updates"] for r in rows], ys, marker="o", label=f"{n} agents")
+        timed = [(r["cpu_hours"], r["sr"][str(n)]) for r in rows if r["cpu_hours"] is not None]
+        axes[1].plot([t for t, _ in timed], [y for _, y in timed], marker="o",
+                     label=f"{n} agents")
+    axes[0].set_xlabel("updates")
+    axes[1].set_xlabel("CPU-hours")
+    axes[0].set_ylabel(f"greedy SR (%), first {limit} room-40-N instances")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.set_ylim(0, 100)
+    axes[0].legend()
+    fig.suptitle(f"Learning curve: {title}")
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    print(f"wrote {png}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -70,7 +99,16 @@ def main() -> None:
     p.add_argument("--init", type=Path, help="the policy the run started from (0 updates)")
     p.add_argument("--every", type=int, default=1, help="evaluate every k-th snapshot")
     p.add_argument("--out", type=Path, help="output stem (default RUN/learning_curve)")
+    p.add_argument("--replot", action="store_true",
+                   help="RUN is a saved OUT.json: draw its OUT.png, evaluate nothing")
     args = p.parse_args()
+    if args.replot:
+        saved = json.loads(args.run.read_text())
+        plot(saved["points"], saved["agents"], saved["limit"], saved["run"],
+             args.run.with_suffix(".png"))
+        return
+    from sigma.eval import evaluate, load_suite, prepare_planner
+
     run = args.run
     config = json.loads((run / "config.json").read_text())
     threads = int(config.get("threads_per_process", 1))
@@ -110,32 +148,7 @@ def main() -> None:
                      + " | ".join(f"{r['sr'][str(n)]:.0f} %" for n in args.agents) + " |")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print(f"(matplotlib not installed: no {out.with_suffix('.png')})")
-        return
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
-    for n in args.agents:
-        ys = [r["sr"][str(n)] for r in rows]
-        axes[0].plot([r["updates"] for r in rows], ys, marker="o", label=f"{n} agents")
-        timed = [(r["cpu_hours"], r["sr"][str(n)]) for r in rows if r["cpu_hours"] is not None]
-        axes[1].plot([t for t, _ in timed], [y for _, y in timed], marker="o",
-                     label=f"{n} agents")
-    axes[0].set_xlabel("updates")
-    axes[1].set_xlabel("CPU-hours")
-    axes[0].set_ylabel(f"greedy SR (%), first {args.limit} room-40-N instances")
-    for ax in axes:
-        ax.grid(alpha=0.3)
-        ax.set_ylim(0, 100)
-    axes[0].legend()
-    fig.suptitle(f"Learning curve: {run.name}")
-    fig.tight_layout()
-    fig.savefig(out.with_suffix(".png"), dpi=100)
-    print(f"wrote {out.with_suffix('.png')}")
+    plot(rows, args.agents, args.limit, run.name, out.with_suffix(".png"))
 
 
 if __name__ == "__main__":
