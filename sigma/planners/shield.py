@@ -17,10 +17,12 @@ policy's greedy action first and the rest by distance to goal:
   a move along a shortest path, as in PIBT, where the operation was defined: for an agent whose
   policy steps aside (a yield), backing away turns its order upside down and sends it the
   farthest way, and two agents with neighbouring goals can then chase each other round the
-  same four cells forever (a SIGMA trained to yield failed 26 of 1200 40 x 40 instances so);
+  same four cells forever;
 - an agent on its goal stays there unless another agent pushes it, as in PIBT: a policy that
   walks an agent off its goal and back (a SIGMA trained by imitation does, now and then) makes
-  a cycle that the stuck rule does not see, since the agent is on its goal once a cycle;
+  a cycle that the stuck rule does not see, since the agent is on its goal once a cycle (without
+  these two rules the SIGMA trained to yield failed 26 of 1200 40 x 40 instances in the shield,
+  with the swap rule alone 13, with both 1; RESULTS.md);
 - stuck rule: an agent that has come no closer to its goal for `stuck_after` steps drops the
   policy's greedy action and tries the cells by distance only, until it gets closer than
   ever (a policy that oscillates, or wanders, moves without progress: counting steps without
