@@ -8,6 +8,7 @@ a validated `Instance`; it never builds maps or samples agents itself.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -22,6 +23,22 @@ up / down / left / right: the paper's observation."""
 PRIORITY_CHANNEL = 6
 """With `priority_channel=True`, a seventh channel: 1 where the cell holds an agent that
 outranks the observer by PIBT's priority rule (`GridEnv.priorities`)."""
+
+
+Obs = TypeVar("Obs")  # an array type: numpy's or torch's
+_NEIGHBOUR_ROWS = np.array([-1, 1, 0, 0])  # the heuristic channels' directions: up down left right
+_NEIGHBOUR_COLS = np.array([0, 0, -1, 1])
+
+
+def blocked(obs: Obs) -> Obs:
+    """Which agents are blocked, read from their observations (..., C, k, k), numpy or torch
+    (any leading shape): another agent stands in a neighbouring cell one step closer to the
+    agent's goal (the agents channel and the heuristic channels at the four neighbours). An
+    agent on its goal has no closer cell and is never blocked. Returns (...) bool."""
+    r = obs.shape[-1] // 2
+    closer = obs[..., 2:OBS_CHANNELS, r, r]
+    occupied = obs[..., 0, r + _NEIGHBOUR_ROWS, r + _NEIGHBOUR_COLS]
+    return (closer & occupied).any(-1)
 
 
 def priority_tiebreaks(start_distance: np.ndarray) -> np.ndarray:

@@ -42,6 +42,11 @@ class TrainConfig:
     ties: the same distance to goal into a cell nobody else enters, `PIBT.tied_actions`), and
     the cross-entropy is on the set's probability, -log sum_{a in ties} p(a), so that the
     policy may settle on any one of them instead of learning the expert's coin flips."""
+    imitation_blocked_weight: float = 1.0
+    """Weight of the cross-entropy at blocked agent-steps (`sigma.grid.blocked`: another agent
+    in a cell one step closer to the agent's goal), against 1 elsewhere; the loss is the
+    weighted mean. Where the expert yields it is in such a state, and they are few: 6 % of the
+    agent-steps at 16 agents on 40 x 40, 20 % at 32 (`benchmarks/label_agreement.py`)."""
 
     # --- DQN ---
     gamma: float = 0.99
@@ -198,6 +203,12 @@ class TrainConfig:
             raise ValueError("objective 'imitation' learns from expert labels only: it needs "
                              "demo_actors or dagger_actors and no exploring actors "
                              "(num_actors: 0), whose episodes carry no labels")
+        if not self.imitation_blocked_weight > 0:
+            raise ValueError(f"imitation_blocked_weight = {self.imitation_blocked_weight}: "
+                             "must be > 0")
+        if self.imitation_blocked_weight != 1 and self.objective != "imitation":
+            raise ValueError("imitation_blocked_weight is a weight of objective 'imitation' "
+                             f"(objective = {self.objective!r})")
         if self.imitation_ties and self.objective != "imitation":
             raise ValueError("imitation_ties: true is a loss of objective 'imitation' "
                              f"(objective = {self.objective!r})")

@@ -10,7 +10,8 @@ L_E   max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E), on transitions with an 
 With `objective: imitation` the update is `Learner.imitate` instead: cross-entropy of the
 Q-head (as logits) against the expert's labels, plus Lambda * l_sec; no TD term. With
 `imitation_ties` a label is a set (the expert's tied moves) and the term is -log of its
-probability, -log sum_{a in set} softmax(Q)_a.
+probability, -log sum_{a in set} softmax(Q)_a. `imitation_blocked_weight` weighs the blocked
+agent-steps (another agent in a cell one step closer to the goal), where yielding is decided.
 
 The trained transitions are each sample's focus agent (the authors' way) or, with
 `train_all_agents`, every real agent at the sample's trained step.
@@ -25,6 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from sigma.grid import blocked
 from sigma.policy import SigmaNetwork, fov_mask, section_loss
 from sigma.policy.packed import onednn_available
 
@@ -178,18 +180,25 @@ class Learner:
         # -log of the accepted actions' probability: the cross-entropy where the label is alone
         log_p = F.log_softmax(q_seq.float(), dim=-1)
         ce = -torch.logsumexp(log_p.masked_fill(~right, float("-inf")), dim=-1)
-        loss_e = ce[trained].mean() if trained.any() else q_seq.sum() * 0.0
+        stuck = blocked(obs[:, :length])  # (B, L', N)
+        weight = torch.where(stuck, cfg.imitation_blocked_weight, 1.0)[trained]
+        loss_e = (ce[trained] * weight).sum() / weight.sum() if trained.any() \
+            else q_seq.sum() * 0.0
         l_sec, loss = self._with_section_loss(loss_e, m_seq[rows, t_idx], pos[rows, t_idx], valid)
         grad_norm = self._step(loss)
         with torch.no_grad():
             best = q_seq.argmax(-1)
             agree = (best == label)[trained].float().mean() if trained.any() \
                 else torch.zeros(())
-            agree_set = right.gather(-1, best[..., None])[..., 0][trained].float().mean() \
-                if trained.any() else torch.zeros(())
+            hit = right.gather(-1, best[..., None])[..., 0]  # the greedy action is accepted
+            agree_set = hit[trained].float().mean() if trained.any() else torch.zeros(())
+            agree_blocked = hit[trained & stuck].float().mean() if (trained & stuck).any() \
+                else torch.full((), float("nan"))
         stats = {"loss": loss.item(), "loss_demo": loss_e.item(), "l_sec": l_sec.item(),
                  "agree": agree.item(), "labels": int(trained.sum()),
                  **({"agree_ties": agree_set.item()} if cfg.imitation_ties else {}),
+                 "agree_blocked": agree_blocked.item(),
+                 "blocked": float((trained & stuck).sum() / trained.sum().clamp(min=1)),
                  "grad_norm": float(grad_norm)}
         return ce[rows, t_idx, 0].detach().numpy(), stats
 

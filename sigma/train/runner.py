@@ -44,6 +44,13 @@ def _replay(cfg: TrainConfig) -> SequenceReplay:
                           cfg.priority_alpha, cfg.priority_beta, cfg.priority_eps, seed=cfg.seed)
 
 
+def _mean_of_measured(values: list[float]) -> float:
+    """The mean of a stat over the updates that measured it (nan: one had nothing to measure
+    on, as a batch without a blocked agent-step for `agree_blocked`); nan if none did."""
+    measured = [v for v in values if not np.isnan(v)]
+    return float(np.mean(measured)) if measured else float("nan")
+
+
 class Progress:
     """Periodic progress lines with rates and an ETA, to a callback and a log file."""
 
@@ -67,7 +74,7 @@ class Progress:
         sps = (env_steps - self.steps_last) / dt
         ups = (updates - self.updates_last) / dt
         eta = (self.cfg.total_updates - updates) / ups if ups > 0 else float("inf")
-        mean = {k: float(np.mean([s[k] for s in self.stats])) for k in self.stats[0]} \
+        mean = {k: _mean_of_measured([s[k] for s in self.stats]) for k in self.stats[0]} \
             if self.stats else {}
         line = (f"[{now - self.t0:7.0f}s] updates {updates}/{self.cfg.total_updates} "
                 f"({ups:.1f}/s, ETA {eta / 60:.0f} min) env steps {env_steps} ({sps:.0f}/s) "
@@ -75,6 +82,8 @@ class Progress:
                 + (f"q {mean['q']:.2f} " if "q" in mean else "")
                 + (f"agree {mean['agree']:.3f} " if "agree" in mean else "")
                 + (f"(ties {mean['agree_ties']:.3f}) " if "agree_ties" in mean else "")
+                + (f"blocked {mean['blocked']:.2f} agree {mean['agree_blocked']:.3f} "
+                   if "agree_blocked" in mean else "")
                 + f"curriculum {curriculum}" + (f" {extra}" if extra else ""))
         self.emit(line)
         self.log.write(line + "\n")

@@ -7,6 +7,7 @@ import pytest
 from sigma.grid import (
     UNREACHABLE,
     GridEnv,
+    blocked,
     Instance,
     distance_tables,
     heuristic_maps,
@@ -242,3 +243,24 @@ def test_advance_to_refuses_a_swap():
     assert abs(pos[0, 1] - pos[1, 1]) == 1
     with pytest.raises(ValueError, match="agent 0 and agent 1 swapped cells"):
         env.advance_to(pos[::-1])
+
+
+def test_blocked_agents_have_another_agent_in_a_cell_closer_to_their_goal():
+    import torch
+
+    # One corridor, row 1: agents 0 and 1 head-on (each wants the other's cell), agent 2 on
+    # its goal behind agent 1, agent 3 alone at the far end and heading away from everyone.
+    grid = np.ones((3, 9), dtype=np.int8)
+    grid[1, :] = 0
+    starts = np.array([[1, 2], [1, 3], [1, 4], [1, 8]])
+    goals = np.array([[1, 6], [1, 0], [1, 4], [1, 7]])
+    env = GridEnv(Instance(grid, starts, goals))
+    obs, _ = env.observe()
+    assert blocked(obs).tolist() == [True, True, False, False]
+    # Agent 0 steps back: nobody is in a cell closer to either goal now; the verdict does not
+    # depend on who, only on where. Torch tensors give the same answer, batch dimensions too.
+    (obs, _), _, _, _ = env.step([3, 0, 0, 0])
+    assert blocked(obs).tolist() == [False, False, False, False]
+    stacked = np.stack([env.observe()[0], GridEnv(Instance(grid, starts, goals)).observe()[0]])
+    assert blocked(torch.from_numpy(stacked)).tolist() == blocked(stacked).tolist() == [
+        [False] * 4, [True, True, False, False]]

@@ -86,11 +86,11 @@ def test_curriculum_unlocks_more_agents_and_larger_maps_at_the_pass_rate():
     assert restored.settings == cur.settings
 
 
-def _batch(cfg, demo: bool):
+def _batch(cfg, demo: bool, setting: tuple[int, int] = (2, 10)):
     actor = Actor(cfg, 0, None, role="expert", seed=0)
     replay = SequenceReplay(10_000, cfg.seq_len, cfg.n_step, cfg.gamma, seed=0)
     for _ in range(3):
-        ep = actor.play((2, 10))
+        ep = actor.play(setting)
         ep.demo = demo
         replay.add(ep)
     return replay.sample(cfg.batch_size, cfg.max_agents)
@@ -590,6 +590,50 @@ def test_tied_labels_make_the_loss_the_sets_probability():
         float(torch.stack(terms).mean()), rel=1e-4)
     with pytest.raises(ValueError, match="imitation_ties: true is a loss of objective"):
         TrainConfig(**SMOKE, imitation_ties=True)
+
+
+def test_blocked_weight_weighs_the_cross_entropy_where_an_agent_is_blocked():
+    import torch.nn.functional as F
+
+    from sigma.train.learner import unroll
+
+    base = {**SMOKE, "objective": "imitation", "train_all_agents": True, "seq_len": 6,
+            "imitation_burn_in": 2, "num_actors": 0, "max_agents": 8}
+    cfg = TrainConfig(**base, imitation_blocked_weight=4.0)
+    batch = _batch(cfg, demo=True, setting=(8, 10))
+    torch.manual_seed(0)
+    learner = Learner(cfg)
+    with torch.no_grad():
+        q_seq, _ = unroll(learner.net, torch.from_numpy(batch.obs), torch.from_numpy(batch.pos),
+                          torch.from_numpy(batch.valid), torch.from_numpy(batch.t_index))
+    # Naive: blocked when one of the four neighbour cells holds an agent and is closer to goal.
+    r = batch.obs.shape[-1] // 2
+    terms, weights, n_blocked = [], [], 0
+    for b in range(cfg.batch_size):
+        first = 0 if batch.seq_start[b] == 0 else min(2, int(batch.t_index[b]))
+        for s in range(first, int(batch.t_index[b]) + 1):
+            for a in np.flatnonzero(batch.valid[b]):
+                if batch.step_labels[b, s, a] < 0:
+                    continue
+                o = batch.obs[b, s, a]
+                stuck = any(o[2 + d, r, r] and o[0, r + dr, r + dc]
+                            for d, (dr, dc) in enumerate([(-1, 0), (1, 0), (0, -1), (0, 1)]))
+                n_blocked += stuck
+                weights.append(4.0 if stuck else 1.0)
+                terms.append(F.cross_entropy(q_seq[b, s, a][None],
+                                             torch.tensor([batch.step_labels[b, s, a]])))
+    assert 0 < n_blocked < len(terms)  # the smoke batch has both kinds
+    w = torch.tensor(weights)
+    stats = learner.update(batch)[1]
+    assert stats["loss_demo"] == pytest.approx(float((torch.stack(terms) * w).sum() / w.sum()),
+                                               rel=1e-4)
+    assert stats["blocked"] == pytest.approx(n_blocked / len(terms))
+    assert 0.0 <= stats["agree_blocked"] <= 1.0
+    for bad in (0.0, -1.0):
+        with pytest.raises(ValueError, match="imitation_blocked_weight"):
+            TrainConfig(**base, imitation_blocked_weight=bad)
+    with pytest.raises(ValueError, match="imitation_blocked_weight is a weight of objective"):
+        TrainConfig(**SMOKE, imitation_blocked_weight=2.0)
 
 
 def test_actors_label_ties_where_the_recipe_asks():
