@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sigma.grid import GridEnv
+from sigma.grid import GridEnv, blocked
 from sigma.grid.env import OBS_CHANNELS
 from sigma.grid.testsets import load_testset
 from sigma.planners.pibt import PIBT
@@ -40,14 +40,13 @@ _NEIGHBOURS = np.array([[-1, 0], [1, 0], [0, -1], [0, 1]])
 def classify(obs: np.ndarray, on_goal: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(kind, closer, occupied) for every agent from its observation (n, C, k, k): kind 0 on
-    goal, 1 free, 2 blocked; closer (n, 5) bool, the actions one step closer to its goal (stay
-    never is); occupied (n, 4) bool, another agent in the cell up, down, left, right."""
+    goal, 1 free, 2 blocked (`sigma.grid.blocked`); closer (n, 5) bool, the actions one step
+    closer to its goal (stay never is); occupied (n, 4) bool, another agent in the cell up,
+    down, left, right."""
     r = obs.shape[-1] // 2
-    rows, cols = r + _NEIGHBOURS[:, 0], r + _NEIGHBOURS[:, 1]
     closer = obs[:, 2:OBS_CHANNELS, r, r].astype(bool)  # (n, 4)
-    occupied = obs[:, 0, rows, cols].astype(bool)  # (n, 4)
-    blocked = (closer & occupied).any(axis=1)
-    kind = np.where(on_goal, 0, np.where(blocked, 2, 1))
+    occupied = obs[:, 0, r + _NEIGHBOURS[:, 0], r + _NEIGHBOURS[:, 1]].astype(bool)  # (n, 4)
+    kind = np.where(on_goal, 0, np.where(blocked(obs), 2, 1))
     return kind, np.concatenate([np.zeros((len(obs), 1), bool), closer], axis=1), occupied
 
 
