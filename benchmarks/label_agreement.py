@@ -9,7 +9,12 @@ every state the policy reaches), and each agent-step sorted by what the agent se
 
 For each kind: the share of agent-steps and how often the policy's greedy action is one the
 expert accepts (its move or a tied one). Where the expert yields, what the policy did instead
-(push: a move into an agent's cell one step closer; wait; another move).
+(push: a move into an agent's cell one step closer; wait; another move), and the yields split
+three ways: head-on (a blocker has this agent's cell one step closer to its own goal: the
+standoff), with every blocker ahead of this agent in PIBT's order (the priority rule at work in
+view, which the priority channel shows), or not (PIBT yields because a blocker cannot make way,
+for reasons beyond the view); or no blocker head-on (the cell ahead is taken by an agent that
+is not heading for this one's cell: no standoff).
 
     python benchmarks/label_agreement.py [CHECKPOINT] [--size 40] [--agents 16 32] [--limit 30]
         [--steps 128]
@@ -50,6 +55,28 @@ def classify(obs: np.ndarray, on_goal: np.ndarray
     return kind, np.concatenate([np.zeros((len(obs), 1), bool), closer], axis=1), occupied
 
 
+def _blockers(env: GridEnv, pos: np.ndarray, blocking: np.ndarray, obs: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """For the agents in the cells marked in `blocking` (n, 4: up down left right of each
+    agent): (every one goes before this agent in PIBT's order (`GridEnv.ranks`), one of them
+    has this agent's cell one step closer to its own goal: a head-on standoff), each (n,) bool;
+    the first True and the second False where none is marked."""
+    h, w = env.instance.shape
+    at = np.full((h, w), -1, dtype=np.int64)
+    at[pos[:, 0], pos[:, 1]] = np.arange(len(pos))
+    cells = pos[:, None, :] + _NEIGHBOURS[None]
+    inside = (cells >= 0).all(-1) & (cells[..., 0] < h) & (cells[..., 1] < w)
+    who = np.where(inside, at[cells[..., 0].clip(0, h - 1), cells[..., 1].clip(0, w - 1)], -1)
+    marked = blocking & (who >= 0)
+    ranks = env.ranks
+    ahead = ranks[who.clip(min=0)] < ranks[:, None]
+    # the blocker in direction d reaches this agent's cell by the opposite move: up <-> down,
+    # left <-> right (heuristic channels 2 + (d ^ 1) at the centre of its view)
+    r = obs.shape[-1] // 2
+    back = obs[who.clip(min=0), 2 + (np.arange(4) ^ 1)[None, :], r, r].astype(bool)
+    return np.where(marked, ahead, True).all(axis=1), (marked & back).any(axis=1)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -66,6 +93,7 @@ def main() -> None:
         count = np.zeros(4, np.int64)
         agree = np.zeros(4, np.int64)
         instead: collections.Counter[str] = collections.Counter()
+        split = collections.defaultdict(lambda: [0, 0])  # name: [agent-steps, agreed]
         solved = 0
         instances = load_testset(args.size, n)[:args.limit]
         for k, inst in enumerate(instances):
@@ -90,6 +118,15 @@ def main() -> None:
                     moved = np.clip(actions - 1, 0, 3)
                     push = wrong & (actions > 0) & closer[np.arange(n), actions] \
                         & occupied[np.arange(n), moved]
+                    # A head-on yield where every blocker outranks this agent is PIBT's priority
+                    # rule at work in view; where one does not, PIBT yields for what lies beyond
+                    # (the blocker cannot make way), which no view shows.
+                    outranked, head_on = _blockers(env, pos, closer[:, 1:] & occupied, obs)
+                    for name, sub in (("head-on, outranked", yields & head_on & outranked),
+                                      ("head-on, not outranked", yields & head_on & ~outranked),
+                                      ("no blocker head-on", yields & ~head_on)):
+                        split[name][0] += int(sub.sum())
+                        split[name][1] += int((sub & ok).sum())
                     instead["push"] += int(push.sum())
                     instead["wait"] += int((wrong & (actions == 0)).sum())
                     instead["other move"] += int((wrong & (actions > 0) & ~push).sum())
@@ -107,6 +144,9 @@ def main() -> None:
         yielded = count[3] - agree[3]
         print("  where the expert yields and the policy does not: "
               + ", ".join(f"{k} {100 * v / max(yielded, 1):.0f} %" for k, v in instead.items()))
+        for name, (c, a) in split.items():
+            print(f"  expert yields, {name:30s} {100 * c / max(count[3], 1):5.1f} % of those, "
+                  f"policy agrees {100 * a / max(c, 1):5.1f} %")
 
 
 if __name__ == "__main__":
