@@ -7,8 +7,8 @@ import pytest
 from sigma.grid import (
     UNREACHABLE,
     GridEnv,
-    blocked,
     Instance,
+    blocked,
     distance_tables,
     heuristic_maps,
     random_map,
