@@ -45,8 +45,9 @@ class TrainConfig:
     imitation_blocked_weight: float = 1.0
     """Weight of the cross-entropy at blocked agent-steps (`sigma.grid.blocked`: another agent
     in a cell one step closer to the agent's goal), against 1 elsewhere; the loss is the
-    weighted mean. Where the expert yields it is in such a state, and they are few: 6 % of the
-    agent-steps at 16 agents on 40 x 40, 20 % at 32 (`benchmarks/label_agreement.py`)."""
+    weighted mean. Where the expert yields it is in such a state, and they are few: 10 % of the
+    agent-steps at 16 agents on 40 x 40, 21 % at 32, in greedy rollouts of the ties-stage policy
+    (`benchmarks/label_agreement.py`)."""
 
     # --- DQN ---
     gamma: float = 0.99
