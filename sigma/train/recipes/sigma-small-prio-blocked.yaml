@@ -2,8 +2,9 @@
 # weighted 4 to 1 at blocked agent-steps, where another agent stands in a cell one step closer to
 # the agent's goal (`sigma.grid.blocked`). The yielding decisions live there and they are few:
 # greedy rollouts of the ties-stage policy with PIBT labelling beside them
-# (benchmarks/label_agreement.py) put 1.7 % of the agent-steps at 16 agents and 7.7 % at 32 where
-# the expert yields, and the policy agreed with it on 63 % and 47 % of those (99 % in free states).
+# (benchmarks/label_agreement.py, first 50 instances) put 3.6 % of the agent-steps at 16 agents and
+# 8.0 % at 32 where the expert yields, and the policy agreed with it on 69 % and 47 % of those (99 %
+# in free states).
 # A 4-to-1 weight makes blocked steps about half of the loss at 32 agents. Everything else as the
 # ties stage; warm start: the ties run's policy where it stopped (4836 updates).
 #   python -m sigma.train --config sigma/train/recipes/sigma-small-prio-blocked.yaml --backend inline --out RUN
