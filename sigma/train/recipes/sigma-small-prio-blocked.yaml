@@ -6,7 +6,8 @@
 # 8.0 % at 32 where the expert yields, and the policy agreed with it on 69 % and 47 % of those (99 %
 # in free states).
 # In training, 27 to 33 % of the trained agent-steps are blocked; 4 to 1 gives them about 60 % of
-# the loss. Everything else as the ties stage; warm start: the ties run's policy where it stopped (4836 updates).
+# the loss. Everything else as the ties stage; warm start: the ties run's policy where it
+# stopped (4836 updates).
 #   python -m sigma.train --config sigma/train/recipes/sigma-small-prio-blocked.yaml --backend inline --out RUN
 preset: small
 variant: sigma
