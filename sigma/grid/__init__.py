@@ -3,7 +3,15 @@ environment, observations, metrics and instance files. Uses nothing else of the 
 """
 
 from .distances import UNREACHABLE, distance_tables, heuristic_maps
-from .env import OBS_CHANNELS, PRIORITY_CHANNEL, GridEnv, StepInfo, blocked, priority_tiebreaks
+from .env import (
+    OBS_CHANNELS,
+    PRIORITY_CHANNEL,
+    GridEnv,
+    StepInfo,
+    blocked,
+    outranked,
+    priority_tiebreaks,
+)
 from .formats import FormatError, load_instances
 from .instance import Instance, InstanceError, sample_instance
 from .maps import MapError, RoomMapConfig, free_components, obstacle_density, random_map, room_map
@@ -27,6 +35,7 @@ __all__ = [
     "RoomMapConfig",
     "StepInfo",
     "blocked",
+    "outranked",
     "distance_tables",
     "free_components",
     "heuristic_maps",

@@ -41,6 +41,21 @@ def blocked(obs: Obs) -> Obs:
     return (closer & occupied).any(-1)
 
 
+def outranked(obs: Obs) -> Obs:
+    """Which agents are blocked (`blocked`) with every agent that blocks them ahead of them in
+    PIBT's order, read from their observations (..., 7, k, k) with the priority channel: the
+    states where the priority rule says "do not push", and all it needs is in view. Returns
+    (...) bool."""
+    if obs.shape[-3] <= PRIORITY_CHANNEL:
+        raise ValueError(f"outranked: observations have {obs.shape[-3]} channels; it reads the "
+                         f"priority channel ({PRIORITY_CHANNEL}), which needs priority_channel")
+    r = obs.shape[-1] // 2
+    blocking = (obs[..., 2:OBS_CHANNELS, r, r]
+                & obs[..., 0, r + _NEIGHBOUR_ROWS, r + _NEIGHBOUR_COLS])
+    ahead = obs[..., PRIORITY_CHANNEL, r + _NEIGHBOUR_ROWS, r + _NEIGHBOUR_COLS]
+    return blocking.any(-1) & ~(blocking & ~ahead).any(-1)
+
+
 def priority_tiebreaks(start_distance: np.ndarray) -> np.ndarray:
     """PIBT's tie-breakers eps_i in [0, 1): each agent's start-goal distance over the largest
     one plus one, so that of two agents equally long off their goals the one with the longer

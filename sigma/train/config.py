@@ -48,6 +48,12 @@ class TrainConfig:
     weighted mean. Where the expert yields it is in such a state, and they are few: 10 % of the
     agent-steps at 16 agents on 40 x 40, 21 % at 32, in greedy rollouts of the ties-stage policy
     (`benchmarks/label_agreement.py`)."""
+    imitation_outranked_weight: float = 1.0
+    """A further factor on the blocked weight where every agent blocking this one is ahead of it
+    in PIBT's order (`sigma.grid.outranked`, read from the priority channel): the states where
+    the priority rule says "do not push" and all it needs is in view. The shipped ties-stage
+    policy agreed with PIBT's yield there on 58 % of such head-on standoffs at 32 agents and
+    46 % at 64. Needs `network.priority_channel`."""
 
     # --- DQN ---
     gamma: float = 0.99
@@ -210,6 +216,15 @@ class TrainConfig:
         if self.imitation_blocked_weight != 1 and self.objective != "imitation":
             raise ValueError("imitation_blocked_weight is a weight of objective 'imitation' "
                              f"(objective = {self.objective!r})")
+        if not self.imitation_outranked_weight > 0:
+            raise ValueError(f"imitation_outranked_weight = {self.imitation_outranked_weight}: "
+                             "must be > 0")
+        if self.imitation_outranked_weight != 1 and (
+                self.objective != "imitation" or not self.network_config.priority_channel):
+            raise ValueError("imitation_outranked_weight reads the priority channel: it needs "
+                             "objective 'imitation' and network.priority_channel: true "
+                             f"(objective = {self.objective!r}, priority_channel = "
+                             f"{self.network_config.priority_channel})")
         if self.imitation_ties and self.objective != "imitation":
             raise ValueError("imitation_ties: true is a loss of objective 'imitation' "
                              f"(objective = {self.objective!r})")

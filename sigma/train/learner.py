@@ -11,7 +11,8 @@ With `objective: imitation` the update is `Learner.imitate` instead: cross-entro
 Q-head (as logits) against the expert's labels, plus Lambda * l_sec; no TD term. With
 `imitation_ties` a label is a set (the expert's tied moves) and the term is -log of its
 probability, -log sum_{a in set} softmax(Q)_a. `imitation_blocked_weight` weighs the blocked
-agent-steps (another agent in a cell one step closer to the goal), where yielding is decided.
+agent-steps (another agent in a cell one step closer to the goal), where yielding is decided;
+`imitation_outranked_weight` those of them where every blocker outranks the agent.
 
 The trained transitions are each sample's focus agent (the authors' way) or, with
 `train_all_agents`, every real agent at the sample's trained step.
@@ -26,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sigma.grid import blocked
+from sigma.grid import blocked, outranked
 from sigma.policy import SigmaNetwork, fov_mask, section_loss
 from sigma.policy.packed import onednn_available
 
@@ -181,7 +182,11 @@ class Learner:
         log_p = F.log_softmax(q_seq.float(), dim=-1)
         ce = -torch.logsumexp(log_p.masked_fill(~right, float("-inf")), dim=-1)
         stuck = blocked(obs[:, :length])  # (B, L', N)
-        weight = torch.where(stuck, cfg.imitation_blocked_weight, 1.0)[trained]
+        weight = torch.where(stuck, cfg.imitation_blocked_weight, 1.0)
+        ahead = outranked(obs[:, :length]) if cfg.imitation_outranked_weight != 1 else None
+        if ahead is not None:
+            weight = torch.where(ahead, weight * cfg.imitation_outranked_weight, weight)
+        weight = weight[trained]
         loss_e = (ce[trained] * weight).sum() / weight.sum() if trained.any() \
             else q_seq.sum() * 0.0
         l_sec, loss = self._with_section_loss(loss_e, m_seq[rows, t_idx], pos[rows, t_idx], valid)
@@ -199,6 +204,10 @@ class Learner:
                  **({"agree_ties": agree_set.item()} if cfg.imitation_ties else {}),
                  "agree_blocked": agree_blocked.item(),
                  "blocked": float((trained & stuck).sum() / trained.sum().clamp(min=1)),
+                 **({"outranked": float((trained & ahead).sum() / trained.sum().clamp(min=1)),
+                     "agree_outranked": hit[trained & ahead].float().mean().item()
+                     if (trained & ahead).any() else float("nan")}
+                    if ahead is not None else {}),
                  "grad_norm": float(grad_norm)}
         return ce[rows, t_idx, 0].detach().numpy(), stats
 

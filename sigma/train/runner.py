@@ -82,8 +82,10 @@ class Progress:
                 + (f"q {mean['q']:.2f} " if "q" in mean else "")
                 + (f"agree {mean['agree']:.3f} " if "agree" in mean else "")
                 + (f"(ties {mean['agree_ties']:.3f}) " if "agree_ties" in mean else "")
-                + (f"blocked {mean['blocked']:.2f} agree {mean['agree_blocked']:.3f} "
+                + (f"blocked {mean['blocked']:.2f} (agree {mean['agree_blocked']:.3f}) "
                    if "agree_blocked" in mean else "")
+                + (f"outranked {mean['outranked']:.3f} (agree {mean['agree_outranked']:.3f}) "
+                   if "agree_outranked" in mean else "")
                 + f"curriculum {curriculum}" + (f" {extra}" if extra else ""))
         self.emit(line)
         self.log.write(line + "\n")

@@ -11,6 +11,7 @@ from sigma.grid import (
     blocked,
     distance_tables,
     heuristic_maps,
+    outranked,
     random_map,
     room_map,
     sample_instance,
@@ -264,3 +265,25 @@ def test_blocked_agents_have_another_agent_in_a_cell_closer_to_their_goal():
     stacked = np.stack([env.observe()[0], GridEnv(Instance(grid, starts, goals)).observe()[0]])
     assert blocked(torch.from_numpy(stacked)).tolist() == blocked(stacked).tolist() == [
         [False] * 4, [True, True, False, False]]
+
+
+def test_outranked_agents_are_blocked_only_by_agents_ahead_of_them_in_pibts_order():
+    import torch
+
+    # An open 5 x 5 room. Agent 0 in the centre heads for the top-left corner: the cells above
+    # and to its left are closer, and agents 1 and 2 stand there. Agent 1's trip (5 steps) is
+    # longer than agent 0's (4), so it goes first; agent 2 goes first only with the long goal.
+    grid = np.zeros((5, 5), dtype=np.int8)
+    starts = np.array([[2, 2], [1, 2], [2, 1]])
+    for goal_2, ahead_of_0 in (([2, 0], False), ([0, 4], True)):
+        goals = np.array([[0, 0], [4, 4], goal_2])
+        env = GridEnv(Instance(grid, starts, goals), priority_channel=True)
+        obs, _ = env.observe()
+        assert (env.ranks[2] < env.ranks[0]) == ahead_of_0
+        # Agent 1 is blocked by agent 0, who comes after it; agent 2, where it is blocked
+        # (by agent 0, on its way to the top-right), comes first too.
+        assert blocked(obs)[:2].tolist() == [True, True]
+        assert outranked(obs).tolist() == [ahead_of_0, False, False]
+        assert outranked(torch.from_numpy(obs)).tolist() == outranked(obs).tolist()
+    with pytest.raises(ValueError, match="priority channel"):
+        outranked(GridEnv(Instance(grid, starts, goals)).observe()[0])

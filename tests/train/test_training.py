@@ -592,23 +592,27 @@ def test_tied_labels_make_the_loss_the_sets_probability():
         TrainConfig(**SMOKE, imitation_ties=True)
 
 
-def test_blocked_weight_weighs_the_cross_entropy_where_an_agent_is_blocked():
+@pytest.mark.parametrize("outranked_weight", [1.0, 3.0], ids=["blocked", "blocked+outranked"])
+def test_blocked_weight_weighs_the_cross_entropy_where_an_agent_is_blocked(outranked_weight):
     import torch.nn.functional as F
 
     from sigma.train.learner import unroll
 
     base = {**SMOKE, "objective": "imitation", "train_all_agents": True, "seq_len": 6,
-            "imitation_burn_in": 2, "num_actors": 0, "max_agents": 8}
-    cfg = TrainConfig(**base, imitation_blocked_weight=4.0)
+            "imitation_burn_in": 2, "num_actors": 0, "max_agents": 8,
+            "network": {"priority_channel": outranked_weight != 1}}
+    cfg = TrainConfig(**base, imitation_blocked_weight=4.0,
+                      imitation_outranked_weight=outranked_weight)
     batch = _batch(cfg, demo=True, setting=(8, 10))
     torch.manual_seed(0)
     learner = Learner(cfg)
     with torch.no_grad():
         q_seq, _ = unroll(learner.net, torch.from_numpy(batch.obs), torch.from_numpy(batch.pos),
                           torch.from_numpy(batch.valid), torch.from_numpy(batch.t_index))
-    # Naive: blocked when one of the four neighbour cells holds an agent and is closer to goal.
+    # Naive: blocked when one of the four neighbour cells holds an agent and is closer to goal;
+    # outranked when every such agent is marked in the priority channel.
     r = batch.obs.shape[-1] // 2
-    terms, weights, n_blocked = [], [], 0
+    terms, weights, n_blocked, n_outranked = [], [], 0, 0
     for b in range(cfg.batch_size):
         first = 0 if batch.seq_start[b] == 0 else min(2, int(batch.t_index[b]))
         for s in range(first, int(batch.t_index[b]) + 1):
@@ -616,10 +620,14 @@ def test_blocked_weight_weighs_the_cross_entropy_where_an_agent_is_blocked():
                 if batch.step_labels[b, s, a] < 0:
                     continue
                 o = batch.obs[b, s, a]
-                stuck = any(o[2 + d, r, r] and o[0, r + dr, r + dc]
-                            for d, (dr, dc) in enumerate([(-1, 0), (1, 0), (0, -1), (0, 1)]))
+                blockers = [(r + dr, r + dc) for d, (dr, dc)
+                            in enumerate([(-1, 0), (1, 0), (0, -1), (0, 1)])
+                            if o[2 + d, r, r] and o[0, r + dr, r + dc]]
+                stuck = bool(blockers)
+                ahead = stuck and outranked_weight != 1 and all(o[6, i, j] for i, j in blockers)
                 n_blocked += stuck
-                weights.append(4.0 if stuck else 1.0)
+                n_outranked += ahead
+                weights.append((4.0 if stuck else 1.0) * (outranked_weight if ahead else 1.0))
                 terms.append(F.cross_entropy(q_seq[b, s, a][None],
                                              torch.tensor([batch.step_labels[b, s, a]])))
     assert 0 < n_blocked < len(terms)  # the smoke batch has both kinds
@@ -629,11 +637,21 @@ def test_blocked_weight_weighs_the_cross_entropy_where_an_agent_is_blocked():
                                                rel=1e-4)
     assert stats["blocked"] == pytest.approx(n_blocked / len(terms))
     assert 0.0 <= stats["agree_blocked"] <= 1.0
+    if outranked_weight != 1:
+        assert 0 < n_outranked < n_blocked  # both kinds of blocked states
+        assert stats["outranked"] == pytest.approx(n_outranked / len(terms))
+        assert 0.0 <= stats["agree_outranked"] <= 1.0
+    else:
+        assert "outranked" not in stats
     for bad in (0.0, -1.0):
         with pytest.raises(ValueError, match="imitation_blocked_weight"):
             TrainConfig(**base, imitation_blocked_weight=bad)
+        with pytest.raises(ValueError, match="imitation_outranked_weight"):
+            TrainConfig(**base, imitation_outranked_weight=bad)
     with pytest.raises(ValueError, match="imitation_blocked_weight is a weight of objective"):
         TrainConfig(**SMOKE, imitation_blocked_weight=2.0)
+    with pytest.raises(ValueError, match="imitation_outranked_weight reads the priority channel"):
+        TrainConfig(**{**base, "network": {}}, imitation_outranked_weight=2.0)
 
 
 def test_actors_label_ties_where_the_recipe_asks():
