@@ -49,7 +49,9 @@ def measure(recipe: str, agents: list[int], updates: int, steps: int) -> dict:
                             cfg.priority_alpha, cfg.priority_beta, cfg.priority_eps, seed=0)
     for n in agents:  # a replay of every setting, as the crowded stage's curriculum holds
         for inst in load_testset(40, n)[:3]:
-            env = GridEnv(inst, priority_channel=cfg.network_config.priority_channel)
+            net = cfg.network_config
+            env = GridEnv(inst, priority_channel=net.priority_channel,
+                          stuck_steps=net.stuck_steps)
             obs, pos = env.observe()
             obs_buf, pos_buf, act_buf, rew_buf = [obs], [pos], [], []
             for _ in range(steps):

@@ -6,6 +6,7 @@ from .distances import UNREACHABLE, distance_tables, heuristic_maps
 from .env import (
     OBS_CHANNELS,
     PRIORITY_CHANNEL,
+    STUCK_CHANNEL,
     GridEnv,
     StepInfo,
     blocked,
@@ -25,6 +26,7 @@ __all__ = [
     "Metrics",
     "OBS_CHANNELS",
     "PRIORITY_CHANNEL",
+    "STUCK_CHANNEL",
     "UNREACHABLE",
     "FormatError",
     "GridEnv",

@@ -23,6 +23,12 @@ up / down / left / right: the paper's observation."""
 PRIORITY_CHANNEL = 6
 """With `priority_channel=True`, a seventh channel: 1 where the cell holds an agent that
 outranks the observer by PIBT's priority rule (`GridEnv.priorities`)."""
+STUCK_CHANNEL = 7
+"""With `stuck_steps=T` (and the priority channel), an eighth channel: 1 where the cell holds an
+agent, the observer included, that has stood in its cell off its goal for the last T steps or
+more (`GridEnv.still`). A deterministic policy in a gridlock sees the same view every step and
+repeats its action forever; this channel changes the view once the standoff has lasted, and it
+is what a robot knows of itself and can tell its neighbours."""
 
 
 Obs = TypeVar("Obs")  # an array type: numpy's or torch's
@@ -83,8 +89,8 @@ class StepInfo:
 class GridEnv:
     """DHC-rule grid world over one `Instance`.
 
-    obs from `observe()` is (n, 6, 2r+1, 2r+1) bool (n, 7, ... with `priority_channel`), pos
-    is (n, 2) int64 row/col.
+    obs from `observe()` is (n, 6, 2r+1, 2r+1) bool (n, 7, ... with `priority_channel`, n, 8,
+    ... with `stuck_steps` too), pos is (n, 2) int64 row/col.
     """
 
     def __init__(
@@ -95,17 +101,27 @@ class GridEnv:
         rewards: RewardConfig | None = None,
         rotations: bool = True,
         priority_channel: bool = False,
+        stuck_steps: int = 0,
     ) -> None:
         """`rotations=False` cancels rotations of agents (see `resolve_moves`): what a fleet
         of robots, which can be late, needs from a plan. `priority_channel=True` adds the
         seventh observation channel (`PRIORITY_CHANNEL`): which agents in view outrank this
-        one, a symmetry breaker beside the paper's six channels."""
+        one, a symmetry breaker beside the paper's six channels. `stuck_steps=T > 0` adds the
+        eighth (`STUCK_CHANNEL`, after the priority channel, which it needs): which agents in
+        view have stood still off their goals for T steps or more."""
         if not isinstance(instance, Instance):
             raise TypeError(f"GridEnv needs a sigma.grid.Instance, got {type(instance).__name__}")
         if obs_radius < 0:
             raise ValueError(f"obs_radius must be >= 0, got {obs_radius}")
         if max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        if isinstance(stuck_steps, bool) or not isinstance(stuck_steps, int | np.integer) \
+                or stuck_steps < 0:
+            raise ValueError(f"stuck_steps must be an integer >= 0 (0: no stuck channel), got "
+                             f"{stuck_steps!r}")
+        if stuck_steps and not priority_channel:
+            raise ValueError("stuck_steps: the stuck channel comes after the priority channel "
+                             "(channel 7); it needs priority_channel=True")
         self.instance = instance
         self.obs_radius = int(obs_radius)
         self.max_steps = int(max_steps)
@@ -117,6 +133,7 @@ class GridEnv:
         h, w = instance.shape
 
         self.priority_channel = bool(priority_channel)
+        self.stuck_steps = int(stuck_steps)
         heuristic, start_distance = heuristic_maps(instance.map, instance.goals, instance.starts)
         self._tiebreak = priority_tiebreaks(start_distance)
         heuristic_padded = np.zeros((n, 4, h + 2 * r, w + 2 * r), dtype=bool)
@@ -132,7 +149,9 @@ class GridEnv:
         # Each agent's rank in PIBT's order (0 first) at its cell, n where no agent stands.
         self._rank_padded = np.full((h + 2 * r, w + 2 * r), n, dtype=np.int64)
         self._rank_fov = sliding_window_view(self._rank_padded, (k, k))
-        self._obs = np.empty((n, OBS_CHANNELS + self.priority_channel, k, k), dtype=bool)
+        self._stuck_padded = np.zeros((h + 2 * r, w + 2 * r), dtype=bool)
+        self._stuck_fov = sliding_window_view(self._stuck_padded, (k, k))
+        self._obs = np.empty((n, self.obs_channels, k, k), dtype=bool)
         self.reset()
 
     @property
@@ -159,7 +178,7 @@ class GridEnv:
 
     @property
     def obs_channels(self) -> int:
-        return OBS_CHANNELS + self.priority_channel
+        return OBS_CHANNELS + self.priority_channel + bool(self.stuck_steps)
 
     @property
     def priorities(self) -> np.ndarray:
@@ -198,11 +217,18 @@ class GridEnv:
         self._done = False
         self._since_goal = (~self.on_goal).astype(np.int64)
         self._arrived_at = np.zeros(self.n_agents, dtype=np.int64)
+        self._still = np.zeros(self.n_agents, dtype=np.int64)
         return self.observe()
 
+    @property
+    def still(self) -> np.ndarray:
+        """(n,) steps each agent has stood in its cell off its goal, up to now (0 on its goal
+        and after a move); what the stuck channel reads."""
+        return self._still.copy()
+
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
-        """(obs, pos): obs (n, 6, 2r+1, 2r+1) bool (7 channels with the priority channel),
-        pos (n, 2) int64 (copies)."""
+        """(obs, pos): obs (n, C, 2r+1, 2r+1) bool (C = `obs_channels`: 6, 7 with the priority
+        channel, 8 with the stuck channel too), pos (n, 2) int64 (copies)."""
         r = self.obs_radius
         rows, cols = self._positions[:, 0], self._positions[:, 1]
         self._agents_padded[rows + r, cols + r] = True
@@ -217,6 +243,10 @@ class GridEnv:
             self._rank_padded[rows + r, cols + r] = ranks
             obs[:, PRIORITY_CHANNEL] = self._rank_fov[rows, cols] < ranks[:, None, None]
             self._rank_padded[rows + r, cols + r] = self.n_agents
+        if self.stuck_steps:
+            self._stuck_padded[rows + r, cols + r] = self._still >= self.stuck_steps
+            obs[:, STUCK_CHANNEL] = self._stuck_fov[rows, cols]
+            self._stuck_padded[rows + r, cols + r] = False
         return obs.copy(), self._positions.copy()
 
     def advance_to(self, positions: object) -> tuple[np.ndarray, np.ndarray]:
@@ -267,9 +297,11 @@ class GridEnv:
             raise ValueError(f"{where}: agent {i} and agent {int(other[i])} swapped cells, "
                              f"which the rules cancel")
         was_on_goal = self.on_goal
+        stayed = (pos == self._positions).all(axis=1)
         self._positions = pos
         self.steps += 1
         on_goal = self.on_goal
+        self._still = np.where(stayed & ~on_goal, self._still + 1, 0)
         self._arrived_at[on_goal & ~was_on_goal] = self.steps
         self._since_goal = np.where(on_goal, 0, self._since_goal + 1)
         self._done = bool(on_goal.all()) or self.steps >= self.max_steps
@@ -283,10 +315,13 @@ class GridEnv:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         actions = check_actions(actions, self.n_agents)
         was_on_goal = self.on_goal
+        before = self._positions
         self._positions, collided = resolve_moves(self.instance.map, self._positions, actions,
                                                  self.rotations)
         self.steps += 1
         on_goal = self.on_goal
+        self._still = np.where((self._positions == before).all(axis=1) & ~on_goal,
+                               self._still + 1, 0)
         self._arrived_at[on_goal & ~was_on_goal] = self.steps
         self._since_goal = np.where(on_goal, 0, self._since_goal + 1)
         success = bool(on_goal.all())

@@ -40,6 +40,11 @@ class NetworkConfig:
     """A seventh observation channel: which agents in view outrank this one by PIBT's priority
     rule (`sigma.grid.GridEnv(priority_channel=True)`). A symmetry breaker beside the paper's
     six channels, not the paper's network."""
+    stuck_steps: int = 0
+    """T > 0: an eighth channel after the priority one (which it needs), which agents in view,
+    this one included, have stood still off their goals for T steps or more
+    (`sigma.grid.GridEnv(stuck_steps=T)`): what tells a lasting standoff from a passing one.
+    0: no such channel."""
     cnn_channels: int = 128
     res_blocks: int = 3
     stalk_channels: int = 16
@@ -81,6 +86,13 @@ class NetworkConfig:
         for f in ("section_in_q", "priority_channel"):
             if not isinstance(getattr(self, f), bool):
                 raise ValueError(f"{f} must be true or false, got {getattr(self, f)!r}")
+        if isinstance(self.stuck_steps, bool) or not isinstance(self.stuck_steps, int) \
+                or not 0 <= self.stuck_steps <= 512:
+            raise ValueError(f"stuck_steps must be an integer in [0, 512], got "
+                             f"{self.stuck_steps!r}")
+        if self.stuck_steps and not self.priority_channel:
+            raise ValueError("stuck_steps: the stuck channel comes after the priority channel; "
+                             "it needs priority_channel: true")
 
     @property
     def fov(self) -> int:
@@ -88,8 +100,9 @@ class NetworkConfig:
 
     @property
     def obs_channels(self) -> int:
-        """Channels of the observations this network reads: 6, or 7 with the priority one."""
-        return 7 if self.priority_channel else 6
+        """Channels of the observations this network reads: 6, 7 with the priority one, 8 with
+        the stuck one too."""
+        return 6 + self.priority_channel + bool(self.stuck_steps)
 
     @property
     def stalk_dim(self) -> int:

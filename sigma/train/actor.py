@@ -131,7 +131,7 @@ class Actor:
             raise RuntimeError(f"no {size} x {size} map with room for {agents} agents")
         net = self.cfg.network_config
         return GridEnv(inst, obs_radius=net.obs_radius, max_steps=self.cfg.max_episode_steps,
-                       priority_channel=net.priority_channel)
+                       priority_channel=net.priority_channel, stuck_steps=net.stuck_steps)
 
     @torch.inference_mode()
     def play(self, setting: Setting, greedy: bool = False) -> Episode:

@@ -25,6 +25,7 @@ import torch
 from sigma.grid.metrics import EpisodeResult, summarize
 from sigma.policy import (
     CheckpointError,
+    NetworkConfig,
     SigmaNetwork,
     load_checkpoint,
     preset,
@@ -159,31 +160,35 @@ def load_training(out_dir: Path, cfg: TrainConfig, learner: Learner,
     return dict(state["counters"])
 
 
-def widen_to_priority_channel(network: SigmaNetwork) -> SigmaNetwork:
-    """The same network reading the priority channel too: the first convolution gets a
-    seventh input channel with zero weights, so that it decides as before until trained."""
-    config = dataclasses.replace(network.config, priority_channel=True)
+def widen_input(network: SigmaNetwork, config: NetworkConfig) -> SigmaNetwork:
+    """The same network reading the channels `config` adds after its own (the priority
+    channel, the stuck channel): the first convolution gets zero weights for them, so that it
+    decides as before until trained."""
     wide = SigmaNetwork(config)
     state = network.state_dict()
     first = "encoder.0.weight"
     weight = state[first]
-    state[first] = torch.cat((weight, weight.new_zeros(weight.shape[0], 1, *weight.shape[2:])), 1)
+    extra = config.obs_channels - weight.shape[1]
+    state[first] = torch.cat((weight, weight.new_zeros(weight.shape[0], extra,
+                                                       *weight.shape[2:])), 1)
     wide.load_state_dict(state)
     return wide.eval()
 
 
 def init_from_policy(cfg: TrainConfig, learner: Learner) -> None:
     """Warm start: the learner's and target network's weights from `cfg.init_policy`. A
-    recipe with the priority channel may start from a policy without it (`widen_...`)."""
+    recipe with more observation channels (priority, stuck) may start from a policy with fewer
+    but otherwise the same network (`widen_input`)."""
     try:
         network, _ = load_checkpoint(cfg.init_policy)
     except CheckpointError as exc:
         raise ValueError(f"init_policy: {exc}") from None
     ours_cfg = learner.net.config
-    widen = (not network.config.priority_channel and ours_cfg.priority_channel
-             and dataclasses.replace(network.config, priority_channel=True) == ours_cfg)
-    if widen:
-        network = widen_to_priority_channel(network)
+    channels = {"priority_channel": ours_cfg.priority_channel,
+                "stuck_steps": ours_cfg.stuck_steps}
+    if (network.config.obs_channels < ours_cfg.obs_channels
+            and dataclasses.replace(network.config, **channels) == ours_cfg):
+        network = widen_input(network, ours_cfg)
     if network.config != ours_cfg:
         theirs, ours = network.config.to_dict(), ours_cfg.to_dict()
         diff = ", ".join(f"{k} = {theirs[k]!r} (recipe: {ours[k]!r})"

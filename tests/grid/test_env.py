@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from sigma.grid import (
+    STUCK_CHANNEL,
     UNREACHABLE,
     GridEnv,
     Instance,
@@ -287,3 +288,33 @@ def test_outranked_agents_are_blocked_only_by_agents_ahead_of_them_in_pibts_orde
         assert outranked(torch.from_numpy(obs)).tolist() == outranked(obs).tolist()
     with pytest.raises(ValueError, match="priority channel"):
         outranked(GridEnv(Instance(grid, starts, goals)).observe()[0])
+
+
+def test_stuck_channel_marks_agents_that_stood_still_off_their_goals_for_t_steps():
+    # One corridor: agents 0 and 1 head-on, agent 2 on its goal, agent 3 free at the far end.
+    grid = np.ones((3, 9), dtype=np.int8)
+    grid[1, :] = 0
+    starts = np.array([[1, 2], [1, 3], [1, 4], [1, 8]])
+    goals = np.array([[1, 6], [1, 0], [1, 4], [1, 7]])
+    env = GridEnv(Instance(grid, starts, goals), priority_channel=True, stuck_steps=2)
+    obs, _ = env.observe()
+    assert obs.shape[1] == 8 and not obs[:, STUCK_CHANNEL].any()
+    # Both push into each other (sent back), agent 3 waits: all three stand still off goal.
+    env.step([4, 3, 0, 0])
+    assert env.still.tolist() == [1, 1, 0, 1]
+    (obs, _), *_ = env.step([4, 3, 0, 0])
+    assert env.still.tolist() == [2, 2, 0, 2]
+    r = 4
+    # Each sees itself at the centre, and agent 0 sees agent 1 one cell right; agent 2, on its
+    # goal, is never stuck, and agent 1 sees nothing stuck where agent 2 stands.
+    assert obs[:, STUCK_CHANNEL, r, r].tolist() == [True, True, False, True]
+    assert obs[0, STUCK_CHANNEL, r, r + 1] and not obs[1, STUCK_CHANNEL, r, r + 1]
+    # A move resets the count; so does advance_to's.
+    (obs, _), *_ = env.step([0, 0, 0, 3])
+    assert env.still.tolist() == [3, 3, 0, 0] and not obs[3, STUCK_CHANNEL, r, r]
+    env.advance_to(env.positions + np.array([[0, -1], [0, 0], [0, 0], [0, 0]]))
+    assert env.still.tolist() == [0, 4, 0, 0]
+    with pytest.raises(ValueError, match="needs priority_channel=True"):
+        GridEnv(Instance(grid, starts, goals), stuck_steps=2)
+    with pytest.raises(ValueError, match="stuck_steps must be an integer >= 0"):
+        GridEnv(Instance(grid, starts, goals), priority_channel=True, stuck_steps=-1)

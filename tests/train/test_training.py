@@ -685,7 +685,7 @@ def test_priority_channel_recipe_widens_a_six_channel_policy_and_trains_on_seven
     wide = SigmaPolicy(learner.net)
     np.testing.assert_array_equal(wide.act(obs7, pos), six.act(obs7[:, :6], pos))
     np.testing.assert_allclose(wide.last_q, six.last_q, atol=1e-5)
-    assert wide.env_options() == {"obs_radius": 4, "priority_channel": True}
+    assert wide.env_options() == {"obs_radius": 4, "priority_channel": True, "stuck_steps": 0}
     result = train_inline(cfg, tmp_path / "run", emit=lambda line: None)
     assert result["updates"] == 3
     network, _ = load_checkpoint(tmp_path / "run" / "policy.pt")
@@ -694,6 +694,36 @@ def test_priority_channel_recipe_widens_a_six_channel_policy_and_trains_on_seven
     with pytest.raises(ValueError, match="different network: priority_channel = True"):
         train_inline(TrainConfig(**{**SMOKE, "total_updates": 4}), tmp_path / "run",
                      resume=True, emit=lambda line: None)
+
+
+def test_stuck_channel_recipe_widens_a_seven_channel_policy_and_its_actors_see_eight(tmp_path):
+    from sigma.grid import STUCK_CHANNEL, room_map, sample_instance
+    from sigma.policy import SigmaNetwork, preset
+
+    torch.manual_seed(3)
+    seven = SigmaPolicy(SigmaNetwork(preset("tiny", "sigma", priority_channel=True)))
+    seven.save(tmp_path / "seven.pt")
+    network = {"priority_channel": True, "stuck_steps": 4}
+    cfg = TrainConfig(**{**SMOKE, "network": network, "objective": "imitation",
+                         "num_actors": 0, "dagger_actors": 1, "demo_settings": ((3, 10),),
+                         "init_policy": str(tmp_path / "seven.pt")})
+    learner = Learner(cfg)
+    from sigma.train.runner import init_from_policy
+    init_from_policy(cfg, learner)
+    inst = sample_instance(room_map(12, seed=1), 5, seed=1)
+    env = GridEnv(inst, priority_channel=True, stuck_steps=4)
+    for _ in range(5):  # everyone waits: the stuck channel lights up after 4 steps
+        (obs8, pos), *_ = env.step(np.zeros(5, dtype=np.int64))
+    off = ~env.on_goal
+    assert off.any() and obs8[off, STUCK_CHANNEL, 4, 4].all()
+    wide = SigmaPolicy(learner.net)
+    np.testing.assert_array_equal(wide.act(obs8, pos), seven.act(obs8[:, :7], pos))
+    np.testing.assert_allclose(wide.last_q, seven.last_q, atol=1e-5)
+    assert wide.env_options()["stuck_steps"] == 4
+    actor_env = Actor(cfg, 0, learner.net, role="dagger", seed=0).new_env((3, 10))
+    assert actor_env.stuck_steps == 4 and actor_env.observe()[0].shape[1] == 8
+    with pytest.raises(ValueError, match="stuck_steps: the stuck channel comes after"):
+        TrainConfig(**{**SMOKE, "network": {"stuck_steps": 4}})
 
 
 def test_network_keys_live_in_the_network_config_once(tmp_path):
