@@ -41,10 +41,16 @@ def blocked(obs: Obs) -> Obs:
     (any leading shape): another agent stands in a neighbouring cell one step closer to the
     agent's goal (the agents channel and the heuristic channels at the four neighbours). An
     agent on its goal has no closer cell and is never blocked. Returns (...) bool."""
+    return _blocking(obs).any(-1)
+
+
+def _blocking(obs: Obs) -> Obs:
+    """(..., 4) bool: the neighbour cells (up down left right) one step closer to the agent's
+    goal that another agent stands in."""
     r = obs.shape[-1] // 2
     closer = obs[..., 2:OBS_CHANNELS, r, r]
     occupied = obs[..., 0, r + _NEIGHBOUR_ROWS, r + _NEIGHBOUR_COLS]
-    return (closer & occupied).any(-1)
+    return closer & occupied
 
 
 def outranked(obs: Obs) -> Obs:
@@ -56,8 +62,7 @@ def outranked(obs: Obs) -> Obs:
         raise ValueError(f"outranked: observations have {obs.shape[-3]} channels; it reads the "
                          f"priority channel ({PRIORITY_CHANNEL}), which needs priority_channel")
     r = obs.shape[-1] // 2
-    blocking = (obs[..., 2:OBS_CHANNELS, r, r]
-                & obs[..., 0, r + _NEIGHBOUR_ROWS, r + _NEIGHBOUR_COLS])
+    blocking = _blocking(obs)
     ahead = obs[..., PRIORITY_CHANNEL, r + _NEIGHBOUR_ROWS, r + _NEIGHBOUR_COLS]
     return blocking.any(-1) & ~(blocking & ~ahead).any(-1)
 

@@ -51,9 +51,9 @@ class TrainConfig:
     imitation_outranked_weight: float = 1.0
     """A further factor on the blocked weight where every agent blocking this one is ahead of it
     in PIBT's order (`sigma.grid.outranked`, read from the priority channel): the states where
-    the priority rule says "do not push" and all it needs is in view. The shipped ties-stage
-    policy agreed with PIBT's yield there on 58 % of such head-on standoffs at 32 agents and
-    46 % at 64. Needs `network.priority_channel`."""
+    the priority rule says "do not push" and all it needs is in view. The ties-stage policy
+    (shipped until 2026-12-21) agreed with PIBT's yield there on 58 % of such head-on standoffs
+    at 32 agents and 46 % at 64. Needs `network.priority_channel`."""
 
     # --- DQN ---
     gamma: float = 0.99
