@@ -9,6 +9,8 @@
 # with PIBT's way out. Warm start: the outranked stage at 2500 updates, widened with zero
 # weights on the new channel (it decides as before until trained).
 #   python -m sigma.train --config sigma/train/recipes/sigma-small-prio-stuck.yaml --backend inline --out RUN
+# Result (2026-12-22): no gain at 2500 updates, SR 91.0 / 61.5 % at 16 / 32 agents against the
+# outranked stage's 93.0 / 69.0 % (benchmarks/training/sigma-small-prio-stuck/README.md).
 preset: small
 variant: sigma
 network: {priority_channel: true, stuck_steps: 8}
