@@ -50,8 +50,7 @@ def measure(recipe: str, agents: list[int], updates: int, steps: int) -> dict:
     for n in agents:  # a replay of every setting, as the crowded stage's curriculum holds
         for inst in load_testset(40, n)[:3]:
             net = cfg.network_config
-            env = GridEnv(inst, priority_channel=net.priority_channel,
-                          stuck_steps=net.stuck_steps)
+            env = GridEnv(inst, **net.env_options())
             obs, pos = env.observe()
             obs_buf, pos_buf, act_buf, rew_buf = [obs], [pos], [], []
             for _ in range(steps):

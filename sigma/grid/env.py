@@ -29,6 +29,14 @@ agent, the observer included, that has stood in its cell off its goal for the la
 more (`GridEnv.still`). A deterministic policy in a gridlock sees the same view every step and
 repeats its action forever; this channel changes the view once the standoff has lasted, and it
 is what a robot knows of itself and can tell its neighbours."""
+# The claim channel (`claim_channel=True`), the last one (index `obs_channels - 1`): 1 on the
+# cells that an agent ahead of the observer in PIBT's order would step into to get one step
+# closer to its goal (its heuristic channels at its own cell). It shows the intent behind a
+# standoff: a blocker ahead of the observer that claims the observer's cell is coming through
+# (PIBT's rule: make way), one that does not is going elsewhere (follow it). The paper's view
+# shows where the neighbours stand, not where they are heading. A claim comes from an agent next
+# to the claimed cell, so at the view's edge it can come from one cell beyond the view: what a
+# robot hears from its neighbours' broadcast intents.
 
 
 Obs = TypeVar("Obs")  # an array type: numpy's or torch's
@@ -94,8 +102,9 @@ class StepInfo:
 class GridEnv:
     """DHC-rule grid world over one `Instance`.
 
-    obs from `observe()` is (n, 6, 2r+1, 2r+1) bool (n, 7, ... with `priority_channel`, n, 8,
-    ... with `stuck_steps` too), pos is (n, 2) int64 row/col.
+    obs from `observe()` is (n, C, 2r+1, 2r+1) bool, C = `obs_channels`: 6, plus one each for
+    `priority_channel`, `stuck_steps` and `claim_channel`, in that order; pos is (n, 2) int64
+    row/col.
     """
 
     def __init__(
@@ -107,13 +116,16 @@ class GridEnv:
         rotations: bool = True,
         priority_channel: bool = False,
         stuck_steps: int = 0,
+        claim_channel: bool = False,
     ) -> None:
         """`rotations=False` cancels rotations of agents (see `resolve_moves`): what a fleet
         of robots, which can be late, needs from a plan. `priority_channel=True` adds the
         seventh observation channel (`PRIORITY_CHANNEL`): which agents in view outrank this
         one, a symmetry breaker beside the paper's six channels. `stuck_steps=T > 0` adds the
         eighth (`STUCK_CHANNEL`, after the priority channel, which it needs): which agents in
-        view have stood still off their goals for T steps or more."""
+        view have stood still off their goals for T steps or more. `claim_channel=True` adds a
+        last one (the claim channel, above): the cells that agents ahead of this one in PIBT's
+        order would step into next."""
         if not isinstance(instance, Instance):
             raise TypeError(f"GridEnv needs a sigma.grid.Instance, got {type(instance).__name__}")
         if obs_radius < 0:
@@ -139,6 +151,7 @@ class GridEnv:
 
         self.priority_channel = bool(priority_channel)
         self.stuck_steps = int(stuck_steps)
+        self.claim_channel = bool(claim_channel)
         heuristic, start_distance = heuristic_maps(instance.map, instance.goals, instance.starts)
         self._tiebreak = priority_tiebreaks(start_distance)
         heuristic_padded = np.zeros((n, 4, h + 2 * r, w + 2 * r), dtype=bool)
@@ -156,6 +169,9 @@ class GridEnv:
         self._rank_fov = sliding_window_view(self._rank_padded, (k, k))
         self._stuck_padded = np.zeros((h + 2 * r, w + 2 * r), dtype=bool)
         self._stuck_fov = sliding_window_view(self._stuck_padded, (k, k))
+        # The best (lowest) rank of the agents claiming each cell, n where none does.
+        self._claim_padded = np.full((h + 2 * r, w + 2 * r), n, dtype=np.int64)
+        self._claim_fov = sliding_window_view(self._claim_padded, (k, k))
         self._obs = np.empty((n, self.obs_channels, k, k), dtype=bool)
         self.reset()
 
@@ -183,7 +199,8 @@ class GridEnv:
 
     @property
     def obs_channels(self) -> int:
-        return OBS_CHANNELS + self.priority_channel + bool(self.stuck_steps)
+        return (OBS_CHANNELS + self.priority_channel + bool(self.stuck_steps)
+                + self.claim_channel)
 
     @property
     def priorities(self) -> np.ndarray:
@@ -232,8 +249,8 @@ class GridEnv:
         return self._still.copy()
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
-        """(obs, pos): obs (n, C, 2r+1, 2r+1) bool (C = `obs_channels`: 6, 7 with the priority
-        channel, 8 with the stuck channel too), pos (n, 2) int64 (copies)."""
+        """(obs, pos): obs (n, C, 2r+1, 2r+1) bool (C = `obs_channels`), pos (n, 2) int64
+        (copies)."""
         r = self.obs_radius
         rows, cols = self._positions[:, 0], self._positions[:, 1]
         self._agents_padded[rows + r, cols + r] = True
@@ -243,8 +260,8 @@ class GridEnv:
         obs[:, 1] = self._obstacle_fov[rows, cols]
         obs[:, 2:OBS_CHANNELS] = self._heuristic_fov[self._agent_ids, :, rows, cols]
         self._agents_padded[rows + r, cols + r] = False
+        ranks = self.ranks if self.priority_channel or self.claim_channel else None
         if self.priority_channel:
-            ranks = self.ranks
             self._rank_padded[rows + r, cols + r] = ranks
             obs[:, PRIORITY_CHANNEL] = self._rank_fov[rows, cols] < ranks[:, None, None]
             self._rank_padded[rows + r, cols + r] = self.n_agents
@@ -252,6 +269,14 @@ class GridEnv:
             self._stuck_padded[rows + r, cols + r] = self._still >= self.stuck_steps
             obs[:, STUCK_CHANNEL] = self._stuck_fov[rows, cols]
             self._stuck_padded[rows + r, cols + r] = False
+        if self.claim_channel:
+            # every agent's one-step-closer cells (its heuristic channels at its own cell)
+            closer = obs[:, 2:OBS_CHANNELS, r, r]
+            who, d = np.nonzero(closer)
+            cr, cc = rows[who] + _NEIGHBOUR_ROWS[d] + r, cols[who] + _NEIGHBOUR_COLS[d] + r
+            np.minimum.at(self._claim_padded, (cr, cc), ranks[who])
+            obs[:, -1] = self._claim_fov[rows, cols] < ranks[:, None, None]
+            self._claim_padded[cr, cc] = self.n_agents
         return obs.copy(), self._positions.copy()
 
     def advance_to(self, positions: object) -> tuple[np.ndarray, np.ndarray]:

@@ -47,6 +47,7 @@ class SigmaGridParallelEnv(_pz.ParallelEnv):
     def __init__(self, instances: Instance | Sequence[Instance] | None = None, *,
                  map_size: int = 20, n_agents: int = 8, obs_radius: int = 4,
                  max_steps: int = 512, priority_channel: bool = False, stuck_steps: int = 0,
+                 claim_channel: bool = False,
                  render_mode: str | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or "
@@ -83,12 +84,13 @@ class SigmaGridParallelEnv(_pz.ParallelEnv):
             raise ValueError("stuck_steps: the stuck channel comes after the priority channel; "
                              "it needs priority_channel=True")
         self.stuck_steps = int(stuck_steps)
+        self.claim_channel = bool(claim_channel)
         self.render_mode = render_mode
         self.possible_agents = [f"agent_{i}" for i in range(int(n_agents))]
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         k = 2 * self.obs_radius + 1
-        channels = 6 + self.priority_channel + bool(self.stuck_steps)
+        channels = 6 + self.priority_channel + bool(self.stuck_steps) + self.claim_channel
         cell = _spaces.Box(low=0, high=np.array([h - 1, w - 1]), shape=(2,), dtype=np.int64)
         self._observation_space = _spaces.Dict({
             "fov": _spaces.MultiBinary([channels, k, k]),
@@ -135,7 +137,8 @@ class SigmaGridParallelEnv(_pz.ParallelEnv):
             grid = room_map(self.map_size, seed=draw)
             inst = sample_instance(grid, len(self.possible_agents), seed=draw)
         self.env = GridEnv(inst, obs_radius=self.obs_radius, max_steps=self.max_steps,
-                           priority_channel=self.priority_channel, stuck_steps=self.stuck_steps)
+                           priority_channel=self.priority_channel, stuck_steps=self.stuck_steps,
+                           claim_channel=self.claim_channel)
         self.agents = list(self.possible_agents)
         obs, pos = self.env.observe()
         on_goal = self.env.on_goal

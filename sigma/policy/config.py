@@ -45,6 +45,10 @@ class NetworkConfig:
     this one included, have stood still off their goals for T steps or more
     (`sigma.grid.GridEnv(stuck_steps=T)`): what tells a lasting standoff from a passing one.
     0: no such channel."""
+    claim_channel: bool = False
+    """One more channel, the last: the cells that agents ahead of this one in PIBT's order would
+    step into to get one step closer to their goals (`sigma.grid.GridEnv(claim_channel=True)`):
+    the intent that tells a blocker coming through from one going elsewhere."""
     cnn_channels: int = 128
     res_blocks: int = 3
     stalk_channels: int = 16
@@ -83,7 +87,7 @@ class NetworkConfig:
                 and math.isfinite(self.section_weight) and self.section_weight >= 0):
             raise ValueError(f"section_weight must be a finite number >= 0, got "
                              f"{self.section_weight!r}")
-        for f in ("section_in_q", "priority_channel"):
+        for f in ("section_in_q", "priority_channel", "claim_channel"):
             if not isinstance(getattr(self, f), bool):
                 raise ValueError(f"{f} must be true or false, got {getattr(self, f)!r}")
         if isinstance(self.stuck_steps, bool) or not isinstance(self.stuck_steps, int) \
@@ -100,9 +104,14 @@ class NetworkConfig:
 
     @property
     def obs_channels(self) -> int:
-        """Channels of the observations this network reads: 6, 7 with the priority one, 8 with
-        the stuck one too."""
-        return 6 + self.priority_channel + bool(self.stuck_steps)
+        """Channels of the observations this network reads: the paper's 6, plus one each for
+        the priority, stuck and claim channels it has."""
+        return 6 + self.priority_channel + bool(self.stuck_steps) + self.claim_channel
+
+    def env_options(self) -> dict:
+        """The `sigma.grid.GridEnv` keyword arguments whose observations this network reads."""
+        return {"obs_radius": self.obs_radius, "priority_channel": self.priority_channel,
+                "stuck_steps": self.stuck_steps, "claim_channel": self.claim_channel}
 
     @property
     def stalk_dim(self) -> int:

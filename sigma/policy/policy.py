@@ -165,9 +165,7 @@ class SigmaPolicy:
 
     def env_options(self) -> dict:
         """The `GridEnv` keyword arguments whose observations this policy reads."""
-        return {"obs_radius": self.config.obs_radius,
-                "priority_channel": self.config.priority_channel,
-                "stuck_steps": self.config.stuck_steps}
+        return self.config.env_options()
 
     def save(self, path: str | Path) -> None:
         save_checkpoint(path, self.network, self.meta)
@@ -248,13 +246,15 @@ class SigmaPolicy:
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        """obs (n, C, 2r+1, 2r+1) and pos (n, 2) as `GridEnv.observe()` gives them (C = 6, 7
-        with the priority channel, 8 with the stuck one: see `env_options`) -> (n,) greedy
-        actions (0 stay, 1 up, 2 down, 3 left, 4 right)."""
+        """obs (n, C, 2r+1, 2r+1) and pos (n, 2) as `GridEnv.observe()` gives them (C = 6 plus
+        the priority, stuck and claim channels this policy reads: see `env_options`) -> (n,)
+        greedy actions (0 stay, 1 up, 2 down, 3 left, 4 right)."""
         k, c = self.config.fov, self.config.obs_channels
         if obs.ndim != 4 or obs.shape[1:] != (c, k, k):
-            extra = (", with the priority and stuck channels" if self.config.stuck_steps else
-                     ", with the priority channel" if self.config.priority_channel else "")
+            names = [name for name, on in (("priority", self.config.priority_channel),
+                                           ("stuck", self.config.stuck_steps),
+                                           ("claim", self.config.claim_channel)) if on]
+            extra = f", with the {' and '.join(names)} channels" if names else ""
             raise ValueError(f"observations must be (n, {c}, {k}, {k}) for this policy (obs "
                              f"radius {self.config.obs_radius}{extra}), got {obs.shape}")
         if pos.shape != (obs.shape[0], 2):

@@ -130,8 +130,7 @@ class Actor:
         else:
             raise RuntimeError(f"no {size} x {size} map with room for {agents} agents")
         net = self.cfg.network_config
-        return GridEnv(inst, obs_radius=net.obs_radius, max_steps=self.cfg.max_episode_steps,
-                       priority_channel=net.priority_channel, stuck_steps=net.stuck_steps)
+        return GridEnv(inst, max_steps=self.cfg.max_episode_steps, **net.env_options())
 
     @torch.inference_mode()
     def play(self, setting: Setting, greedy: bool = False) -> Episode:

@@ -161,8 +161,8 @@ def load_training(out_dir: Path, cfg: TrainConfig, learner: Learner,
 
 
 def widen_input(network: SigmaNetwork, config: NetworkConfig) -> SigmaNetwork:
-    """The same network reading the channels `config` adds after its own (the priority
-    channel, the stuck channel): the first convolution gets zero weights for them, so that it
+    """The same network reading the channels `config` adds after its own (the priority,
+    stuck or claim channel): the first convolution gets zero weights for them, so that it
     decides as before until trained."""
     wide = SigmaNetwork(config)
     state = network.state_dict()
@@ -177,15 +177,15 @@ def widen_input(network: SigmaNetwork, config: NetworkConfig) -> SigmaNetwork:
 
 def init_from_policy(cfg: TrainConfig, learner: Learner) -> None:
     """Warm start: the learner's and target network's weights from `cfg.init_policy`. A
-    recipe with more observation channels (priority, stuck) may start from a policy with fewer
-    but otherwise the same network (`widen_input`)."""
+    recipe with more observation channels (priority, stuck, claim) may start from a policy
+    with fewer but otherwise the same network (`widen_input`)."""
     try:
         network, _ = load_checkpoint(cfg.init_policy)
     except CheckpointError as exc:
         raise ValueError(f"init_policy: {exc}") from None
     ours_cfg = learner.net.config
     channels = {"priority_channel": ours_cfg.priority_channel,
-                "stuck_steps": ours_cfg.stuck_steps}
+                "stuck_steps": ours_cfg.stuck_steps, "claim_channel": ours_cfg.claim_channel}
     if (network.config.obs_channels < ours_cfg.obs_channels
             and dataclasses.replace(network.config, **channels) == ours_cfg):
         network = widen_input(network, ours_cfg)

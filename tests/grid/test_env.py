@@ -318,3 +318,67 @@ def test_stuck_channel_marks_agents_that_stood_still_off_their_goals_for_t_steps
         GridEnv(Instance(grid, starts, goals), stuck_steps=2)
     with pytest.raises(ValueError, match="stuck_steps must be an integer >= 0"):
         GridEnv(Instance(grid, starts, goals), priority_channel=True, stuck_steps=-1)
+
+
+@pytest.mark.parametrize("options", [{"priority_channel": True, "claim_channel": True},
+                                     {"claim_channel": True},
+                                     {"priority_channel": True, "stuck_steps": 3,
+                                      "claim_channel": True}])
+def test_claim_channel_matches_a_naive_construction(options):
+    # Naive: cell c in i's view is claimed where an agent j ahead of i in PIBT's order has c
+    # one step closer to its goal (the distance tables, independent of the env's heuristics).
+    inst = sample_instance(room_map(20, seed=5), 40, seed=5)
+    env = GridEnv(inst, **options)
+    plain = GridEnv(inst)
+    dist = distance_tables(inst.map, inst.goals).astype(np.int64)
+    rng = np.random.default_rng(1)
+    (obs, pos), r, n = env.observe(), env.obs_radius, inst.n_agents
+    assert obs.shape[1] == env.obs_channels == 6 + len(options)
+    moves = [(-1, 0), (1, 0), (0, -1), (0, 1)]
+    seen = 0
+    for t in range(60):
+        order = list(np.argsort(-env.priorities, kind="stable"))
+        claimed = [set() for _ in range(n)]
+        for j, (jr, jc) in enumerate(pos.tolist()):
+            for dr, dc in moves:
+                cr, cc = jr + dr, jc + dc
+                if (0 <= cr < inst.shape[0] and 0 <= cc < inst.shape[1]
+                        and inst.map[cr, cc] == 0 and dist[j, cr, cc] == dist[j, jr, jc] - 1):
+                    claimed[j].add((cr, cc))
+        expected = np.zeros((n, 9, 9), dtype=bool)
+        for i in range(n):
+            for j in range(n):
+                if order.index(j) < order.index(i):
+                    for cr, cc in claimed[j]:
+                        a, b = cr - pos[i, 0] + r, cc - pos[i, 1] + r
+                        if 0 <= a < 9 and 0 <= b < 9:
+                            expected[i, a, b] = True
+        np.testing.assert_array_equal(obs[:, -1], expected, err_msg=f"step {t}")
+        np.testing.assert_array_equal(obs[:, :6], plain.observe()[0])
+        seen += int(expected.sum())
+        actions = rng.integers(0, 5, n)
+        (obs, pos), _, done, _ = env.step(actions)
+        plain.step(actions)
+    assert seen > 500
+
+
+def test_claim_channel_tells_a_blocker_coming_through_from_one_going_elsewhere():
+    # One corridor: agents 0 and 1 head-on, agent 0 with the longer trip (it goes first).
+    # Agent 0 claims agent 1's cell: agent 1 sees the claim on its own cell; agent 0 sees no
+    # claim at all (agent 1, behind it in the order, claims agent 0's cell, which does not count).
+    grid = np.ones((3, 9), dtype=np.int8)
+    grid[1, :] = 0
+    starts = np.array([[1, 2], [1, 3]])
+    goals = np.array([[1, 8], [1, 0]])
+    env = GridEnv(Instance(grid, starts, goals), priority_channel=True, claim_channel=True)
+    obs, _ = env.observe()
+    r = 4
+    assert env.ranks.tolist() == [0, 1]
+    assert obs[1, -1, r, r] and obs[1, -1].sum() == 1 and not obs[0, -1].any()
+    # Agent 0 heading left instead, away from agent 1 (equal trips: the lower index goes
+    # first): agent 1 sees agent 0's claim two cells to its left, none on its own cell.
+    env = GridEnv(Instance(grid, starts, np.array([[1, 0], [1, 1]])), priority_channel=True,
+                  claim_channel=True)
+    obs, _ = env.observe()
+    assert env.ranks.tolist() == [0, 1]
+    assert not obs[1, -1, r, r] and obs[1, -1, r, r - 2] and obs[1, -1].sum() == 1

@@ -16,6 +16,8 @@ from sigma.policy import SigmaPolicy  # noqa: E402
 @pytest.mark.parametrize("kwargs", [
     {"map_size": 12, "n_agents": 4, "max_steps": 64},
     {"map_size": 16, "n_agents": 8, "max_steps": 32, "priority_channel": True},
+    {"map_size": 16, "n_agents": 8, "max_steps": 32, "priority_channel": True,
+     "claim_channel": True},
 ])
 def test_passes_pettingzoos_parallel_api_test(kwargs):
     parallel_api_test(parallel_env(**kwargs), num_cycles=200)
@@ -26,11 +28,14 @@ def test_passes_pettingzoos_seed_test():
                        num_cycles=60)
 
 
-def test_observations_lie_in_their_spaces_and_match_gridenv():
+@pytest.mark.parametrize("channels", [{}, {"priority_channel": True, "stuck_steps": 2,
+                                          "claim_channel": True}])
+def test_observations_lie_in_their_spaces_and_match_gridenv(channels):
     inst = sample_instance(room_map(16, seed=1), 6, seed=1)
-    env = SigmaGridParallelEnv(inst, max_steps=20)
+    env = SigmaGridParallelEnv(inst, max_steps=20, **channels)
     obs, infos = env.reset(seed=0)
-    reference = GridEnv(inst, max_steps=20)
+    reference = GridEnv(inst, max_steps=20, **channels)
+    assert env.observation_space(env.possible_agents[0])["fov"].shape[0] == 6 + len(channels)
     rng = np.random.default_rng(0)
     while env.agents:
         for agent in env.agents:

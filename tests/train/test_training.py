@@ -685,7 +685,8 @@ def test_priority_channel_recipe_widens_a_six_channel_policy_and_trains_on_seven
     wide = SigmaPolicy(learner.net)
     np.testing.assert_array_equal(wide.act(obs7, pos), six.act(obs7[:, :6], pos))
     np.testing.assert_allclose(wide.last_q, six.last_q, atol=1e-5)
-    assert wide.env_options() == {"obs_radius": 4, "priority_channel": True, "stuck_steps": 0}
+    assert wide.env_options() == {"obs_radius": 4, "priority_channel": True, "stuck_steps": 0,
+                                  "claim_channel": False}
     result = train_inline(cfg, tmp_path / "run", emit=lambda line: None)
     assert result["updates"] == 3
     network, _ = load_checkpoint(tmp_path / "run" / "policy.pt")
@@ -724,6 +725,32 @@ def test_stuck_channel_recipe_widens_a_seven_channel_policy_and_its_actors_see_e
     assert actor_env.stuck_steps == 4 and actor_env.observe()[0].shape[1] == 8
     with pytest.raises(ValueError, match="stuck_steps: the stuck channel comes after"):
         TrainConfig(**{**SMOKE, "network": {"stuck_steps": 4}})
+
+
+def test_claim_channel_recipe_widens_a_seven_channel_policy_and_its_actors_see_claims(tmp_path):
+    from sigma.grid import room_map, sample_instance
+    from sigma.policy import SigmaNetwork, preset
+
+    torch.manual_seed(4)
+    seven = SigmaPolicy(SigmaNetwork(preset("tiny", "sigma", priority_channel=True)))
+    seven.save(tmp_path / "seven.pt")
+    cfg = TrainConfig(**{**SMOKE, "network": {"priority_channel": True, "claim_channel": True},
+                         "objective": "imitation", "num_actors": 0, "dagger_actors": 1,
+                         "demo_settings": ((3, 10),), "init_policy": str(tmp_path / "seven.pt")})
+    learner = Learner(cfg)
+    from sigma.train.runner import init_from_policy
+    init_from_policy(cfg, learner)
+    inst = sample_instance(room_map(12, seed=2), 6, seed=2)
+    obs8, pos = GridEnv(inst, priority_channel=True, claim_channel=True).observe()
+    assert obs8.shape[1] == 8 and obs8[:, -1].any()
+    wide = SigmaPolicy(learner.net)
+    np.testing.assert_array_equal(wide.act(obs8, pos), seven.act(obs8[:, :7], pos))
+    np.testing.assert_allclose(wide.last_q, seven.last_q, atol=1e-5)
+    assert wide.env_options()["claim_channel"] is True
+    actor_env = Actor(cfg, 0, learner.net, role="dagger", seed=0).new_env((3, 10))
+    assert actor_env.claim_channel and actor_env.observe()[0].shape[1] == 8
+    with pytest.raises(ValueError, match="claim_channel must be true or false"):
+        TrainConfig(**{**SMOKE, "network": {"claim_channel": 1}})
 
 
 def test_network_keys_live_in_the_network_config_once(tmp_path):
