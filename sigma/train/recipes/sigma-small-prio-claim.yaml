@@ -12,6 +12,8 @@
 # outranked stage at 2500 updates (the shipped SIGMA), widened with zero weights on the new
 # channel, as the stuck stage was.
 #   python -m sigma.train --config sigma/train/recipes/sigma-small-prio-claim.yaml --backend inline --out RUN
+# Result (2026-12-22): no gain at 2000 updates, SR 94.0 / 70.0 / 14.0 % at 16 / 32 / 64 agents
+# against the outranked stage's 93.0 / 69.0 / 13.0 % (benchmarks/training/sigma-small-prio-claim/).
 preset: small
 variant: sigma
 network: {priority_channel: true, claim_channel: true}
