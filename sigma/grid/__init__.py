@@ -10,6 +10,7 @@ from .env import (
     GridEnv,
     StepInfo,
     blocked,
+    obs_channel_count,
     outranked,
     priority_tiebreaks,
 )
@@ -27,6 +28,7 @@ __all__ = [
     "OBS_CHANNELS",
     "PRIORITY_CHANNEL",
     "STUCK_CHANNEL",
+    "obs_channel_count",
     "UNREACHABLE",
     "FormatError",
     "GridEnv",

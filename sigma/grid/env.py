@@ -39,6 +39,13 @@ is what a robot knows of itself and can tell its neighbours."""
 # robot hears from its neighbours' broadcast intents.
 
 
+def obs_channel_count(priority_channel: bool = False, stuck_steps: int = 0,
+                      claim_channel: bool = False) -> int:
+    """Channels of `GridEnv`'s observations with these options: the paper's 6, plus one each
+    for the priority, stuck and claim channels."""
+    return OBS_CHANNELS + bool(priority_channel) + bool(stuck_steps) + bool(claim_channel)
+
+
 Obs = TypeVar("Obs")  # an array type: numpy's or torch's
 _NEIGHBOUR_ROWS = np.array([-1, 1, 0, 0])  # the heuristic channels' directions: up down left right
 _NEIGHBOUR_COLS = np.array([0, 0, -1, 1])
@@ -199,8 +206,7 @@ class GridEnv:
 
     @property
     def obs_channels(self) -> int:
-        return (OBS_CHANNELS + self.priority_channel + bool(self.stuck_steps)
-                + self.claim_channel)
+        return obs_channel_count(self.priority_channel, self.stuck_steps, self.claim_channel)
 
     @property
     def priorities(self) -> np.ndarray:

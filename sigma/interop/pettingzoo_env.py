@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from sigma.grid import GridEnv, Instance, room_map, sample_instance
+from sigma.grid import GridEnv, Instance, obs_channel_count, room_map, sample_instance
 from sigma.grid.rules import ACTION_NAMES
 
 from . import require
@@ -90,7 +90,7 @@ class SigmaGridParallelEnv(_pz.ParallelEnv):
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         k = 2 * self.obs_radius + 1
-        channels = 6 + self.priority_channel + bool(self.stuck_steps) + self.claim_channel
+        channels = obs_channel_count(self.priority_channel, self.stuck_steps, self.claim_channel)
         cell = _spaces.Box(low=0, high=np.array([h - 1, w - 1]), shape=(2,), dtype=np.int64)
         self._observation_space = _spaces.Dict({
             "fov": _spaces.MultiBinary([channels, k, k]),

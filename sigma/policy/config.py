@@ -6,6 +6,7 @@ import math
 from dataclasses import asdict, dataclass, replace
 from typing import Literal
 
+from sigma.grid.env import obs_channel_count
 from sigma.yamlconf import build_strict
 
 Variant = Literal["sigma", "dhc", "es", "wp", "fi"]
@@ -106,7 +107,7 @@ class NetworkConfig:
     def obs_channels(self) -> int:
         """Channels of the observations this network reads: the paper's 6, plus one each for
         the priority, stuck and claim channels it has."""
-        return 6 + self.priority_channel + bool(self.stuck_steps) + self.claim_channel
+        return obs_channel_count(self.priority_channel, self.stuck_steps, self.claim_channel)
 
     def env_options(self) -> dict:
         """The `sigma.grid.GridEnv` keyword arguments whose observations this network reads."""
