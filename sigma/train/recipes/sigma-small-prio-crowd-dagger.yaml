@@ -9,6 +9,9 @@
 # network and loss are the outranked stage's. Warm start: the shipped SIGMA (the outranked stage
 # at 2500 updates).
 #   python -m sigma.train --config sigma/train/recipes/sigma-small-prio-crowd-dagger.yaml --backend inline --out RUN
+# Result (2026-12-22): no gain at 1500 updates, SR 92.0 / 61.5 % at 16 / 32 agents against the
+# shipped 93.0 / 69.0 %, though the held-out agreement rose as in the offline fit (yields 0.542)
+# (benchmarks/training/sigma-small-prio-crowd-dagger/).
 preset: small
 variant: sigma
 network: {priority_channel: true}
