@@ -48,7 +48,7 @@ from sigma.grid.env import OBS_CHANNELS
 from sigma.policy import load_checkpoint, save_checkpoint, shipped_checkpoint
 from sigma.train import TrainConfig
 from sigma.train.actor import Actor
-from sigma.train.learner import Learner, uses_bf16
+from sigma.train.learner import Learner
 from sigma.train.replay import Episode, SequenceReplay
 
 RECIPE = Path(__file__).resolve().parents[2] / "sigma/train/recipes/sigma-small-prio-outranked.yaml"
@@ -166,7 +166,7 @@ def fit(args: argparse.Namespace) -> None:
         if network.config != cfg.network_config:
             raise SystemExit(f"{args.init}: its network differs from preset {args.preset!r}'s")
         learner.net.load_state_dict(network.state_dict())
-    bf16 = uses_bf16(args.precision)
+    bf16 = learner.bf16  # the precision the learner resolved
     replay = SequenceReplay(sum(ep.steps * ep.n_agents for ep in train), cfg.seq_len,
                             cfg.n_step, cfg.gamma, seed=args.seed)
     for ep in train:
