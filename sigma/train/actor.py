@@ -5,7 +5,8 @@ actor i of N explores with eps_base ** (1 + alpha * i / (N - 1))) and hands them
 A demonstration actor plays the PIBT expert instead. A DAgger actor (Ross et al. 2011) plays the
 policy and labels every state it visits with the action the PIBT expert would take there, so that
 the demonstration term also covers the states the policy gets itself into (the expert's own
-episodes never show how to get out of a deadlock it never enters). The curriculum (DHC/SIGMA)
+episodes never show how to get out of a deadlock it never enters); with `dagger_expert: lacam`
+the label is instead the first move of LaCAM's plan from that state. The curriculum (DHC/SIGMA)
 starts with a few agents on small maps and unlocks one more agent, or a map 5 cells larger,
 whenever a setting's recent pass rate reaches the threshold.
 """
@@ -17,8 +18,9 @@ from collections import deque
 import numpy as np
 import torch
 
-from sigma.grid import GridEnv, random_map, room_map, sample_instance
+from sigma.grid import GridEnv, Instance, random_map, room_map, sample_instance
 from sigma.planners import PIBT
+from sigma.planners.lacam import LaCAMPlanner
 from sigma.policy import SigmaNetwork
 
 from .config import TrainConfig
@@ -26,6 +28,9 @@ from .replay import Episode
 
 Setting = tuple[int, int]  # (agents, map size)
 ROLES = ("explore", "expert", "dagger")
+LACAM_LABEL_TIME_LIMIT = 1.0
+"""Seconds LaCAM may plan one DAgger label (every agent's move from one state): 0.02 / 0.04 /
+0.12 s on average at 32 / 64 / 128 agents on 40 x 40 here (BENCHMARKS.md)."""
 
 
 def actor_roles(cfg: TrainConfig) -> list[tuple[int, str]]:
@@ -144,6 +149,8 @@ class Actor:
         tie_buf = []
         expert = (PIBT(env.instance, seed=int(self.rng.integers(2**31)))
                   if self.role != "explore" else None)
+        lacam = (LaCAMPlanner(seed=int(self.rng.integers(2**31)))
+                 if self.role == "dagger" and self.cfg.dagger_expert == "lacam" else None)
         hidden = None
         done, info = False, None
         while not done:
@@ -161,6 +168,11 @@ class Actor:
                     actions = np.where(explore, self.rng.integers(0, 5, n), actions)
                 if expert is not None:  # DAgger: what the expert would do here
                     label, tied = _expert_step(expert, pos, ties)
+                    first = (lacam_first_moves(lacam, env.instance, pos)
+                             if lacam is not None else None)
+                    if first is not None:  # else PIBT's label stands
+                        label = first
+                        tied = None if tied is None else (1 << first).astype(np.uint8)
                     label_buf.append(label.astype(np.uint8))
                     tie_buf += [tied] if ties else []
             (obs, pos), rewards, done, info = env.step(actions)
@@ -180,3 +192,15 @@ class Actor:
 def _expert_step(expert: PIBT, pos: np.ndarray, ties: bool) -> tuple[np.ndarray, np.ndarray | None]:
     """The expert's actions from `pos`, and its tie masks where the recipe asks for them."""
     return expert.next_actions_and_ties(pos) if ties else (expert.next_actions(pos), None)
+
+
+def lacam_first_moves(lacam: LaCAMPlanner, instance: Instance, pos: np.ndarray,
+                      time_limit: float = LACAM_LABEL_TIME_LIMIT) -> np.ndarray | None:
+    """(n,) the first move of LaCAM's plan from `pos` to `instance`'s goals; None where it finds
+    no plan within `time_limit` seconds."""
+    result = lacam.plan(Instance(instance.map, pos, instance.goals, name=instance.name),
+                        time_limit=time_limit)
+    if not result.success:
+        return None
+    return (result.plan.actions()[0] if result.plan.makespan
+            else np.zeros(len(pos), dtype=np.int64))

@@ -121,6 +121,13 @@ class TrainConfig:
     term learns from the actions it took. Their episodes do not count for the curriculum."""
     dagger_epsilon: float = 0.0
     """Exploration of the DAgger actors (every agent)."""
+    dagger_expert: str = "pibt"
+    """Who labels the DAgger actors' states: 'pibt' (its next move, its priorities carried
+    through the episode) or 'lacam' (the first move of LaCAM's plan from the agents' current
+    cells to their goals, planned anew at every step: a whole conflict-free solution's move,
+    which differs from PIBT's at about half of PIBT's yields in crowds, RESULTS.md "Where it
+    flattened"). LaCAM's labels are single moves (no tied set); where LaCAM finds no plan in
+    `LACAM_LABEL_TIME_LIMIT` the step keeps PIBT's label."""
     pretrain_updates: int = 0
     """DQfD's pre-training phase: this many updates on expert episodes alone before any
     actor plays (0: none)."""
@@ -171,6 +178,7 @@ class TrainConfig:
             (self.train_precision in ("float32", "bfloat16", "auto"), "train_precision",
              ["auto", "bfloat16", "float32"]),
             (self.objective in ("dqn", "imitation"), "objective", ["dqn", "imitation"]),
+            (self.dagger_expert in ("pibt", "lacam"), "dagger_expert", ["lacam", "pibt"]),
         ]
         for ok, key, allowed in checks:
             if not ok:
@@ -195,6 +203,9 @@ class TrainConfig:
             raise ValueError("num_actors, demo_actors and dagger_actors must be >= 0")
         if self.num_actors + self.demo_actors + self.dagger_actors < 1:
             raise ValueError("num_actors + demo_actors + dagger_actors must be >= 1")
+        if self.dagger_expert != "pibt" and not self.dagger_actors:
+            raise ValueError(f"dagger_expert = {self.dagger_expert!r} labels the DAgger actors' "
+                             "states, and the recipe has none (dagger_actors: 0)")
         if not 0 <= self.dagger_epsilon <= 1:
             raise ValueError(f"dagger_epsilon = {self.dagger_epsilon}: must be in [0, 1]")
         for setting in self.pretrain_settings + self.demo_settings:

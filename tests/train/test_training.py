@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from sigma.grid import GridEnv
+from sigma.grid import ACTION_DELTAS, GridEnv
+from sigma.planners.plan import PlanResult
 from sigma.policy import SigmaPolicy
 from sigma.train import (
     Actor,
@@ -415,6 +416,54 @@ def test_dagger_actor_plays_the_policy_and_records_the_experts_action_in_each_st
         Actor(cfg, 0, None, role="student")
     with pytest.raises(ValueError, match=r"actor 0 \(dagger\) has no network"):
         Actor(cfg, 0, None, role="dagger").play((2, 10))
+
+
+def test_dagger_actor_with_lacam_labels_each_state_with_the_first_move_of_its_plan(monkeypatch):
+    import sigma.train.actor as actor_module
+
+    plans: list[tuple[np.ndarray, np.ndarray]] = []
+
+    class RecordingLaCAM(actor_module.LaCAMPlanner):
+        def plan(self, instance, time_limit=None):
+            result = super().plan(instance, time_limit)
+            plans.append((instance.starts.copy(), result.plan.paths[:2].copy()))
+            return result
+
+    monkeypatch.setattr(actor_module, "LaCAMPlanner", RecordingLaCAM)
+    cfg = TrainConfig(**{**SMOKE, "max_episode_steps": 30, "objective": "imitation",
+                         "num_actors": 0, "imitation_ties": True}, dagger_actors=1,
+                      dagger_expert="lacam")
+    torch.manual_seed(0)
+    ep = Actor(cfg, 1, build_network(cfg), role="dagger", seed=3).play((3, 10))
+    # One plan per step, from the state the policy reached, to the same goals.
+    assert len(plans) == ep.steps
+    for t, (starts, first_two) in enumerate(plans):
+        np.testing.assert_array_equal(starts, ep.pos[t])
+        moved = first_two[-1] - first_two[0]  # a plan of makespan 0 has one row: no move
+        np.testing.assert_array_equal(moved, ACTION_DELTAS[ep.expert[t]])
+    # LaCAM's labels are single moves: the tied set is the label alone.
+    np.testing.assert_array_equal(ep.ties, (1 << ep.expert.astype(np.int64)).astype(np.uint8))
+
+    # Where LaCAM finds no plan, PIBT's label stands.
+    class Failing(actor_module.LaCAMPlanner):
+        def plan(self, instance, time_limit=None):
+            return PlanResult("timeout", None, 0.0, "lacam")
+
+    monkeypatch.setattr(actor_module, "LaCAMPlanner", Failing)
+    torch.manual_seed(0)
+    lacam_failing = Actor(cfg, 1, build_network(cfg), role="dagger", seed=3).play((3, 10))
+    torch.manual_seed(0)
+    pibt_cfg = TrainConfig(**{**cfg.to_dict(), "dagger_expert": "pibt"})
+    pibt = Actor(pibt_cfg, 1, build_network(pibt_cfg), role="dagger", seed=3).play((3, 10))
+    np.testing.assert_array_equal(lacam_failing.expert, pibt.expert)
+    np.testing.assert_array_equal(lacam_failing.ties, pibt.ties)
+
+
+def test_dagger_expert_is_checked():
+    with pytest.raises(ValueError, match=r"dagger_expert = 'cbs': allowed \['lacam', 'pibt'\]"):
+        TrainConfig(**SMOKE, dagger_actors=1, dagger_expert="cbs")
+    with pytest.raises(ValueError, match="dagger_expert = 'lacam' labels the DAgger actors"):
+        TrainConfig(**SMOKE, dagger_expert="lacam")
 
 
 def test_margin_loss_pulls_towards_the_labels_not_the_taken_actions():
