@@ -45,8 +45,8 @@ import torch
 
 from sigma.grid import blocked, outranked
 from sigma.grid.env import OBS_CHANNELS
-from sigma.policy import load_checkpoint, save_checkpoint, shipped_checkpoint
-from sigma.train import TrainConfig
+from sigma.policy import load_checkpoint, save_checkpoint
+from sigma.train import TrainConfig, policy_for_recipe
 from sigma.train.actor import Actor
 from sigma.train.learner import Learner
 from sigma.train.replay import Episode, SequenceReplay
@@ -60,11 +60,10 @@ HELD_OUT_EVERY = 5
 def collect(args: argparse.Namespace) -> None:
     cfg = replace(TrainConfig.from_yaml(args.recipe), dagger_epsilon=args.epsilon,
                   max_episode_steps=args.max_steps)
-    network, _ = load_checkpoint(args.policy or shipped_checkpoint())
-    if network.config.obs_channels != cfg.network_config.obs_channels:
-        raise SystemExit(f"{args.policy}: the policy reads {network.config.obs_channels} "
-                         f"channels, the recipe's observations have "
-                         f"{cfg.network_config.obs_channels}")
+    try:
+        network = policy_for_recipe(cfg, args.policy)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
     torch.set_num_threads(args.threads)
     actor = Actor(cfg, index=0, network=network, role="dagger", seed=args.seed)
     arrays: dict[str, np.ndarray] = {}

@@ -32,8 +32,7 @@ from sigma.grid import blocked
 from sigma.grid.env import OBS_CHANNELS
 from sigma.planners import PIBT
 from sigma.planners.lacam import LaCAMPlanner
-from sigma.policy import load_checkpoint, shipped_checkpoint
-from sigma.train import TrainConfig
+from sigma.train import TrainConfig, policy_for_recipe
 from sigma.train.actor import Actor, lacam_first_moves
 
 RECIPE = Path(__file__).resolve().parents[2] / "sigma/train/recipes/sigma-small-prio-outranked.yaml"
@@ -58,11 +57,10 @@ def kinds(obs: np.ndarray, label: np.ndarray) -> dict[str, np.ndarray]:
 @torch.inference_mode()
 def measure(args: argparse.Namespace) -> dict:
     cfg = replace(TrainConfig.from_yaml(RECIPE), max_episode_steps=args.max_steps)
-    network, _ = load_checkpoint(args.policy or shipped_checkpoint())
-    if network.config.obs_channels != cfg.network_config.obs_channels:
-        raise SystemExit(f"{args.policy}: the policy reads {network.config.obs_channels} "
-                         f"channels; this diagnostic's observations have "
-                         f"{cfg.network_config.obs_channels} (the priority channel's recipe)")
+    try:
+        network = policy_for_recipe(cfg, args.policy)
+    except ValueError as exc:
+        raise SystemExit(f"{exc} (the priority channel's recipe)") from None
     torch.set_num_threads(args.threads)
     actor = Actor(cfg, index=0, network=network, role="dagger", seed=args.seed)  # draws the maps
     rng = np.random.default_rng(args.seed)

@@ -8,7 +8,7 @@ from .actor import ROLES, Actor, Curriculum, actor_epsilon, actor_roles
 from .config import TrainConfig
 from .learner import Learner, build_network
 from .replay import Batch, Episode, SequenceReplay, SumTree
-from .runner import evaluate, train_inline, train_local
+from .runner import evaluate, policy_for_recipe, train_inline, train_local
 
 __all__ = [
     "ROLES",
@@ -24,6 +24,7 @@ __all__ = [
     "actor_roles",
     "build_network",
     "evaluate",
+    "policy_for_recipe",
     "train_inline",
     "train_local",
 ]

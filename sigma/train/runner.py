@@ -30,6 +30,7 @@ from sigma.policy import (
     load_checkpoint,
     preset,
     save_checkpoint,
+    shipped_checkpoint,
 )
 
 from .actor import Actor, Curriculum, actor_roles
@@ -197,6 +198,22 @@ def init_from_policy(cfg: TrainConfig, learner: Learner) -> None:
                          f"recipe's: {diff}")
     learner.net.load_state_dict(network.state_dict())
     learner.target.load_state_dict(network.state_dict())
+
+
+def policy_for_recipe(cfg: TrainConfig, path: str | Path | None = None) -> SigmaNetwork:
+    """The policy at `path` (default: the shipped SIGMA) to play `cfg`'s episodes, for the
+    diagnostics that run the recipe's actors; ValueError naming both channel counts where its
+    observations are not the recipe's."""
+    path = path or shipped_checkpoint()
+    try:
+        network, _ = load_checkpoint(path)
+    except CheckpointError as exc:
+        raise ValueError(str(exc)) from None
+    if network.config.obs_channels != cfg.network_config.obs_channels:
+        raise ValueError(f"{path}: the policy reads {network.config.obs_channels} observation "
+                         f"channels, the recipe's observations have "
+                         f"{cfg.network_config.obs_channels}")
+    return network
 
 
 def _setup(cfg: TrainConfig, out_dir: Path, resume: bool):

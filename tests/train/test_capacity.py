@@ -1,24 +1,18 @@
 """benchmarks/training/capacity.py: its data set round-trips, bad files are refused naming what
 is wrong, and a fit measures agreement with the labels it trains on."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from sigma.policy import load_checkpoint
-
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks/training/capacity.py"
+from tests.scripts import load_script
 
 
 @pytest.fixture(scope="module")
 def capacity():
-    spec = importlib.util.spec_from_file_location("capacity", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/training/capacity.py")
 
 
 @pytest.fixture(scope="module")

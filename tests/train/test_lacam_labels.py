@@ -1,23 +1,20 @@
 """benchmarks/training/lacam_labels.py: its label-set test, its kinds of agent-steps, a small
 run's report, and a policy without the priority channel refused by name."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks/training/lacam_labels.py"
+from tests.scripts import load_script
+
 WEIGHTS = Path(__file__).resolve().parents[2] / "sigma/policy/weights"
 
 
 @pytest.fixture(scope="module")
 def lacam_labels():
-    spec = importlib.util.spec_from_file_location("lacam_labels", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("benchmarks/training/lacam_labels.py")
 
 
 def test_in_set_reads_bit_a_for_action_a(lacam_labels):
