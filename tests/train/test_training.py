@@ -859,3 +859,18 @@ def test_auto_precision_is_bfloat16_only_where_the_cpu_has_it():
     assert recipes
     for recipe in recipes:
         TrainConfig.from_yaml(recipe)  # every shipped recipe still reads
+
+
+def test_policy_for_recipe_checks_the_observation_channels(tmp_path):
+    from sigma.train import policy_for_recipe
+
+    prio = TrainConfig(**SMOKE, network={"priority_channel": True})
+    shipped = policy_for_recipe(prio)  # the shipped SIGMA reads the priority channel
+    assert shipped.config.obs_channels == prio.network_config.obs_channels
+    with pytest.raises(ValueError, match=r"reads 7 observation channels, the recipe's "
+                                         r"observations have 6"):
+        policy_for_recipe(TrainConfig(**SMOKE))
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="bad.pt"):
+        policy_for_recipe(prio, bad)
