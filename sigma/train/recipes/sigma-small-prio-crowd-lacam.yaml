@@ -11,6 +11,8 @@
 #   python -m sigma.train --config sigma/train/recipes/sigma-small-prio-crowd-lacam.yaml --backend inline --out RUN
 # Named before any evaluation (2026-12-22): the snapshot at 1500 updates, on the full 16 / 32-agent
 # sets, paired against the shipped SIGMA (sigma.eval.compare).
+# Result (2026-12-22): worse, SR 75.0 / 44.5 % at 16 / 32 agents against the shipped 93.0 / 69.0 %
+# (p = 4e-07 / 4.8e-09); benchmarks/training/sigma-small-prio-crowd-lacam/README.md.
 preset: small
 variant: sigma
 network: {priority_channel: true}
