@@ -1,16 +1,19 @@
 """Would LaCAM label the policy's crowd states differently from PIBT? A label diagnostic (#19).
 
 Every imitation stage so far learned PIBT's one-step labels. Imitating a conflict-free expert's
-whole solutions (MAPF-GPT imitates LaCAM's) is the label source the training for crowds has not
-tried, and LaCAM generates its configurations with PIBT, so its first moves from the policy's own
-states may mostly be PIBT's anyway. This measures how often. The given policy plays crowded
+whole solutions (MAPF-GPT imitates LaCAM's) was the label source the training for crowds had not
+tried (the crowd-LaCAM stage tried it since), and LaCAM generates its configurations with
+PIBT, so its first moves from the policy's own states may mostly be PIBT's anyway. This
+measures how often. The given policy plays crowded
 40 x 40 room instances (greedy but for `--epsilon`, as the DAgger actors do), PIBT labels every
 step with its priorities carried through the episode (its move and its tied moves: the training's
 label set), and every `--every` steps LaCAM plans from the agents' current cells to their goals.
 At those agent-steps it reports the share where LaCAM's first move is in PIBT's label set, where
-the policy's move is in PIBT's set, and where it equals LaCAM's move: over all agents, at blocked
-agents (another agent in a cell one step closer to the goal) and at PIBT's yields (blocked, and
-PIBT's move does not step closer).
+the policy's move is in PIBT's set, where it equals LaCAM's move, and where LaCAM planning the
+same query with another seed makes the same first move (how much a label hangs on the search's
+random order, which no agent can see): over all agents, at blocked agents (another agent in a
+cell one step closer to the goal) and at PIBT's yields (blocked, and PIBT's move does not step
+closer). Queries that either LaCAM search does not solve in `--time-limit` are left out.
 
     python benchmarks/training/lacam_labels.py [--policy CKPT] [--agents 32 64] [--episodes 10]
         [--every 8] [--max-steps 128] [--time-limit 5] [--json OUT]
@@ -37,7 +40,7 @@ from sigma.train.actor import Actor, lacam_first_moves
 
 RECIPE = Path(__file__).resolve().parents[2] / "sigma/train/recipes/sigma-small-prio-outranked.yaml"
 KINDS = ("all", "blocked", "yield")
-MEASURES = ("lacam_in_pibt", "policy_in_pibt", "policy_is_lacam")
+MEASURES = ("lacam_in_pibt", "policy_in_pibt", "policy_is_lacam", "lacam_reseeded")
 
 
 def in_set(masks: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -65,6 +68,7 @@ def measure(args: argparse.Namespace) -> dict:
     actor = Actor(cfg, index=0, network=network, role="dagger", seed=args.seed)  # draws the maps
     rng = np.random.default_rng(args.seed)
     lacam = LaCAMPlanner(seed=args.seed)
+    reseeded = LaCAMPlanner(seed=args.seed + 1)  # the same query, another search order
     report: dict = {}
     start = time.perf_counter()
     for agents in args.agents:
@@ -89,12 +93,15 @@ def measure(args: argparse.Namespace) -> dict:
                     t0 = time.perf_counter()
                     first = lacam_first_moves(lacam, env.instance, pos, args.time_limit)
                     plan_s += time.perf_counter() - t0
-                    if first is None:
+                    again = (lacam_first_moves(reseeded, env.instance, pos, args.time_limit)
+                             if first is not None else None)
+                    if first is None or again is None:
                         unsolved += 1
                     else:
                         verdicts = {"lacam_in_pibt": in_set(ties, first),
                                     "policy_in_pibt": in_set(ties, actions),
-                                    "policy_is_lacam": actions == first}
+                                    "policy_is_lacam": actions == first,
+                                    "lacam_reseeded": again == first}
                         for kind, mask in kinds(obs, label).items():
                             counts[kind] += int(mask.sum())
                             for name, ok in verdicts.items():

@@ -36,6 +36,8 @@ def test_a_small_run_reports_shares_per_kind(lacam_labels, tmp_path):
         assert 0.0 <= row[name]["all"] <= 1.0
     # LaCAM's own plan from an uncrowded state mostly moves agents as PIBT would.
     assert row["lacam_in_pibt"]["all"] > 0.5
+    # Two searches from the same uncrowded state mostly agree on the first move.
+    assert row["lacam_reseeded"]["all"] > 0.5
 
 
 def test_a_policy_without_the_priority_channel_is_refused(lacam_labels):
