@@ -1,11 +1,13 @@
 """`python -m sigma.train --config FILE [--out DIR] [--backend inline|local|ray] [--resume]
-[--updates N] [--variant V] [--init POLICY]`
+[--updates N] [--variant V] [--init POLICY] [--data DIR]`
 
 Trains SIGMA (or an ablation variant) with the sheaf-informed DQN pipeline. The YAML config
 holds `sigma.train.TrainConfig` keys (unknown keys are rejected). Progress lines go to the
 terminal and to DIR/train.log; DIR/checkpoint.pt and DIR/policy.pt are rewritten as training
 goes. Ctrl-C stops cleanly after writing a final checkpoint. `--variant` trains an ablation
-(es, wp, fi) or DHC with any recipe, in place of the recipe's `variant`.
+(es, wp, fi) or DHC with any recipe, in place of the recipe's `variant`. A recipe with
+`expert_data` (or `--data DIR`) trains offline on that folder of expert shards in this process
+(`sigma.train.offline`; `--backend` is not used).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pathlib import Path
 from sigma.policy.config import VARIANTS
 
 from .config import TrainConfig
+from .offline import train_offline
 from .runner import train_inline, train_local, train_ray
 
 
@@ -40,6 +43,8 @@ def main(argv: list[str] | None = None) -> int:
                    "es, wp, fi)")
     p.add_argument("--init", type=Path, help="override init_policy: warm start from this "
                    "policy checkpoint (say, the policy.pt an earlier run of the recipe left)")
+    p.add_argument("--data", type=Path, help="override expert_data: the folder of expert "
+                   "shards an offline recipe trains on (python -m sigma.train.solutions)")
     args = p.parse_args(argv)
     # A scheduler's SIGTERM (or a background job, where SIGINT is ignored) stops training as
     # Ctrl-C does: cleanly, with a final checkpoint.
@@ -47,7 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
         overrides = {"total_updates": args.updates, "variant": args.variant,
-                     "init_policy": None if args.init is None else str(args.init)}
+                     "init_policy": None if args.init is None else str(args.init),
+                     "expert_data": None if args.data is None else str(args.data)}
         overrides = {k: v for k, v in overrides.items() if v is not None}
         if overrides:
             cfg = TrainConfig.from_dict({**cfg.to_dict(), **overrides})
@@ -58,7 +64,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --out {args.out}: is a file, expected a run folder", file=sys.stderr)
         return 2
     try:
-        if args.backend == "inline":
+        if cfg.expert_data:
+            result = train_offline(cfg, args.out, resume=args.resume)
+        elif args.backend == "inline":
             result = train_inline(cfg, args.out, resume=args.resume)
         elif args.backend == "local":
             result = train_local(cfg, args.out, resume=args.resume)

@@ -137,6 +137,22 @@ class TrainConfig:
     """(agents, map size) settings of the pre-training episodes, cycled through; empty: the
     curriculum's first setting."""
 
+    # --- offline expert data (issue 43) ---
+    expert_data: str = ""
+    """A folder of expert-solution shards (`sigma.train.solutions`: whole LaCAM solutions
+    followed along, and the DDG loop's delta windows, `sigma.train.delta`). When set, the
+    learner trains on it offline (`sigma.train.offline`, objective 'imitation'): no actor
+    plays, the replay holds shards of the folder and takes in new ones as generators write
+    them; every agent-step of the data is sampled alike (a sequence's chance is its steps'
+    share, each trains every agent in it)."""
+    expert_delta_share: float = 0.25
+    """The share of each batch drawn from the folder's delta shards while it has some
+    (MAPF-GPT-DDG: at most a quarter); the rest from whole solutions."""
+    data_reload_every: int = 50
+    """Updates between loads of one more shard into the replay (a new one where the generators
+    wrote one, else the one loaded longest ago), the oldest evicted: the replay moves through
+    a folder larger than itself."""
+
     # --- curriculum (authors: start at 3 agents on 10 x 10, up to 5 agents on 40 x 40) ---
     start_agents: int = 3
     start_size: int = 10
@@ -201,7 +217,19 @@ class TrainConfig:
             raise ValueError(f"snapshot_every = {self.snapshot_every}: must be >= 0 (0: never)")
         if min(self.num_actors, self.demo_actors, self.dagger_actors) < 0:
             raise ValueError("num_actors, demo_actors and dagger_actors must be >= 0")
-        if self.num_actors + self.demo_actors + self.dagger_actors < 1:
+        actors = self.num_actors + self.demo_actors + self.dagger_actors
+        if self.expert_data:
+            if self.objective != "imitation" or actors:
+                raise ValueError(f"expert_data = {self.expert_data!r} trains objective "
+                                 "'imitation' offline, with no actors: it needs objective: "
+                                 "imitation and num_actors, demo_actors, dagger_actors 0 "
+                                 f"(objective = {self.objective!r}, {actors} actors)")
+            if not 0 <= self.expert_delta_share < 1:
+                raise ValueError(f"expert_delta_share = {self.expert_delta_share}: must be in "
+                                 "[0, 1)")
+            if self.data_reload_every < 1:
+                raise ValueError(f"data_reload_every = {self.data_reload_every}: must be >= 1")
+        elif actors < 1:
             raise ValueError("num_actors + demo_actors + dagger_actors must be >= 1")
         if self.dagger_expert != "pibt" and not self.dagger_actors:
             raise ValueError(f"dagger_expert = {self.dagger_expert!r} labels the DAgger actors' "
@@ -216,7 +244,7 @@ class TrainConfig:
             raise ValueError("pretrain_updates must be >= 0 and pretrain_episodes >= 1")
         if self.imitation_burn_in < 0:
             raise ValueError(f"imitation_burn_in = {self.imitation_burn_in}: must be >= 0")
-        if self.objective == "imitation" and (self.num_actors or not (
+        if self.objective == "imitation" and not self.expert_data and (self.num_actors or not (
                 self.demo_actors or self.dagger_actors)):
             raise ValueError("objective 'imitation' learns from expert labels only: it needs "
                              "demo_actors or dagger_actors and no exploring actors "
