@@ -57,6 +57,7 @@ class HardwareBackend:
         self.clock = WallClock()
         self.safety_limits = config.safety
         self.geofence_margin = config.geofence_margin
+        self.pose_latency_s = config.pose_latency_s
         links = config.robots[:n_robots]
         nat = config.natnet
         self.client = client or NatNetClient(
@@ -253,6 +254,12 @@ class HardwareBackend:
         with self._lock:
             out, self._traffic = self._traffic, []
         return out
+
+    def halt(self, robots: np.ndarray) -> None:
+        """Zero twist to these robots now (their firmware brakes as hard as it can)."""
+        with self._lock:
+            self._twists[np.asarray(robots, dtype=bool)] = 0.0
+            self._send(self._twists)
 
     def estop(self) -> None:
         with self._lock:

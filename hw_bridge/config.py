@@ -10,12 +10,16 @@ the safety limits. Unknown keys and bad values are refused naming the key.
                    key_file: null}, ...]
     command:     {ttl_s: 0.3, key_file: fleet.key, insecure: false}
     safety:      {stale_after_s: 0.1, max_speed: 0.5, max_yaw_rate: 2.5, max_accel: 2.0,
-                  max_yaw_accel: 10.0, geofence: null, geofence_margin: 0.3}
+                  max_yaw_accel: 10.0, geofence: null, geofence_margin: 0.3,
+                  pose_latency_s: 0.02}
     start_tolerance_m: 0.1
     connect_timeout_s: 5.0
 
 Robot i of the fleet (scenario order) is `robots[i]`. With `geofence: null` the fence is the
-map's bounds widened by `geofence_margin`. The command link signs every packet with
+map's bounds widened by `geofence_margin`. `pose_latency_s` is how old a pose is when the
+fleet acts on it, plus the command link's delay (Motive's latency, the network): it enters the
+spacing rule's reaction time (`sigma.fleet.spacing`), so followers keep further back. The
+command link signs every packet with
 `command.key_file` (a robot's own `key_file` overrides it; `python -m hw_bridge.keygen FILE`
 writes one); relative key paths are relative to the YAML file's folder. Running without a key
 is an explicit choice: `command.insecure: true`.
@@ -79,6 +83,8 @@ class BridgeConfig:
     calibration: Calibration = Calibration()
     safety: SafetyLimits = SafetyLimits()
     geofence_margin: float = 0.3
+    pose_latency_s: float = 0.02
+    """s from a robot's motion to the fleet's command reaching it: mocap latency plus link."""
     ttl_s: float = 0.3
     start_tolerance_m: float = 0.1
     connect_timeout_s: float = 5.0
@@ -101,6 +107,8 @@ class BridgeConfig:
         ids = [r.rigid_body for r in self.robots]
         if len(set(ids)) != len(ids):
             raise ValueError(f"robots: rigid body ids {ids} are not distinct")
+        if not 0.0 <= self.pose_latency_s <= 1.0:
+            raise ValueError(f"safety.pose_latency_s = {self.pose_latency_s}: between 0 and 1 s")
         if not 0.02 <= self.ttl_s <= 65.0:
             raise ValueError(f"command.ttl_s = {self.ttl_s}: between 0.02 and 65 s")
 
@@ -128,6 +136,9 @@ class BridgeConfig:
         cal = build_strict(Calibration, section("calibration"), f"{where}: calibration", tuples)
         safety = dict(section("safety"))
         margin = float(safety.pop("geofence_margin", 0.3))
+        latency = safety.pop("pose_latency_s", 0.02)
+        if not isinstance(latency, int | float) or isinstance(latency, bool):
+            raise ValueError(f"{where}: safety.pose_latency_s must be a number, got {latency!r}")
         lim = build_strict(SafetyLimits, safety, f"{where}: safety", tuples)
         command = section("command")
         unknown = sorted(set(command) - {"ttl_s", "key_file", "insecure"})
@@ -156,7 +167,8 @@ class BridgeConfig:
             links.append(build_strict(RobotLink, r, f"{where}: robots[{k}]", tuples))
         try:
             return cls(robots=tuple(links), natnet=nat, calibration=cal, safety=lim,
-                       geofence_margin=margin, ttl_s=float(command.get("ttl_s", 0.3)),
+                       geofence_margin=margin, pose_latency_s=float(latency),
+                       ttl_s=float(command.get("ttl_s", 0.3)),
                        start_tolerance_m=float(data.get("start_tolerance_m", 0.1)),
                        connect_timeout_s=float(data.get("connect_timeout_s", 5.0)),
                        key_file=resolved(command.get("key_file"), "command.key_file"),
@@ -187,6 +199,7 @@ class BridgeConfig:
         safety = asdict(self.safety)
         safety["geofence"] = list(self.safety.geofence) if self.safety.geofence else None
         safety["geofence_margin"] = self.geofence_margin
+        safety["pose_latency_s"] = self.pose_latency_s
         nat = asdict(self.natnet)
         nat["version"] = list(self.natnet.version) if self.natnet.version else None
         return {

@@ -30,7 +30,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -378,6 +378,10 @@ def run_demo(out: Path, scenario: Scenario, options: EmulatorOptions,
              emit=print, live: int | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     config = demo_config(scenario.instance().n_agents, key_file=out / "fleet.key")
+    # The spacing rule's reaction time: a frame's age (its latency and up to a frame period)
+    # and the firmware's read of its command.
+    config = replace(config, pose_latency_s=options.latency_s + 1.0 / options.rate_hz
+                     + 1.0 / options.control_hz)
     written = config.to_dict()
     written["command"]["key_file"] = "fleet.key"  # beside bridge.yaml: the folder can move
     (out / "bridge.yaml").write_text(yaml.safe_dump(written, sort_keys=False))

@@ -30,7 +30,7 @@ from pathlib import Path
 from sigma.fleet.backend import BackendFactory, MujocoBackend
 from sigma.fleet.live import DEFAULT_PORT
 from sigma.fleet.run import describe, run_fleet
-from sigma.fleet.scenario import FIDELITIES, PLANNERS, SHIELDS, TRACKINGS, Scenario
+from sigma.fleet.scenario import FIDELITIES, HANDOFFS, PLANNERS, SHIELDS, TRACKINGS, Scenario
 from sigma.paths import check_output_file
 
 
@@ -69,6 +69,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="envelope (default: robots drive as fast as they can while able to "
                         "stop inside their granted cells) or centre (the stop-and-go tracker "
                         "before it, for comparisons)")
+    p.add_argument("--handoff", choices=HANDOFFS,
+                   help="follow (default: a robot follows the one ahead on its line at its "
+                        "stopping distance) or cell (whole-cell hand-offs only, the rule "
+                        "before it, for comparisons)")
     p.add_argument("--time-limit", type=float, dest="time_limit_s",
                    help="simulated seconds (default: follows the plan, a margin over the "
                         "least time any execution that keeps cells exclusive needs)")
@@ -95,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario()
         overrides = {k: getattr(args, k) for k in (
             "map", "map_size", "instance_index", "seed", "robots", "planner", "checkpoint",
-            "shield", "fallback", "fidelity", "tracking", "time_limit_s", "video")}
+            "shield", "fallback", "fidelity", "tracking", "handoff", "time_limit_s", "video")}
         scenario = Scenario.from_dict({**scenario.to_dict(),
                                        **{k: v for k, v in overrides.items() if v is not None}},
                                       where="command line")

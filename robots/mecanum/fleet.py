@@ -113,7 +113,9 @@ class MecanumFleet:
         wheels = kinematics.inverse(twists, *self._geometry, max_speed=self.params.motors.max_speed)
         return self.command_wheels(data, wheels, dt)
 
-    def stop(self, data: mujoco.MjData) -> None:
-        """Zero command at once (e-stop: the acceleration limit does not apply)."""
-        self.wheel_command[:] = 0.0
-        data.ctrl[self.actuators] = 0.0
+    def stop(self, data: mujoco.MjData, robots: np.ndarray | None = None) -> None:
+        """Zero command at once (e-stop: the acceleration limit does not apply), to every
+        robot or to those of the (n,) mask `robots`."""
+        rows = slice(None) if robots is None else np.asarray(robots, dtype=bool)
+        self.wheel_command[rows] = 0.0
+        data.ctrl[self.actuators[rows]] = 0.0

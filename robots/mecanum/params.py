@@ -62,6 +62,11 @@ class Controller:
     max_angular_speed: float
     max_linear_acceleration: float
     max_angular_acceleration: float
+    hardest_braking: float
+    """m/s^2: the largest deceleration an emergency stop gives (robots.mecanum.braking)."""
+    emergency_braking: float
+    """m/s^2: the least deceleration an emergency stop gives (the same measurement): what a
+    robot is sure to brake with when it must."""
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,8 @@ controller:               # pose tracking (robots.mecanum.controller)
   max_angular_speed: 2.0  # rad/s
   max_linear_acceleration: 1.0   # m/s^2
   max_angular_acceleration: 6.0  # rad/s^2
+  hardest_braking: 12.0  # m/s^2, the most an e-stop from a steady drive gives (measured: python -m robots.mecanum.braking)
+  emergency_braking: 5.0  # m/s^2, the least it gives (the same measurement, rounded down)
 planar:                   # the fast fidelity level
   # Fraction of the kinematic body speed the rollers model achieves (forward, strafe, turn),
   # measured on it (tests/robots/test_mecanum.py keeps these in step with the model).

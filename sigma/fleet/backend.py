@@ -71,6 +71,9 @@ class Backend(Protocol):
     """The limits the run's safety layer applies; a geofence of None becomes the map's bounds
     widened by `geofence_margin`."""
     geofence_margin: float
+    pose_latency_s: float
+    """s a pose is old when `poses()` returns it: part of the spacing rule's reaction time
+    (`sigma.fleet.spacing`); 0 in simulation."""
     robot_robot_contacts: int
     robot_wall_contacts: int | None
     """None where a backend cannot measure it (real robots: poses only)."""
@@ -86,6 +89,10 @@ class Backend(Protocol):
 
     def advance(self, dt: float) -> None:
         """Let `dt` seconds pass (simulate them, or wait for them)."""
+
+    def halt(self, robots: np.ndarray) -> None:
+        """Stop the robots of the (n,) mask as hard as they can, now (an injected fault: a
+        robot's own emergency stop); the next `command` drives them again."""
 
     def measured_twists(self) -> np.ndarray:
         """(n, 3) body-frame twists the robots have."""
@@ -150,6 +157,7 @@ class MujocoBackend:
         self.clock = SimClock()
         self.safety_limits = SafetyLimits()
         self.geofence_margin = self.GEOFENCE_MARGIN
+        self.pose_latency_s = 0.0
         self._twists = np.zeros((self.n_robots, 3))
         # Contacts: which robot each geom belongs to (-1: none), and which geoms are walls.
         names = [model.geom(i).name for i in range(model.ngeom)]
@@ -236,6 +244,11 @@ class MujocoBackend:
             self.robot_wall_contacts += 1
             self._contacts.append(Contact(self.clock.now(), "robot-wall", r, -1))
         self._touching_pairs, self._touching_walls = pairs, walls
+
+    def halt(self, robots: np.ndarray) -> None:
+        robots = np.asarray(robots, dtype=bool)
+        self._twists[robots] = 0.0
+        self.fleet.stop(self.data, robots)
 
     def stop(self) -> None:
         self._twists[:] = 0.0

@@ -3,9 +3,13 @@ execution of MAPF schedules in warehouses", RA-L 2019).
 
 The grid plan's timing is dropped and its order kept: each robot's path becomes its sequence of
 distinct cells, and a robot may move into a cell only after the robot that the plan puts there
-just before it has left it. Robots never wait for the whole fleet; any delay of any robot keeps
-every cell to one robot at a time. Progress is decided from measured poses: a robot holds every
-cell from the moment it may move in until its footprint is clear of it.
+just before it has started to leave it (`sigma.fleet.spacing`, rule 2): on a following
+dependency (the two robots on one line, a train) once that robot has been granted its next cell,
+on every other one once its footprint has left the cell. Robots never wait for the whole fleet,
+and no delay of any robot changes the order in which robots pass a cell. Progress is decided from
+measured poses: a robot holds every cell from the moment it may move in until its footprint is
+clear of it; two robots share a cell only along a following dependency, where the tracker keeps
+the follower its stopping distance behind (`Executor.leaders`).
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sigma.grid.frames import DEFAULT_CELL_SIZE, cell_to_world
+
+from .spacing import following, world_direction
 
 FOOTPRINT_HALF = 0.125
 """m: half the side of the square a robot's footprint is taken to be (the chassis is 0.23 m
@@ -36,6 +42,9 @@ class ActionDependencyGraph:
     """(n, K) the robot that visits this cell just before, in plan order (-1: nobody)."""
     prev_visit: np.ndarray
     """(n, K) which of that robot's visits it is."""
+    follows: np.ndarray
+    """(n, K) int8: the kind of following dependency (`sigma.fleet.spacing.following`; 0: a
+    whole-cell hand-off)."""
 
     @classmethod
     def from_paths(cls, paths: np.ndarray) -> ActionDependencyGraph:
@@ -69,23 +78,43 @@ class ActionDependencyGraph:
         idx = np.flatnonzero(same_cell)
         prev_robot[robots[idx], visits[idx]] = robots[idx - 1]
         prev_visit[robots[idx], visits[idx]] = visits[idx - 1]
-        return cls(cells, lengths, steps, prev_robot, prev_visit)
+        return cls(cells, lengths, steps, prev_robot, prev_visit,
+                   following(cells, lengths, prev_robot, prev_visit))
 
     @property
     def n_robots(self) -> int:
         return int(self.cells.shape[0])
 
-    def makespan_bound(self, move_s: float, hop_s: float) -> float:
-        """A lower bound on how long any execution that keeps every cell to one robot takes:
-        the longest path through the graph when a robot needs at least `move_s` to go from
-        one cell's centre to the next, and a robot entering a cell reaches its centre at
-        least `hop_s` after the previous visitor of that cell reached the centre of its next
-        cell (the previous visitor's footprint must leave the cell before the next one's may
-        enter; see `sigma.fleet.tracker.hop_seconds`).
+    def earlier(self, depth: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The `depth` visitors of each visit's cell before it, nearest first: robot, visit
+        (depth, n, K; -1: nobody) and the kind of following between that visitor and this
+        visit (`sigma.fleet.spacing.following`; 0: a whole-cell hand-off). Two robots share a
+        cell along a following dependency, so a robot coming in may find more than its
+        previous visitor there (one turning out while the next one turns in): it must keep
+        clear of each."""
+        robot = np.full((depth, *self.prev_robot.shape), -1, dtype=np.int64)
+        visit = np.full_like(robot, -1)
+        kind = np.zeros(robot.shape, dtype=np.int8)
+        pr, pv = self.prev_robot, self.prev_visit
+        for j in range(depth):
+            robot[j], visit[j] = pr, pv
+            kind[j] = following(self.cells, self.lengths, pr, pv)
+            has = pr >= 0
+            prc, pvc = np.maximum(pr, 0), np.maximum(pv, 0)
+            pr = np.where(has, self.prev_robot[prc, pvc], -1)
+            pv = np.where(has, self.prev_visit[prc, pvc], -1)
+        return robot, visit, kind
 
-        A train the plan moves in one step (each robot into the cell the one ahead leaves)
-        costs a plan step, but `hop_s` per robot when executed: dense plans are bounded by
-        their trains, not their makespan."""
+    def makespan_bound(self, move_s: float, hop_s: float, follow_s: float | None = None) -> float:
+        """A lower bound on how long any execution under the fleet's rule takes: the longest
+        path through the graph when a robot needs at least `move_s` to go from one cell's
+        centre to the next, and a robot entering a cell reaches its centre at least `hop_s`
+        after the previous visitor of that cell reached the centre of its next cell on a
+        whole-cell hand-off (the previous visitor's footprint must leave the cell before the
+        next one's may enter; see `sigma.fleet.tracker.hop_seconds`), `follow_s` (may be
+        negative; default `hop_s`, every dependency a hand-off) on a following one."""
+        follow_s = hop_s if follow_s is None else follow_s
+        hop = np.where(self.follows > 0, follow_s, hop_s)
         n, k_max = self.cells.shape[:2]
         valid = (np.arange(k_max)[None, :] < self.lengths[:, None]) & \
             (np.arange(k_max)[None, :] > 0)
@@ -100,12 +129,32 @@ class ActionDependencyGraph:
             # the train's times settle (at most its length rounds).
             for _ in range(r.size + 1):
                 own = enter[r, k - 1] + move_s
-                dep = np.where(has_prev[r, k], enter[prev[r, k], prev_next[r, k]] + hop_s, 0.0)
+                dep = np.where(has_prev[r, k], enter[prev[r, k], prev_next[r, k]] + hop[r, k],
+                               0.0)
                 new = np.maximum(own, dep)
                 if np.array_equal(new, enter[r, k]):
                     break
                 enter[r, k] = new
         return float(enter[np.arange(n), self.lengths - 1].max()) if n else 0.0
+
+
+@dataclass(frozen=True)
+class Leaders:
+    """Per robot, held visit and earlier visitor of its cell (n, `Executor.HELD`,
+    `Executor.DEPTH`): whom it follows (`Executor.leaders`)."""
+
+    robot: np.ndarray
+    """The leader (-1: none)."""
+    kind: np.ndarray
+    """`sigma.fleet.spacing.FOLLOW_STRAIGHT` or `FOLLOW_CLEAR`."""
+    visit: np.ndarray
+    """The follower's visit."""
+    line: np.ndarray
+    """(..., 2) world direction the follower comes into the cell along."""
+    leader_exit: np.ndarray
+    """(..., 2) world direction the leader leaves the cell along."""
+    leader_entry: np.ndarray
+    """(..., 2) world direction the leader came into the cell along (0: it started there)."""
 
 
 @dataclass
@@ -128,10 +177,33 @@ class Executor:
     cells (from the start) it has left for good. r holds cells released[r]..allowed[r].
     """
 
+    HELD = 3
+    """Visits a robot holds at most: the one it leaves and two ahead (see `update`)."""
+    DEPTH = 3
+    """Earlier visitors of a cell a robot keeps clear of (`ActionDependencyGraph.earlier`);
+    one further back that has not left the cell yet makes it wait."""
+
     def __init__(self, adg: ActionDependencyGraph, height: int,
                  cell_size: float = DEFAULT_CELL_SIZE, footprint_half: float = FOOTPRINT_HALF,
-                 arrive_tolerance: float = 0.03) -> None:
+                 arrive_tolerance: float = 0.03, follow: bool = True) -> None:
         self.adg = adg
+        self.follow = follow
+        """Following dependencies open when the leader is granted its next cell (False: every
+        dependency is a whole-cell hand-off, the rule before safe-distance following)."""
+        self.follows = adg.follows * follow
+        """(n, K) int8: following dependencies in force (all 0 without following)."""
+        self.earlier_robot, self.earlier_visit, kind = adg.earlier(self.DEPTH + 1)
+        kind[self.DEPTH] = 0  # one further back than DEPTH must have left the cell
+        self.earlier_kind = kind * follow
+        """(DEPTH + 1, n, K): the earlier visitors of each visit's cell and the kind of
+        following with each (`ActionDependencyGraph.earlier`; all 0 without following, and
+        for the last)."""
+        k_max = adg.cells.shape[1]
+        entry = np.zeros_like(adg.cells)
+        entry[:, 1:] = adg.cells[:, 1:] - adg.cells[:, :-1]
+        self.entry_dirs = world_direction(entry)
+        """(n, K, 2) world direction in which each visit's cell is entered."""
+        self._k_max = k_max
         self.height = height
         self.cell_size = cell_size
         self.release_distance = cell_size / 2 + footprint_half
@@ -163,16 +235,27 @@ class Executor:
             for r in np.flatnonzero(can):
                 events.released.append((int(r), int(self.released[r])))
             self.released += can
-        # Allow the next cell where the previous visitor of that cell has left it; a few rounds
-        # so that straight runs open up ahead of a moving robot.
+        # Allow the next cell where the previous visitor of that cell has started to leave it:
+        # granted its next cell on a following dependency, its footprint out of the cell on a
+        # hand-off. Rounds until nothing changes, so that straight runs open up ahead of a
+        # moving robot and a whole train starts in the tick its head does.
         blocked_by = np.full(rows.size, -1, dtype=np.int64)
-        for _ in range(3):
+        for _ in range(rows.size + 2):
             nxt = np.minimum(self.allowed + 1, adg.cells.shape[1] - 1)
             pending = self.allowed < self.last
             if stopped is not None:
                 pending &= ~stopped
-            pr, pv = adg.prev_robot[rows, nxt], adg.prev_visit[rows, nxt]
-            free = (pr < 0) | (self.released[np.maximum(pr, 0)] > pv)
+            pr = adg.prev_robot[rows, nxt]
+            # Every earlier visitor still in the cell has started to leave it, on a following
+            # relation with this robot, or has left it; one further back than DEPTH must have.
+            free = np.ones(rows.size, dtype=bool)
+            for j in range(self.DEPTH + 1):  # the last: the one before the deepest checked
+                er = self.earlier_robot[j, rows, nxt]
+                ev = self.earlier_visit[j, rows, nxt]
+                erc = np.maximum(er, 0)
+                gone = (self.released[erc] > ev) | (
+                    (self.earlier_kind[j, rows, nxt] > 0) & (self.allowed[erc] > ev))
+                free &= (er < 0) | gone
             # A robot looks ahead at most two cells beyond the one it is leaving.
             near = self.allowed - self.released < 2
             go = pending & free & near
@@ -193,6 +276,26 @@ class Executor:
             events.arrived.append(int(r))
         self.arrived |= at_end & there
         return events
+
+    def leaders(self) -> Leaders:
+        """The robots each robot must keep its stopping distance behind (rule 3), per robot,
+        held visit and earlier visitor of its cell (n, `HELD`, `DEPTH`): each earlier visitor
+        on a following relation that has not yet left the cell."""
+        n = self.adg.n_robots
+        k = self.released[:, None, None] + np.arange(self.HELD)[None, :, None]
+        k = np.broadcast_to(k, (n, self.HELD, self.DEPTH))
+        kc = np.minimum(k, self._k_max - 1)
+        rows = np.arange(n)[:, None, None]
+        depth = np.arange(self.DEPTH)[None, None, :]
+        pr = self.earlier_robot[depth, rows, kc]
+        pv = self.earlier_visit[depth, rows, kc]
+        kind = self.earlier_kind[depth, rows, kc]
+        prc, pvc = np.maximum(pr, 0), np.maximum(pv, 0)
+        active = (pr >= 0) & (k <= self.allowed[:, None, None]) & (kind > 0) & \
+            (self.released[prc] <= pv)
+        exit_dirs = self.entry_dirs[prc, np.minimum(pvc + 1, self._k_max - 1)]
+        return Leaders(np.where(active, pr, -1), kind, kc, self.entry_dirs[rows, kc],
+                       exit_dirs, self.entry_dirs[prc, pvc])
 
     def held_cells(self) -> list[list[tuple[int, int]]]:
         """Per robot, the (row, col) cells it holds now."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import dataclasses
 import json
 import math
 import struct
@@ -30,6 +31,9 @@ from mcap.stream_reader import StreamReader
 
 from sigma.grid.frames import cell_to_world
 from sigma.paths import check_output_file
+
+from .executor import ActionDependencyGraph, Executor
+from .spacing import SpacingRule, footprint_gaps, world_direction
 
 
 @dataclass
@@ -376,6 +380,193 @@ def footprint_margin(log: RunLog, half_length: float, half_width: float,
     return lo
 
 
+@dataclass(frozen=True)
+class Check:
+    """One check of the spacing rule, from the log."""
+
+    name: str
+    held: bool
+    worst: str
+    """The worst case: where the rule came closest to breaking, or broke."""
+    count: int = 0
+    """Cases that broke it."""
+    value: float | None = None
+    """The worst case's figure (m; a margin: negative where broken)."""
+
+
+ON_LINE = 0.04
+"""m: a follower this close to its line's centre is on it (the tracker's cross-track error
+stays under 3.3 cm)."""
+GAP_TOLERANCE = 1e-3
+"""m a recorded footprint gap or follower margin may fall short by before the review calls the
+rule broken: pose rounding and the recording's sampling, not behaviour."""
+
+
+def spacing_rule(log: RunLog) -> tuple[SpacingRule, str] | None:
+    """The run's spacing rule and hand-off mode (`follow` / `cell`), from its `spacing`
+    metadata record; None for a log written before the record existed."""
+    record = log.metadata.get("spacing")
+    if record is None:
+        return None
+    handoff = record.get("handoff", "")
+    if handoff not in ("follow", "cell"):
+        raise ValueError(f"the log's spacing record: handoff = {handoff!r}, expected 'follow' "
+                         "or 'cell'")
+    return SpacingRule.from_metadata(record), handoff
+
+
+def _poses(log: RunLog, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The recorded poses (F, n, 3) and their times (F,), frames of the fleet's size only."""
+    keep = [(t, robots) for t, robots in log.states if len(robots) == n]
+    times = np.array([t for t, _ in keep])
+    pose = np.array([[(r["x"], r["y"], r["yaw"]) for r in robots] for _, robots in keep])
+    return times, pose.reshape(len(keep), n, 3)
+
+
+def _visit_times(log: RunLog, n: int, k_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n, K) the time each visit was allowed and released (inf: never; a start cell is
+    held from -inf)."""
+    allowed = np.full((n, k_max), np.inf)
+    released = np.full((n, k_max), np.inf)
+    allowed[:, 0] = -np.inf
+    for e in log.events:
+        r, k = e["robot"], e["visit"]
+        if not (0 <= r < n and 0 <= k < k_max):
+            continue
+        if e["kind"] == "allowed":
+            allowed[r, k] = min(allowed[r, k], e["t"])
+        elif e["kind"] == "released":
+            released[r, k] = min(released[r, k], e["t"])
+    return allowed, released
+
+
+def spacing_checks(log: RunLog, rule: SpacingRule, handoff: str) -> list[Check]:
+    """The spacing rule (`sigma.fleet.spacing`) checked at every recorded pose: the smallest
+    footprint gap, the plan's order at every cell, and every follower's distance against its
+    stopping distance (speeds by central differences of the recorded poses)."""
+    paths = np.asarray(log.plan["paths"], dtype=np.int64)  # (n, T, 2)
+    n = paths.shape[0]
+    adg = ActionDependencyGraph.from_paths(paths.transpose(1, 0, 2))
+    k_max = adg.cells.shape[1]
+    times, pose = _poses(log, n)
+    checks = []
+    # 1. Footprints never overlap.
+    if len(times):
+        gaps, pairs = footprint_gaps(rule, pose)
+        f = int(np.argmin(gaps))
+        bad = int((gaps < -GAP_TOLERANCE).sum())
+        if np.isfinite(gaps[f]):
+            a, b = pairs[f]
+            worst = (f"smallest gap {1000 * gaps[f]:.1f} mm, robots {a} and {b} at t = "
+                     f"{times[f]:.2f} s")
+        else:
+            worst = "no two robots ever near each other"
+        checks.append(Check("footprints apart", bad == 0, worst, bad,
+                            float(gaps[f]) if np.isfinite(gaps[f]) else None))
+    # 2. The plan's order at every cell: each earlier visitor still there had been granted
+    # its next cell (following) or had left (a hand-off) when a robot was let in.
+    allowed, released = _visit_times(log, n, k_max)
+    robot, visit, kind = adg.earlier(Executor.DEPTH)
+    if handoff != "follow":
+        kind = np.zeros_like(kind)
+    ks = np.arange(k_max)[None, :]
+    valid = (ks >= 1) & (ks < adg.lengths[:, None]) & np.isfinite(allowed)
+    worst_late, where, broken = np.inf, "", 0
+    for j in range(Executor.DEPTH):  # a handful of depths, each vectorized
+        er, ev, ek = robot[j], visit[j], kind[j]
+        has = valid & (er >= 0)
+        erc, evc = np.maximum(er, 0), np.maximum(ev, 0)
+        started = np.where(ek > 0, allowed[erc, np.minimum(evc + 1, k_max - 1)],
+                           released[erc, evc])
+        # An earlier visitor that had already left the cell when this robot came in is fine
+        # whatever its relation.
+        ok_by = np.minimum(started, released[erc, evc])
+        early = np.where(has, ok_by - allowed, -np.inf)  # > 0: let in before it had started
+        broken += int((early > 1e-9).sum())
+        r, k = np.unravel_index(np.argmax(early), early.shape)
+        if -early[r, k] < worst_late:
+            worst_late = float(-early[r, k])
+            where = (f"robot {r} into cell {tuple(adg.cells[r, k].tolist())} "
+                     f"{'before' if early[r, k] > 0 else 'after'} robot {er[r, k]} "
+                     f"{'had started to leave' if ek[r, k] else 'had left'} it, "
+                     f"{abs(early[r, k]):.2f} s")
+    checks.append(Check("order at every cell", broken == 0,
+                        where or "no cell visited twice", broken))
+    # 3. Followers keep their stopping distance.
+    if handoff == "follow" and len(times) >= 3:
+        height = int(np.asarray(log.grid).shape[0]) if log.grid is not None else \
+            int(log.plan.get("height", 0))
+        cell = float(json.loads(log.metadata.get("scenario", {}).get("cell_size", "0.3")))
+        checks.append(_follower_check(rule, adg, robot, visit, kind, allowed, released,
+                                      times, pose, height, cell))
+    return checks
+
+
+def _follower_check(rule: SpacingRule, adg: ActionDependencyGraph, robot: np.ndarray,
+                    visit: np.ndarray, kind: np.ndarray, allowed: np.ndarray,
+                    released: np.ndarray, times: np.ndarray, pose: np.ndarray, height: int,
+                    cell: float) -> Check:
+    """Rule 3 over every recorded pose at which a robot held a cell that an earlier visitor
+    on a following relation had not left, the follower behind it on its line (entered along
+    d, the leader ahead along d and across it within both footprints): the footprint gap
+    along d against the stopping distance at the follower's and leader's speeds along d."""
+    entry = np.zeros_like(adg.cells)
+    entry[:, 1:] = adg.cells[:, 1:] - adg.cells[:, :-1]
+    dirs = world_direction(entry)
+    vel = np.zeros_like(pose[..., :2])
+    dt = (times[2:] - times[:-2])[:, None, None]
+    vel[1:-1] = (pose[2:, :, :2] - pose[:-2, :, :2]) / np.maximum(dt, 1e-9)
+    f_idx, l_idx, k_idx, d_all, t_from, t_to = [], [], [], [], [], []
+    for j in range(robot.shape[0]):
+        has = (robot[j] >= 0) & (kind[j] > 0) & np.isfinite(allowed)
+        r, k = np.nonzero(has)
+        er, ev = robot[j][r, k], visit[j][r, k]
+        start = allowed[r, k]
+        end = np.minimum(released[r, k], released[er, ev])  # the follower or leader gone
+        f_idx.append(r)
+        k_idx.append(k)
+        l_idx.append(er)
+        d_all.append(dirs[r, k])
+        t_from.append(start)
+        t_to.append(end)
+    r, lead, ks = np.concatenate(f_idx), np.concatenate(l_idx), np.concatenate(k_idx)
+    d, t0, t1 = np.concatenate(d_all), np.concatenate(t_from), np.concatenate(t_to)
+    lo = np.searchsorted(times, t0, side="left")
+    hi = np.searchsorted(times, t1, side="left")
+    count = np.maximum(hi - lo, 0)
+    if count.sum() == 0:
+        return Check("followers keep their stopping distance", True,
+                     "no robot followed another", 0)
+    dep = np.repeat(np.arange(r.size), count)
+    frame = lo[dep] + np.arange(dep.size) - np.repeat(np.cumsum(count) - count, count)
+    fr, ld, u, kk = r[dep], lead[dep], d[dep], ks[dep]
+    pf, pl = pose[frame, fr], pose[frame, ld]
+    along = ((pl[:, :2] - pf[:, :2]) * u).sum(axis=1)
+    perp = u[:, ::-1] * np.array([-1.0, 1.0])
+    across = np.abs(((pl[:, :2] - pf[:, :2]) * perp).sum(axis=1))
+    side = rule.extent(pf[:, 2], perp) + rule.extent(pl[:, 2], perp)
+    # The follower on its line (within the tracker's cross-track error of it), the leader
+    # ahead on it: rule 3 as stated. Off the line (coming round a corner onto it) the tracker
+    # keeps a stricter distance along its path, which rule 1 covers.
+    centre = cell_to_world(adg.cells[fr, kk], int(height), cell)
+    on_line = np.abs(((pf[:, :2] - centre) * perp).sum(axis=1)) < ON_LINE
+    behind = on_line & (along > 0) & (across < side)
+    gap = rule.gap_along(pf[:, :2], pf[:, 2], pl[:, :2], pl[:, 2], u)
+    v_f = (vel[frame, fr] * u).sum(axis=1)
+    v_l = (vel[frame, ld] * u).sum(axis=1)
+    margin = np.where(behind, gap - rule.stopping_distance(v_f, v_l), np.inf)
+    i = int(np.argmin(margin))
+    if not np.isfinite(margin[i]):
+        return Check("followers keep their stopping distance", True,
+                     "no robot followed another on its line", 0)
+    bad = int((margin < -GAP_TOLERANCE).sum())
+    worst = (f"smallest margin {1000 * margin[i]:.1f} mm (gap {1000 * gap[i]:.1f} mm at "
+             f"{v_f[i]:.2f} m/s behind {v_l[i]:.2f} m/s): robot {fr[i]} behind robot {ld[i]} "
+             f"at t = {times[frame[i]]:.2f} s")
+    return Check("followers keep their stopping distance", bad == 0, worst, bad,
+                 float(margin[i]))
+
+
 def summarize_log(log: RunLog) -> dict:
     n = len(log.plan["paths"]) if log.plan else (len(log.states[-1][1]) if log.states else 0)
     arrival = [None] * n
@@ -558,8 +749,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"warning: {args.log} is incomplete ({log.problem}); recovered {log.messages} "
               f"messages up to t = {log.states[-1][0] if log.states else 0:.2f} s")
     summary = summarize_log(log)
-    violations = exclusivity_violations(log)
-    summary["cell_exclusivity_violations"] = len(violations)
+    try:
+        spacing = spacing_rule(log)
+    except ValueError as exc:
+        print(f"error: {args.log}: {exc}", file=sys.stderr)
+        return 2
+    following = spacing is not None and spacing[1] == "follow"
+    # Following robots share cells by design: exclusivity is the rule of the older logs and
+    # of hand-off runs only.
+    violations = [] if following else exclusivity_violations(log)
+    summary["cell_exclusivity_violations"] = None if following else len(violations)
     print(f"{args.log}: {summary['robots']} robots, planner {summary['planner']}, "
           f"{summary['sim_s']:.1f} sim s, {summary['messages']} messages")
     print(f"success {summary['success']}, makespan {summary['makespan_steps']} steps / "
@@ -567,8 +766,11 @@ def main(argv: list[str] | None = None) -> int:
              else "not finished")
           + f", contacts robot-robot {summary['robot_robot_contacts']} robot-wall "
             f"{summary['robot_wall_contacts']}")
-    print("cell exclusivity: " + ("held over the whole run" if not violations else
-                                  f"{len(violations)} violations"))
+    if following:
+        print("cell exclusivity: not the rule of this run (robots follow at a safe distance)")
+    else:
+        print("cell exclusivity: " + ("held over the whole run" if not violations else
+                                      f"{len(violations)} violations"))
     for v in violations[:10]:
         print(f"  {v}")
     from robots.mecanum.params import RobotParams
@@ -585,6 +787,17 @@ def main(argv: list[str] | None = None) -> int:
              f" (deepest: {-margin * 1000:.1f} mm into a cell not held)"))
     for v in where[:10]:
         print(f"  {v}")
+    broken = 0
+    if spacing is not None:
+        checks = spacing_checks(log, *spacing)
+        summary["spacing_checks"] = [dataclasses.asdict(c) for c in checks]
+        print(f"spacing rule ({spacing[1]} hand-offs, margin {1000 * spacing[0].margin:.0f} mm, "
+              f"reaction {1000 * spacing[0].reaction_s:.0f} ms, braking "
+              f"{spacing[0].brake:g} / {spacing[0].hardest_brake:g} m/s^2):")
+        for c in checks:
+            print(f"  {c.name}: " + ("held" if c.held else f"BROKEN ({c.count} cases)")
+                  + f"; {c.worst}")
+            broken += not c.held
     print(" robot  arrival (s)  distance (m)")
     for i, (a, d) in enumerate(zip(summary["arrival_s"], summary["distance_m"], strict=True)):
         print(f" {i:5d}  {'-' if a is None else f'{a:10.2f}':>11}  {d:12.2f}")
@@ -600,7 +813,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.json:
         args.json.write_text(json.dumps(summary, indent=2))
-    return 0 if not violations and not outside else 1
+    return 0 if not violations and not outside and not broken else 1
 
 
 if __name__ == "__main__":

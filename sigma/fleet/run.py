@@ -37,7 +37,8 @@ from .executor import FOOTPRINT_HALF, ActionDependencyGraph, Executor
 from .recorder import BATCH_S, REALTIME_BATCH_S, NullRecorder, Recorder
 from .safety import Safety
 from .scenario import Scenario
-from .tracker import CentreTracker, EnvelopeTracker, hop_seconds, make_tracker
+from .spacing import DEFAULT_MARGIN, SpacingRule
+from .tracker import CentreTracker, EnvelopeLimits, EnvelopeTracker, hop_seconds, make_tracker
 
 if TYPE_CHECKING:
     from .live import LiveView
@@ -85,22 +86,27 @@ def time_limit_for(bound_s: float, faults: tuple = ()) -> float:
     any execution keeping cells exclusive needs for the plan (`execution_bound`), plus the
     injected faults' durations and a fixed slack for the start. A limit, not an estimate: a
     run ends as soon as every robot has arrived."""
-    faults_s = sum(float(f.get("duration_s", 1.0)) + float(f.get("start_s", 0.0))
-                   * (f.get("kind") == "delay") for f in faults)
+    faults_s = sum(float(f.get("duration_s", Faults.DEFAULT_S.get(f.get("kind"), 1.0)))
+                   + float(f.get("start_s", 0.0)) * (f.get("kind") == "delay") for f in faults)
     return round(TIME_MARGIN * bound_s + faults_s + TIME_SLACK_S, 1)
 
 
 def execution_bound(adg: ActionDependencyGraph, cell_size: float,
-                    params: RobotParams) -> float:
-    """`ActionDependencyGraph.makespan_bound` for these robots: every train the plan moves in
-    one step is driven robot by robot."""
-    return adg.makespan_bound(*execution_times(cell_size, params))
+                    params: RobotParams, follow: bool = True) -> float:
+    """`ActionDependencyGraph.makespan_bound` for these robots: a whole-cell hand-off costs a
+    hop, a following dependency (`follow`) lets the follower reach a cell's centre as soon as
+    two footprints' closest spacing allows."""
+    return adg.makespan_bound(*execution_times(cell_size, params, follow))
 
 
-def execution_times(cell_size: float, params: RobotParams) -> tuple[float, float]:
-    """(move_s, hop_s) of `ActionDependencyGraph.makespan_bound` for these robots."""
-    return (cell_size / params.controller.max_linear_speed,
-            hop_seconds(FOOTPRINT_HALF, params.controller))
+def execution_times(cell_size: float, params: RobotParams,
+                    follow: bool = True) -> tuple[float, float, float | None]:
+    """(move_s, hop_s, follow_s) of `ActionDependencyGraph.makespan_bound` for these robots;
+    follow_s is None without following (every dependency a hand-off)."""
+    v = params.controller.max_linear_speed
+    closest = params.chassis.width + 2 * DEFAULT_MARGIN  # centres, one behind the other
+    return (cell_size / v, hop_seconds(FOOTPRINT_HALF, params.controller),
+            (closest - cell_size) / v if follow else None)
 
 
 def rotations(paths: np.ndarray) -> list[tuple[int, list[int]]]:
@@ -206,8 +212,15 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
 
 
 class Faults:
-    """Injected faults: `delay` (a robot starts late), `stop` (halts for a while), `slip`
-    (moves at `factor` of what it is commanded for a while)."""
+    """Injected faults: `delay` (a robot starts late), `stop` (halts for a while, braking at
+    its acceleration limit), `slip` (moves at `factor` of what it is commanded for a while),
+    `brake` (the robot's own emergency stop: it brakes as hard as it can and stays stopped for
+    `duration_s`, 0.5 s by default), `stall` (its drive stops as hard and it stays put for
+    `duration_s`, 5 s by default). None of them is told to the executor: the fleet must keep
+    the spacing rule through whatever the robots do."""
+
+    HALTS = ("brake", "stall")
+    DEFAULT_S = {"brake": 0.5, "stall": 5.0}
 
     def __init__(self, specs: tuple, n: int) -> None:
         self.specs = []
@@ -217,13 +230,18 @@ class Faults:
                 raise ValueError(f"faults[{k}]: robot {robot} does not exist ({n} robots)")
             self.specs.append({"kind": f["kind"], "robot": robot,
                                "start_s": float(f.get("start_s", 0.0)),
-                               "duration_s": float(f.get("duration_s", 1.0)),
+                               "duration_s": float(f.get("duration_s",
+                                                         self.DEFAULT_S.get(f["kind"], 1.0))),
                                "factor": float(f.get("factor", 0.5))})
         self.active: set[int] = set()
 
-    def apply(self, t: float, twists: np.ndarray) -> tuple[np.ndarray, list[tuple[int, str]]]:
+    def apply(self, t: float, twists: np.ndarray
+              ) -> tuple[np.ndarray, list[tuple[int, str]], np.ndarray]:
+        """The twists the faulty robots get, what began or ended, and the (n,) mask of robots
+        to stop as hard as they can now (`brake`, `stall`)."""
         out = twists.copy()
         changes = []
+        halted = np.zeros(len(out), dtype=bool)
         for k, f in enumerate(self.specs):
             if f["kind"] == "delay":
                 on = t < f["start_s"] + f["duration_s"]
@@ -231,13 +249,14 @@ class Faults:
                 on = f["start_s"] <= t < f["start_s"] + f["duration_s"]
             if on:
                 out[f["robot"]] *= f["factor"] if f["kind"] == "slip" else 0.0
+                halted[f["robot"]] |= f["kind"] in self.HALTS
             if on and k not in self.active:
                 self.active.add(k)
                 changes.append((f["robot"], f"{f['kind']} begins"))
             elif not on and k in self.active:
                 self.active.discard(k)
                 changes.append((f["robot"], f"{f['kind']} ends"))
-        return out, changes
+        return out, changes, halted
 
 
 @dataclass
@@ -252,6 +271,7 @@ class _Run:
     adg: ActionDependencyGraph
     executor: Executor
     tracker: EnvelopeTracker | CentreTracker
+    rule: SpacingRule
     controller: PoseController
     faults: Faults
     recorder: Recorder | NullRecorder
@@ -272,6 +292,10 @@ class _Run:
     colors: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     track_err: np.ndarray = field(default_factory=lambda: np.zeros(0))
     execution_bound: float = 0.0
+    braking: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    """(n,) robots the tracker stopped hard last tick."""
+    emergency_stops: int = 0
+    """Hard stops of followers (each counted once however many ticks it lasts)."""
 
     def __post_init__(self) -> None:
         hz = self.scenario.control_hz
@@ -281,6 +305,7 @@ class _Run:
         self.video_every = max(1, round(hz / self.scenario.video_hz))
         self.arrival = np.full(self.inst.n_agents, np.nan)
         self.track_err = np.zeros(self.inst.n_agents)
+        self.braking = np.zeros(self.inst.n_agents, dtype=bool)
 
 
 def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], None] = print,
@@ -361,7 +386,10 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
          + f": {n} robots, makespan {grid_plan.plan.makespan} steps (lower bound "
          f"{inst.makespan_lower_bound}), grid success {grid_plan.grid_success}")
     adg = ActionDependencyGraph.from_paths(paths)
-    bound = execution_bound(adg, scenario.cell_size, params)
+    follow = scenario.handoff == "follow" and scenario.tracking == "envelope"
+    if scenario.handoff == "follow" and not follow:
+        emit(f"note: tracking {scenario.tracking} keeps whole-cell hand-offs only")
+    bound = execution_bound(adg, scenario.cell_size, params, follow)
     time_limit = scenario.time_limit_s or time_limit_for(bound, scenario.faults)
     backend = factory(inst, scenario, params)
     try:
@@ -376,6 +404,18 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
         raise
     if started:
         emit(started)
+    # Real robots' poses arrive late and their stops overshoot: a wider footprint (released
+    # later, waited for further back), slower turns and softer planned braking keep them
+    # inside their cells and their followers further back.
+    real = backend.fidelity is None
+    # A simulated follower counts on its emergency stop (measured in MuJoCo); a real one, whose
+    # stops were not measured, on the envelope's planned braking only.
+    brake_share = REAL_ROBOT_BRAKE_SHARE if real else EnvelopeLimits.BRAKE_SHARE
+    rule = SpacingRule.for_robot(params, scenario.control_hz,
+                                 margin=DEFAULT_MARGIN + (REAL_ROBOT_MARGIN if real else 0.0),
+                                 pose_latency_s=backend.pose_latency_s,
+                                 brake=brake_share * params.controller.max_linear_acceleration
+                                 if real else None)
     limits, margin = backend.safety_limits, backend.geofence_margin
     if limits.geofence is None:  # the map's bounds, widened by the margin
         limits = replace(limits, geofence=(-0.5 * scenario.cell_size - margin,
@@ -395,6 +435,7 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
                     else f"{grid_plan.shield_changed:.6f}",
                     "time_limit_s": f"{time_limit:g}",
                     "execution_bound_s": f"{bound:.3f}"},
+        "spacing": {**rule.to_metadata(), "handoff": "follow" if follow else "cell"},
     }
     colors = np.array([robot_color(i) for i in range(n)])
     video = None
@@ -427,16 +468,14 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
         if video is not None:
             video.close()
         raise
-    # Real robots' poses arrive late and their stops overshoot: a wider footprint (released
-    # later, waited for further back) and slower turns keep them inside their cells.
-    real = backend.fidelity is None
     executor = Executor(adg, h, scenario.cell_size,
-                        footprint_half=FOOTPRINT_HALF + (REAL_ROBOT_MARGIN if real else 0.0))
+                        footprint_half=max(FOOTPRINT_HALF, rule.footprint_half),
+                        follow=follow)
     run = _Run(scenario, inst, grid_plan, backend, Safety(limits, n), adg, executor,
                make_tracker(scenario.tracking, executor, params.controller,
                             turn_speed=REAL_ROBOT_TURN_SPEED if real else None,
-                            brake_share=REAL_ROBOT_BRAKE_SHARE if real else None),
-               PoseController(params.controller, n),
+                            brake_share=brake_share, rule=rule if follow else None),
+               rule, PoseController(params.controller, n),
                Faults(scenario.faults, n), recorder, video, time_limit, estop, emit,
                colors=colors, execution_bound=bound)
     recorder.set_visit_centres(run.executor.centres, colors, scenario.cell_size)
@@ -496,14 +535,25 @@ def _tick(run: _Run) -> bool:
         if watch.stale or watch.recovered or watch.estop:
             _write_alerts(run, t)
         return False
-    velocity = run.tracker(xy)
+    velocity = run.tracker(xy, reading.xyyaw[:, 2])
     targets = run.tracker.stop_points
     twists = run.controller.track(reading.xyyaw, velocity, 0.0, run.dt)
-    twists, faults = run.faults.apply(t, twists)
+    twists, faults, halted = run.faults.apply(t, twists)
     for r, what in faults:
         events.append(FleetEvent(t, "fault", r, detail=what))
         recorder.log(t, f"fault: robot {r} {what}", "warning")
-    backend.command(run.safety.limit(twists, run.dt))
+    hard = run.tracker.emergency & ~run.braking  # a follower too close behind a hard stop
+    for r in np.flatnonzero(hard):
+        recorder.log(t, f"robot {r} stops hard: its leader is closer than its planned braking "
+                     "needs", "warning")
+    run.emergency_stops += int(hard.sum())
+    run.braking = run.tracker.emergency.copy()
+    halted = halted | run.tracker.emergency
+    twists[run.tracker.emergency] = 0.0
+    run.controller.twist[halted] = 0.0  # a halted robot starts again from rest
+    backend.command(run.safety.limit(twists, run.dt, immediate=halted))
+    if halted.any():
+        backend.halt(halted)
     # Cross-track error: distance from the path's centre line.
     err = run.tracker.cross_track
     run.track_err = err
@@ -576,6 +626,7 @@ def _summarize(run: _Run, wall: float, interrupted: bool, log: str | None) -> di
         "tracking_error_max_m": run.track_err_max,
         "robot_robot_contacts": backend.robot_robot_contacts,
         "robot_wall_contacts": backend.robot_wall_contacts,
+        "emergency_stops": run.emergency_stops,
         "sim_s": t_end,
         "wall_s": wall,
         "realtime_factor": t_end / wall if wall > 0 else None,
@@ -621,7 +672,7 @@ def describe(summary: dict) -> str:
         f"{summary['makespan_lower_bound']}), "
         + (f"{summary['makespan_s']:.2f} s" if summary["makespan_s"] is not None
            else "not finished")
-        + (f" (cells kept exclusive, no execution takes less than "
+        + (f" (no execution under the spacing rule takes less than "
            f"{summary['execution_bound_s']:.1f} s)" if summary.get("execution_bound_s")
            else ""),
         "arrivals (s)       " + " ".join("-" if a is None else f"{a:.1f}"

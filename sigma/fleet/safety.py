@@ -97,8 +97,10 @@ class Safety:
         """Hold the executor: some robot is not tracked, or the e-stop is on."""
         return self.estopped or bool(self.stale.any())
 
-    def limit(self, twists: np.ndarray, dt: float) -> np.ndarray:
-        """The commands that may go out this tick."""
+    def limit(self, twists: np.ndarray, dt: float,
+              immediate: np.ndarray | None = None) -> np.ndarray:
+        """The commands that may go out this tick; robots of the (n,) mask `immediate` (an
+        injected hard stop) get zero at once."""
         lim = self.limits
         out = np.array(twists, dtype=np.float64).reshape(self.n, 3)
         out[~np.isfinite(out).all(axis=1)] = 0.0
@@ -109,6 +111,8 @@ class Safety:
         step = np.array([lim.max_accel, lim.max_accel, lim.max_yaw_accel]) * dt
         out = self._last + np.clip(out - self._last, -step, step)
         out[self.stale] = 0.0  # stops are immediate
+        if immediate is not None:
+            out[np.asarray(immediate, dtype=bool)] = 0.0
         if self.estopped:
             out[:] = 0.0
         self._last = out

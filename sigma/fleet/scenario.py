@@ -24,6 +24,8 @@ hostile file must not make the run allocate without bound or never end)."""
 SHIELDS = ("pibt", "none")
 FIDELITIES = ("planar", "rollers")
 TRACKINGS = ("envelope", "centre")
+HANDOFFS = ("follow", "cell")
+FAULT_KINDS = ("delay", "stop", "slip", "brake", "stall")
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,11 @@ class Scenario:
     """How robots drive their granted cells (`sigma.fleet.tracker`): 'envelope' (as fast as
     they can while able to stop inside them) or 'centre' (the stop-and-go tracker before it,
     for comparisons)."""
+    handoff: str = "follow"
+    """How a robot takes over a cell from the robot before it (`sigma.fleet.spacing`):
+    'follow' (one behind the other on a line, at the follower's stopping distance; every other
+    dependency whole-cell) or 'cell' (every dependency a whole-cell hand-off, the rule before
+    safe-distance following, for comparisons; 'centre' tracking keeps only this one)."""
     control_hz: float = 50.0
     log_hz: float = 25.0
     """Rate of the robots' poses (/tf) in the log (BENCHMARKS.md, "Run log encoding": the
@@ -66,7 +73,10 @@ class Scenario:
     plan_time_limit_s: float = 10.0
     max_plan_steps: int = 512
     faults: tuple = ()
-    """[{kind: delay|stop|slip, robot: i, start_s: t, duration_s: d, factor: f}, ...]"""
+    """[{kind: delay|stop|slip|brake|stall, robot: i, start_s: t, duration_s: d, factor: f}, ...]:
+    a late start, a halt (braking at the acceleration limit), a slip to `factor` of the
+    command, the hardest braking the robot has (an emergency stop of that robot alone), a
+    stall (the robot stops as hard and stays put for `duration_s`, whatever it is told)."""
     video: bool = False
     video_hz: float = 10.0
     """Frames per second of the video (simulated time)."""
@@ -83,6 +93,8 @@ class Scenario:
             raise ValueError(f"fallback = {self.fallback!r}: allowed ['lacam', 'none']")
         if self.tracking not in TRACKINGS:
             raise ValueError(f"tracking = {self.tracking!r}: allowed {list(TRACKINGS)}")
+        if self.handoff not in HANDOFFS:
+            raise ValueError(f"handoff = {self.handoff!r}: allowed {list(HANDOFFS)}")
         if self.fidelity not in FIDELITIES:
             raise ValueError(f"fidelity = {self.fidelity!r}: allowed {list(FIDELITIES)}")
         for key in ("map_size", "robots", "max_plan_steps", "instance_index"):
@@ -131,9 +143,9 @@ class Scenario:
         if len(self.faults) > 1000:
             raise ValueError(f"faults: {len(self.faults)} entries, at most 1000")
         for k, f in enumerate(self.faults):
-            if not isinstance(f, dict) or f.get("kind") not in ("delay", "stop", "slip"):
-                raise ValueError(f"faults[{k}]: expected {{kind: delay|stop|slip, robot, "
-                                 f"start_s, duration_s, factor}}, got {f!r}")
+            if not isinstance(f, dict) or f.get("kind") not in FAULT_KINDS:
+                raise ValueError(f"faults[{k}]: expected {{kind: {'|'.join(FAULT_KINDS)}, "
+                                 f"robot, start_s, duration_s, factor}}, got {f!r}")
             unknown = sorted(set(f) - FAULT_KEYS)
             if unknown:
                 raise ValueError(f"faults[{k}]: unknown keys {unknown}; allowed: "

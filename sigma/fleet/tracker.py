@@ -16,6 +16,12 @@ inside it, and the review checks every recorded footprint). A turn of 90 degrees
 `turn_speed`, a reversal at rest. Sideways, a proportional term holds the robot on its
 segment's centre line.
 
+A robot that shares a cell with the robot ahead of it on its line (a following dependency,
+`Executor.leaders`) also keeps its stopping distance behind that robot (`sigma.fleet.spacing`,
+rule 3): its speed is capped by `SpacingRule.follow_speed` of the footprint gap and the
+leader's measured speed, so its stop point is the leader's rear less the safe distance, moved
+continuously as the leader moves, and a train moves as one.
+
 The stop-and-go tracker it replaced (`CentreTracker`: drive to the furthest granted cell of
 the straight run with a proportional controller, which slows down on approach) is kept for
 side-by-side benchmarks (`benchmarks/bench_fleet.py --scaling`).
@@ -30,6 +36,7 @@ import numpy as np
 from robots.mecanum.params import Controller
 
 from .executor import Executor
+from .spacing import FOLLOW_STRAIGHT, FOLLOW_TURN, SpacingRule, off_line
 
 
 @dataclass(frozen=True)
@@ -49,8 +56,11 @@ class EnvelopeLimits:
     lateral_gain: float = 4.0
     """1/s, sideways correction towards the segment's centre line."""
 
+    BRAKE_SHARE = 0.7
+    """Share of the acceleration limit a simulated robot's envelope plans its braking with."""
+
     @classmethod
-    def for_robot(cls, gains: Controller, brake_share: float = 0.7) -> EnvelopeLimits:
+    def for_robot(cls, gains: Controller, brake_share: float = BRAKE_SHARE) -> EnvelopeLimits:
         return cls(max_speed=gains.max_linear_speed,
                    brake=brake_share * gains.max_linear_acceleration)
 
@@ -62,9 +72,21 @@ class EnvelopeTracker:
     next one); it moves on to the next segment once past the segment's end and allowed onto it
     (granted its end, or short of its goal: the edge of its last granted cell)."""
 
-    def __init__(self, executor: Executor, limits: EnvelopeLimits) -> None:
+    def __init__(self, executor: Executor, limits: EnvelopeLimits,
+                 rule: SpacingRule | None = None) -> None:
+        if executor.follow and rule is None:
+            raise ValueError("an executor with following dependencies needs the tracker to "
+                             "keep the spacing rule: pass rule=")
         self.executor = executor
         self.limits = limits
+        self.rule = rule
+        self._prev_xy: np.ndarray | None = None
+        self.leader_gap = np.full(executor.adg.n_robots, np.inf)
+        """(n,) m footprint gap to the leader each robot follows (inf: none), last call."""
+        self.emergency = np.zeros(executor.adg.n_robots, dtype=bool)
+        """(n,) robots that must stop as hard as they can now (last call): they go faster than
+        the rule allows behind their leader (`SpacingRule.follow_speed(exact=True)`: a leader
+        that stopped hard); the rule counts on their emergency braking (`SpacingRule.brake`)."""
         adg = executor.adg
         n, k_max = adg.cells.shape[:2]
         self.cell = executor.cell_size
@@ -96,7 +118,7 @@ class EnvelopeTracker:
         self.stop_points = centres[:, 0].copy()
         """(n, 2) the centre of each robot's last granted cell: where it would stop."""
 
-    def __call__(self, xy: np.ndarray) -> np.ndarray:
+    def __call__(self, xy: np.ndarray, yaw: np.ndarray | None = None) -> np.ndarray:
         lim, ex, rows, cell = self.limits, self.executor, self.rows, self.cell
         allowed = ex.allowed
         centres = ex.centres
@@ -123,13 +145,95 @@ class EnvelopeTracker:
         speed = np.where(ahead, np.minimum(speed, np.sqrt(
             np.square(np.where(ahead, v_turn, 0.0)) + 2 * lim.brake * np.maximum(d_turn, 0.0))),
             speed)
-        speed = np.minimum(speed, lim.stop_gain * d_stop)  # negative past the stop point: back
+        # Past the stop point (an overshoot of a few mm) a robot stays where it is: backing up
+        # would drive it towards the robot following it (`sigma.fleet.spacing`: a leader never
+        # moves towards its follower).
+        speed = np.maximum(np.minimum(speed, lim.stop_gain * d_stop), 0.0)
+        if self.rule is not None:
+            speed = np.minimum(speed, self._follow_cap(xy, np.zeros(len(xy)) if yaw is None
+                                                       else yaw))
         v = speed[:, None] * u - lim.lateral_gain * perp
         norm = np.linalg.norm(v, axis=1, keepdims=True)
         v *= np.minimum(1.0, lim.max_speed / np.maximum(norm, 1e-12))
         self.cross_track = np.linalg.norm(perp, axis=1)
         self.stop_points = centres[rows, allowed]
         return v
+
+    def _follow_cap(self, xy: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        """(n,) the fastest each robot may go behind the leaders it follows (inf: none).
+
+        For a held visit v whose cell the robot enters along line d from cell v - 1, the gap is
+        measured along the robot's path: from where it is to cell v - 1's centre along its
+        segments, then from there along d to the leader's footprint (the leader's rear is a
+        stop point on the path; on line d already, the plain gap along d). A leader counts
+        until the robot is past cell v's centre onto another line, and a turning leader along d
+        until its footprint is off the robot's line; a `FOLLOW_TURN` leader also along its exit
+        line e, from cell v's centre (plus the path there), until the robot is past the cell.
+        """
+        rule, ex = self.rule, self.executor
+        prev, self._prev_xy = self._prev_xy, np.array(xy, dtype=np.float64)
+        vel = np.zeros_like(self._prev_xy) if prev is None else \
+            (self._prev_xy - prev) / rule.control_period_s
+        lead = ex.leaders()
+        r, j, depth = np.nonzero(lead.robot >= 0)
+        cap = np.full(len(xy), np.inf)
+        self.leader_gap = np.full(len(xy), np.inf)
+        self.emergency = np.zeros(len(xy), dtype=bool)
+        if r.size == 0:
+            return cap
+        idx = (r, j, depth)
+        leader, visit, kind = lead.robot[idx], lead.visit[idx], lead.kind[idx]
+        d, e = lead.line[idx], lead.leader_exit[idx]
+        seg = self.segment[r]
+        rows = np.arange(len(xy))
+        along = ((xy - ex.centres[rows, self.segment]) * self.dirs[rows, self.segment]).sum(
+            axis=1)
+        # Off the robot's line: measured from the robot once it is on line d, else from cell
+        # v - 1's centre (on d), where its path joins the line.
+        on_d = seg >= visit - 1
+        at = np.where(on_d[:, None], xy[r], ex.centres[r, np.maximum(visit - 1, 0)])
+        gone = (kind != FOLLOW_STRAIGHT) & off_line(rule, at, yaw[r], xy[leader], yaw[leader], e)
+        through = (seg == visit) & ((self.dirs[r, visit] * d).sum(axis=1) > 0.999)
+        # Along d (every kind; a turning leader until it is off the line): from the robot on
+        # line d, else from cell v - 1's centre plus the path there.
+        keep = ((seg < visit) | through) & ~gone
+        # A leader that came into the cell across d (turning onto d, or off it) may settle
+        # back towards the robot along d by its cross-track error: that much more room.
+        across_d = (lead.leader_entry[idx] * d).sum(axis=1) < 0.999
+        gap_d = self._path_gap(xy, yaw, r, leader, d, visit - 1, seg, along) \
+            - np.where(across_d | (kind != FOLLOW_STRAIGHT), rule.cross_track, 0.0)
+        # Along e (a train round a corner), from the line into the cell on: from cell v's
+        # centre plus the path there, or from the robot once it has turned onto e. Before
+        # that, the gap along d holds the robot back until the leader is off d, and from then
+        # on it is at least a cell along e: no jump where this one starts.
+        turn = (kind == FOLLOW_TURN) & on_d & (seg <= visit)
+        gap_e = self._path_gap(xy, yaw, r, leader, e, visit, seg, along)
+        gap = np.minimum(np.where(keep, gap_d, np.inf), np.where(turn, gap_e, np.inf))
+        v_lead = np.where(gap == gap_d, (vel[leader] * d).sum(axis=1),
+                          (vel[leader] * e).sum(axis=1))
+        use = keep | turn
+        r, gap, v_lead = r[use], gap[use], v_lead[use]
+        np.minimum.at(cap, r, rule.follow_speed(gap, v_lead))
+        np.minimum.at(self.leader_gap, r, gap)
+        # Faster than the rule itself allows (a leader that stopped hard): brake now.
+        exact = np.full(len(xy), np.inf)
+        np.minimum.at(exact, r, rule.follow_speed(gap, v_lead, exact=True))
+        self.emergency = np.linalg.norm(vel, axis=1) > exact
+        return cap
+
+    def _path_gap(self, xy: np.ndarray, yaw: np.ndarray, r: np.ndarray, leader: np.ndarray,
+                  u: np.ndarray, corner: np.ndarray, seg: np.ndarray,
+                  along: np.ndarray) -> np.ndarray:
+        """Footprint gap from robots `r` to `leader` along line `u`, which the robots' paths
+        join at visit `corner`: measured from the robot where it is past that visit's centre
+        (on the line), else from the centre, plus the path from the robot to it."""
+        ex, rule = self.executor, self.rule
+        on_line = seg >= corner
+        centre = ex.centres[r, np.maximum(corner, 0)]
+        to_corner = np.maximum((corner - seg) * self.cell - along[r], 0.0)
+        origin = np.where(on_line[:, None], xy[r], centre)
+        return rule.gap_along(origin, yaw[r], xy[leader], yaw[leader], u) \
+            + np.where(on_line, 0.0, to_corner)
 
 
 class CentreTracker:
@@ -144,8 +248,10 @@ class CentreTracker:
         self.rows = np.arange(n)
         self.cross_track = np.zeros(n)
         self.stop_points = executor.centres[:, 0].copy()
+        self.emergency = np.zeros(n, dtype=bool)
+        """Never set: this tracker keeps whole-cell hand-offs, nobody follows."""
 
-    def __call__(self, xy: np.ndarray) -> np.ndarray:
+    def __call__(self, xy: np.ndarray, yaw: np.ndarray | None = None) -> np.ndarray:
         ex, g, rows = self.executor, self.gains, self.rows
         targets = ex.targets()
         v = g.position_gain * (targets - xy)
@@ -175,15 +281,23 @@ TRACKERS = ("envelope", "centre")
 
 
 def make_tracker(name: str, executor: Executor, gains: Controller,
-                 turn_speed: float | None = None, brake_share: float | None = None):
+                 turn_speed: float | None = None, brake_share: float | None = None,
+                 rule: SpacingRule | None = None):
     """The tracker `name` (`TRACKERS`); `turn_speed` and `brake_share` replace the envelope's
-    defaults."""
+    defaults; `rule` is the spacing rule a follower keeps (its braking is the envelope's)."""
     if name == "envelope":
         limits = EnvelopeLimits.for_robot(gains) if brake_share is None else \
             EnvelopeLimits.for_robot(gains, brake_share)
         if turn_speed is not None:
             limits = replace(limits, turn_speed=turn_speed)
-        return EnvelopeTracker(executor, limits)
+        if rule is not None and rule.brake + 1e-9 < limits.brake:
+            raise ValueError(f"the spacing rule counts on {rule.brake} m/s^2 of braking, less "
+                             f"than the envelope plans with ({limits.brake}): a follower "
+                             "would stop short of where the rule lets it")
+        return EnvelopeTracker(executor, limits, rule)
     if name == "centre":
+        if executor.follow:
+            raise ValueError("tracking = 'centre' keeps whole-cell hand-offs only: build the "
+                             "executor with follow=False")
         return CentreTracker(executor, gains)
     raise ValueError(f"tracking = {name!r}: allowed {list(TRACKERS)}")

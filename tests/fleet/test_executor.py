@@ -47,7 +47,7 @@ def test_cells_stay_exclusive_and_everyone_arrives_under_random_delays(seed):
     assert rotations(plan.paths) == []
     h = inst.shape[0]
     adg = ActionDependencyGraph.from_paths(plan.paths)
-    ex = Executor(adg, h, CELL)
+    ex = Executor(adg, h, CELL, follow=False)  # whole-cell hand-offs: cells exclusive
     xy = cell_to_world(inst.starts, h).astype(float)
     speed = rng.uniform(0.05, 0.4, inst.n_agents)  # m/s, some robots much slower
     dt = 0.05

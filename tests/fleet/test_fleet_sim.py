@@ -9,17 +9,22 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from robots.mecanum.params import RobotParams
 from sigma.fleet import Scenario, describe, run_fleet
 from sigma.fleet.review import (
     exclusivity_violations,
     footprint_margin,
     footprint_violations,
     read_log,
+    spacing_checks,
+    spacing_rule,
     summarize_log,
 )
+from sigma.fleet.spacing import SpacingRule
 
 from .logcheck import check_log
 
@@ -103,13 +108,59 @@ def test_review_recomputes_the_summary_from_the_log(default_run, tmp_path):
     assert again["success"] == summary["success"]
     assert again["robot_robot_contacts"] == summary["robot_robot_contacts"]
     assert again["arrival_s"] == pytest.approx(summary["arrival_s"], abs=1e-6)
-    assert exclusivity_violations(log) == []
+    rule, handoff = spacing_rule(log)
+    assert handoff == "follow" and rule == SpacingRule.for_robot(RobotParams.load(), 50.0)
+    checks = spacing_checks(log, rule, handoff)
+    assert [c.name for c in checks] == ["footprints apart", "order at every cell",
+                                        "followers keep their stopping distance"]
+    assert all(c.held for c in checks), checks
     proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(out / "run.mcap"),
-                           "--plot", str(tmp_path / "plot.png")], capture_output=True,
+                           "--plot", str(tmp_path / "plot.png"), "--json",
+                           str(tmp_path / "review.json")], capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert "held over the whole run" in proc.stdout and (tmp_path / "plot.png").stat().st_size
+    assert (tmp_path / "plot.png").stat().st_size
     assert "footprints: inside the held cells at all" in proc.stdout
+    assert "cell exclusivity: not the rule of this run" in proc.stdout
+    for name in ("footprints apart: held", "order at every cell: held",
+                 "followers keep their stopping distance: held"):
+        assert name in proc.stdout
+    review = json.loads((tmp_path / "review.json").read_text())
+    assert [c["held"] for c in review["spacing_checks"]] == [True, True, True]
+
+
+def test_review_flags_a_log_whose_robots_came_too_close(default_run, tmp_path):
+    """The same run's log with one robot moved next to another for a few poses: the review
+    says which rule broke, between whom and when, and exits 1."""
+    out, _ = default_run
+    log = read_log(out / "run.mcap")
+    rule, handoff = spacing_rule(log)
+    frame = len(log.states) // 3
+    t, robots = log.states[frame]
+    robots[1]["x"], robots[1]["y"] = robots[0]["x"] + 0.2, robots[0]["y"]  # 3 cm of chassis
+    checks = {c.name: c for c in spacing_checks(log, rule, handoff)}
+    apart = checks["footprints apart"]
+    assert not apart.held and apart.count == 1
+    assert apart.value == pytest.approx(0.2 - 0.23 - 2 * rule.margin, abs=1e-6)
+    assert "robots 0 and 1" in apart.worst and f"t = {t:.2f} s" in apart.worst
+    assert checks["order at every cell"].held
+
+
+def test_review_refuses_a_spacing_record_it_cannot_read(tmp_path):
+    from mcap.writer import Writer
+
+    for record, problem in (({"margin": "0.01", "handoff": "sideways"}, "handoff = 'sideways'"),
+                            ({"margin": "-1", "half_length": "0.1", "half_width": "0.1",
+                              "handoff": "follow"}, "spacing.margin = -1")):
+        path = tmp_path / "bad.mcap"
+        with open(path, "wb") as f:
+            writer = Writer(f)
+            writer.start(profile="sigma-fleet")
+            writer.add_metadata("spacing", record)
+            writer.add_metadata("summary", {})
+            writer.finish()
+        with pytest.raises(ValueError, match=problem):
+            spacing_rule(read_log(path))
 
 
 def test_review_video_without_mujoco_gl_on_a_machine_without_a_display(default_run, tmp_path):
@@ -214,16 +265,56 @@ def test_a_manufactured_double_booking_is_caught(default_run):
     assert exclusivity_violations(log)
 
 
-def test_faults_delay_stop_and_slip_still_complete_without_contacts(tmp_path):
-    scenario = Scenario(robots=6, seed=3, map_size=12, faults=(
+@pytest.mark.parametrize("handoff", ["follow", "cell"])
+def test_faults_delay_stop_slip_brake_and_stall_still_complete_without_contacts(tmp_path,
+                                                                                handoff):
+    scenario = Scenario(robots=6, seed=3, map_size=12, handoff=handoff, faults=(
         {"kind": "delay", "robot": 0, "start_s": 0.0, "duration_s": 4.0},
         {"kind": "stop", "robot": 1, "start_s": 2.0, "duration_s": 3.0},
-        {"kind": "slip", "robot": 2, "start_s": 1.0, "duration_s": 6.0, "factor": 0.4}))
+        {"kind": "slip", "robot": 2, "start_s": 1.0, "duration_s": 6.0, "factor": 0.4},
+        {"kind": "brake", "robot": 3, "start_s": 1.5},
+        {"kind": "stall", "robot": 4, "start_s": 2.5, "duration_s": 2.0}))
     summary = run_fleet(scenario, tmp_path, emit=lambda s: None, progress=False)
     assert summary["success"] and summary["robot_robot_contacts"] == 0
     log = read_log(tmp_path / "run.mcap")
-    assert exclusivity_violations(log) == []
-    assert sum(e["kind"] == "fault" for e in log.events) == 6  # begin and end of each
+    rule, logged = spacing_rule(log)
+    assert logged == handoff
+    checks = spacing_checks(log, rule, logged)
+    assert all(c.held for c in checks), checks
+    if handoff == "cell":
+        assert exclusivity_violations(log) == []
+    assert sum(e["kind"] == "fault" for e in log.events) == 10  # begin and end of each
+
+
+def test_a_packed_train_of_robots_in_a_corridor_starts_as_one_and_survives_its_head_stopping(
+        tmp_path):
+    """Five robots nose to tail in a corridor, all driving the same way (MuJoCo): with
+    safe-distance following they start together; the head's emergency stop at speed stops
+    the train behind it without a contact, and the review finds the rule kept."""
+    corridor = tmp_path / "corridor.map"
+    corridor.write_text("type octile\nheight 3\nwidth 16\nmap\n" + "@" * 16 + "\n@"
+                        + "." * 14 + "@\n" + "@" * 16 + "\n")
+    scen = tmp_path / "corridor.scen"
+    rows = [f"0\tcorridor.map\t16\t3\t{5 - i}\t1\t{13 - i}\t1\t8" for i in range(5)]
+    scen.write_text("version 1\n" + "\n".join(rows) + "\n")
+    for faults in ((), ({"kind": "brake", "robot": 0, "start_s": 2.0, "duration_s": 1.0},)):
+        out = tmp_path / ("stop" if faults else "free")
+        summary = run_fleet(Scenario(map=str(scen), robots=5, planner="lacam",
+                                     faults=faults), out, emit=lambda s: None, progress=False)
+        assert summary["success"] and summary["robot_robot_contacts"] == 0
+        log = read_log(out / "run.mcap")
+        checks = spacing_checks(log, *spacing_rule(log))
+        assert all(c.held for c in checks), checks
+        if not faults:
+            # Everyone creeps to the edge of its cell at once (in either mode); with following
+            # the whole train is on its way (5 cm) within half a second of its head, where
+            # whole-cell hand-offs start it robot by robot (3.4 s, measured).
+            t = np.array([t for t, _ in log.states])
+            x = np.array([[r["x"] for r in robots] for _, robots in log.states])
+            creep = t[np.argmax(np.abs(x - x[0]) > 1e-3, axis=0)]
+            away = t[np.argmax(np.abs(x - x[0]) > 0.05, axis=0)]
+            assert creep.max() - creep.min() < 0.05, creep
+            assert away.max() - away.min() < 0.5, away
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP],

@@ -9,6 +9,7 @@ from robots.mecanum.controller import PoseController
 from robots.mecanum.params import RobotParams
 from sigma.fleet import ActionDependencyGraph, Executor
 from sigma.fleet.run import execution_times
+from sigma.fleet.spacing import SpacingRule, footprint_gaps
 from sigma.fleet.tracker import CentreTracker, EnvelopeLimits, EnvelopeTracker, hop_seconds
 from sigma.grid import room_map, sample_instance
 from sigma.grid.frames import cell_to_world, world_to_cell
@@ -42,15 +43,25 @@ def exclusive(ex: Executor) -> bool:
     return len(held) == len(set(held))
 
 
+RULE = SpacingRule.for_robot(P, 1.0 / DT)
+
+
 def drive(paths, height, tracker_cls=EnvelopeTracker, slow=None, rng=None, ticks=40000,
-          check=True):
-    """Execute a plan kinematically; returns (seconds, speeds per tick, executor)."""
+          check=True, follow=False, stops=None, watch=None):
+    """Execute a plan kinematically; returns (seconds, speeds per tick, executor).
+
+    `follow`: following dependencies and the spacing rule (`RULE`); a follower the tracker
+    stops hard brakes at the rule's `brake`. `stops` {robot: (tick, ticks)}: that robot
+    brakes at the rule's `hardest_brake` from that tick and stays stopped that long (an
+    emergency stop). `watch(tick, xy, velocity)` sees every tick's poses."""
     adg = ActionDependencyGraph.from_paths(paths)
-    ex = Executor(adg, height, CELL)
-    tracker = tracker_cls(ex, EnvelopeLimits.for_robot(P.controller)) \
+    ex = Executor(adg, height, CELL, follow=follow)
+    limits = EnvelopeLimits.for_robot(P.controller)
+    tracker = tracker_cls(ex, limits, RULE if follow else None) \
         if tracker_cls is EnvelopeTracker else tracker_cls(ex, P.controller)
     ctl = PoseController(P.controller, adg.n_robots)
     xy = cell_to_world(paths[0], height, CELL).astype(float)
+    vel = np.zeros_like(xy)
     speeds = []
     drive.arrival = np.full(adg.n_robots, -1)
     for tick in range(ticks):
@@ -58,14 +69,29 @@ def drive(paths, height, tracker_cls=EnvelopeTracker, slow=None, rng=None, ticks
         drive.arrival[ex.arrived & (drive.arrival < 0)] = tick
         if ex.arrived.all():
             return tick * DT, np.array(speeds), ex
-        v = tracker(xy)
+        v = tracker(xy, np.zeros(len(xy)))
         twist = ctl.track(np.column_stack((xy, np.zeros(len(xy)))), v, 0.0, DT)
         factor = np.ones(len(xy)) if slow is None else slow(tick)
-        xy = xy + twist[:, :2] * factor[:, None] * DT
-        speeds.append(np.linalg.norm(twist[:, :2], axis=1))
+        new = twist[:, :2] * factor[:, None]
+        # Hard stops: the tracker's (at the braking the rule counts on) and injected ones (at
+        # the hardest any robot brakes); the robot starts again from rest.
+        decel = np.where(tracker.emergency, RULE.brake, 0.0)
+        for r, (start, length) in (stops or {}).items():
+            if start <= tick < start + length:
+                decel[r] = RULE.hardest_brake
+        hard = decel > 0
+        speed = np.linalg.norm(vel, axis=1, keepdims=True)
+        slowed = vel * np.maximum(0.0, 1 - decel[:, None] * DT / np.maximum(speed, 1e-12))
+        vel = np.where(hard[:, None], slowed, new)
+        ctl.twist[hard] = 0.0
+        xy = xy + vel * DT
+        speeds.append(np.linalg.norm(vel, axis=1))
+        if watch is not None:
+            watch(tick, xy, vel)
         if check:
             assert outside_held(ex, xy, height) == [], f"tick {tick}: outside held cells"
-            assert exclusive(ex), f"tick {tick}: a cell held by two robots"
+            if not follow:
+                assert exclusive(ex), f"tick {tick}: a cell held by two robots"
     raise AssertionError("deadlock: not everyone arrived")
 
 
@@ -101,7 +127,7 @@ def test_a_spaced_train_flows_at_top_speed_and_a_packed_one_goes_robot_by_robot(
     # leave its cell: the tail starts a hop per robot later, and no sooner than the bound.
     packed, h = train(4, gap=1)
     adg = ActionDependencyGraph.from_paths(packed)
-    move_s, hop_s = execution_times(CELL, P)
+    move_s, hop_s, _ = execution_times(CELL, P, follow=False)
     bound = adg.makespan_bound(move_s, hop_s)
     assert bound == pytest.approx(14 * move_s + 3 * hop_s)
     t_packed, _, _ = drive(packed, h)
@@ -116,7 +142,7 @@ def test_the_envelope_is_faster_than_stop_and_go_and_no_faster_than_the_bound():
     t_env, _, _ = drive(plan.paths, h, check=False)
     t_centre, _, _ = drive(plan.paths, h, tracker_cls=CentreTracker, check=False)
     bound = ActionDependencyGraph.from_paths(plan.paths).makespan_bound(
-        *execution_times(CELL, P))
+        *execution_times(CELL, P, follow=False))
     assert bound < t_env < 0.97 * t_centre
 
 
@@ -168,3 +194,64 @@ def test_a_stopped_robot_delays_only_the_robots_that_depend_on_it():
     assert late & waiting  # and some of those who do are late
     for r in set(range(inst.n_agents)) - waiting - {robot}:
         assert drive.arrival[r] == free_run[r]
+
+
+def footprints_apart(ticks: list) -> float:
+    """The smallest footprint gap (m) over the watched ticks' poses."""
+    pose = np.array([np.column_stack((xy, np.zeros(len(xy)))) for xy in ticks])
+    return float(footprint_gaps(RULE, pose)[0].min())
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_following_keeps_footprints_apart_and_inside_held_cells_under_slowdowns(seed):
+    rng = np.random.default_rng(seed)
+    inst = sample_instance(room_map(16, seed=seed), 24, seed=seed)
+    plan = LaCAMPlanner(seed=seed, rotations=False).plan(inst, time_limit=10).plan
+    speed = rng.uniform(0.25, 1.0, inst.n_agents)
+    seen = []
+
+    def slow(tick):
+        return np.where(rng.random(inst.n_agents) < 0.2, 0.0, speed)
+
+    drive(plan.paths, inst.shape[0], slow=slow, follow=True,
+          watch=lambda tick, xy, vel: seen.append(xy.copy()))
+    assert footprints_apart(seen) > -1e-3
+
+
+def test_a_packed_train_starts_as_one_and_keeps_its_stopping_distance():
+    packed, h = train(5, gap=1)
+    starts, gaps = {}, []
+    u = np.array([1.0, 0.0])
+
+    def watch(tick, xy, vel):
+        for r in np.flatnonzero(np.linalg.norm(vel, axis=1) > 1e-6):
+            starts.setdefault(int(r), tick)
+        # Robot i follows robot i - 1 (the head is robot 0, at the right).
+        gap = RULE.gap_along(xy[1:], np.zeros(4), xy[:-1], np.zeros(4), u)
+        need = RULE.stopping_distance(vel[1:, 0], vel[:-1, 0])
+        gaps.append(gap - need)
+
+    t_follow, _, _ = drive(packed, h, follow=True, watch=watch)
+    assert sorted(starts) == list(range(5))
+    assert max(starts.values()) <= 1  # all moving within one control period of the head
+    assert np.min(gaps) > -1e-6  # never closer than the rule
+    t_cell, _, _ = drive(packed, h)
+    move_s, hop_s, _ = execution_times(CELL, P, follow=False)
+    assert t_follow < t_cell - 2 * hop_s  # the hand-off tail starts a hop per robot later
+
+
+def test_a_leader_that_stops_as_hard_as_it_can_is_not_hit():
+    """A train at speed; its head brakes at the hardest any robot brakes: the followers stop
+    behind it (the tracker stops them hard where their planned braking would not do), with
+    their footprints apart, and the train goes on once it moves again."""
+    packed, h = train(5, gap=1, length=20)
+    seen = []
+    for when in (1.2, 2.0, 2.6):  # cruising, at different spacings
+        seen.clear()
+        drive(packed, h, follow=True, stops={0: (round(when / DT), round(1.0 / DT))},
+              watch=lambda tick, xy, vel: seen.append(xy.copy()))
+        assert footprints_apart(seen) > -1e-6
+    # A follower's own stop: the robots behind it stop too.
+    drive(packed, h, follow=True, stops={2: (round(2.0 / DT), round(1.0 / DT))},
+          watch=lambda tick, xy, vel: seen.append(xy.copy()))
+    assert footprints_apart(seen) > -1e-6

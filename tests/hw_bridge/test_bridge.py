@@ -445,6 +445,9 @@ def test_the_sdk_sample_client_talks_to_the_emulator():
 def test_bridge_config_errors_name_the_key(tmp_path):
     good = demo_config(2).to_dict()
     assert BridgeConfig.from_dict(good).robots[1].rigid_body == 102
+    latency = {**good, "safety": {**good["safety"], "pose_latency_s": 0.05}}
+    assert BridgeConfig.from_dict(latency).pose_latency_s == 0.05
+    assert BridgeConfig.from_dict(latency).to_dict()["safety"]["pose_latency_s"] == 0.05
     cases = [
         ({**good, "natnett": {}}, "unknown keys \\['natnett'\\]"),
         ({**good, "natnet": {**good["natnet"], "command_port": 70000}}, "natnet.command_port"),
@@ -453,6 +456,10 @@ def test_bridge_config_errors_name_the_key(tmp_path):
         ({**good, "safety": {"stale_after_s": -1}}, "safety.stale_after_s"),
         ({**good, "calibration": {"up_axis": "x"}}, "up_axis"),
         ({**good, "command": {"ttl": 1}}, "command: unknown keys"),
+        ({**good, "safety": {**good["safety"], "pose_latency_s": 2.0}},
+         "safety.pose_latency_s = 2.0: between 0 and 1 s"),
+        ({**good, "safety": {**good["safety"], "pose_latency_s": "fast"}},
+         "safety.pose_latency_s must be a number, got 'fast'"),
     ]
     for data, pattern in cases:
         with pytest.raises(ValueError, match=pattern):
@@ -521,7 +528,11 @@ def test_demo_runs_both_sides_as_processes_survives_a_lost_body_and_logs_like_a_
     review = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(out / "run.mcap")],
                             capture_output=True, text=True, timeout=120)
     assert review.returncode == 0, review.stderr
-    assert "cell exclusivity: held" in review.stdout
+    # The bridge's pose latency is in the rule the review checks (2 cm more margin too).
+    assert "spacing rule (follow hand-offs, margin 25 mm" in review.stdout
+    for check in ("footprints apart: held", "order at every cell: held",
+                  "followers keep their stopping distance: held"):
+        assert check in review.stdout, review.stdout
 
 
 def test_emulator_fault_options_are_checked_before_anything_runs(tmp_path, capsys):
