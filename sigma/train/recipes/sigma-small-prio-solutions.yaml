@@ -20,7 +20,7 @@ network: {priority_channel: true}
 objective: imitation
 imitation_blocked_weight: 4.0
 imitation_outranked_weight: 4.0
-init_policy: sigma/policy/weights/sigma.pt
+init_policy: benchmarks/training/sigma-small-prio-outranked/policy-2500.pt  # the shipped SIGMA
 expert_data: runs/solutions  # a folder of shards; --data DIR says where
 expert_delta_share: 0.25
 data_reload_every: 50
