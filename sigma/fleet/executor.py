@@ -140,21 +140,21 @@ class ActionDependencyGraph:
 
 @dataclass(frozen=True)
 class Leaders:
-    """Per robot, held visit and earlier visitor of its cell (n, `Executor.HELD`,
-    `Executor.DEPTH`): whom it follows (`Executor.leaders`)."""
+    """Who follows whom now (`Executor.leaders`), one entry per follower, held visit and
+    earlier visitor of its cell still there on a following relation."""
 
-    robot: np.ndarray
-    """The leader (-1: none)."""
+    follower: np.ndarray
+    leader: np.ndarray
     kind: np.ndarray
-    """`sigma.fleet.spacing.FOLLOW_STRAIGHT` or `FOLLOW_CLEAR`."""
+    """`sigma.fleet.spacing.FOLLOW_STRAIGHT`, `FOLLOW_CLEAR` or `FOLLOW_TURN`."""
     visit: np.ndarray
     """The follower's visit."""
     line: np.ndarray
-    """(..., 2) world direction the follower comes into the cell along."""
+    """(m, 2) world direction the follower comes into the cell along."""
     leader_exit: np.ndarray
-    """(..., 2) world direction the leader leaves the cell along."""
+    """(m, 2) world direction the leader leaves the cell along."""
     leader_entry: np.ndarray
-    """(..., 2) world direction the leader came into the cell along (0: it started there)."""
+    """(m, 2) world direction the leader came into the cell along (0: it started there)."""
 
 
 @dataclass
@@ -198,11 +198,21 @@ class Executor:
         """(DEPTH + 1, n, K): the earlier visitors of each visit's cell and the kind of
         following with each (`ActionDependencyGraph.earlier`; all 0 without following, and
         for the last)."""
+        # The same, per (robot, visit, depth), for `leaders`: the earlier visitor where it is
+        # followed (else -1), and its entry and exit directions in that cell.
+        follows_it = self.earlier_kind[:self.DEPTH] > 0
+        self._lead_robot = np.where(follows_it, self.earlier_robot[:self.DEPTH],
+                                    -1).transpose(1, 2, 0)
+        self._lead_kind = self.earlier_kind[:self.DEPTH].transpose(1, 2, 0)
         k_max = adg.cells.shape[1]
         entry = np.zeros_like(adg.cells)
         entry[:, 1:] = adg.cells[:, 1:] - adg.cells[:, :-1]
         self.entry_dirs = world_direction(entry)
         """(n, K, 2) world direction in which each visit's cell is entered."""
+        er = np.maximum(self.earlier_robot[:self.DEPTH], 0).transpose(1, 2, 0)
+        ev = np.maximum(self.earlier_visit[:self.DEPTH], 0).transpose(1, 2, 0)
+        self._lead_entry = self.entry_dirs[er, ev]  # (n, K, DEPTH, 2)
+        self._lead_exit = self.entry_dirs[er, np.minimum(ev + 1, k_max - 1)]
         self._k_max = k_max
         self.height = height
         self.cell_size = cell_size
@@ -278,24 +288,21 @@ class Executor:
         return events
 
     def leaders(self) -> Leaders:
-        """The robots each robot must keep its stopping distance behind (rule 3), per robot,
-        held visit and earlier visitor of its cell (n, `HELD`, `DEPTH`): each earlier visitor
-        on a following relation that has not yet left the cell."""
+        """The robots each robot must keep its stopping distance behind (rule 3): for each
+        held visit, each earlier visitor of its cell on a following relation that has not yet
+        left it."""
         n = self.adg.n_robots
-        k = self.released[:, None, None] + np.arange(self.HELD)[None, :, None]
-        k = np.broadcast_to(k, (n, self.HELD, self.DEPTH))
+        k = self.released[:, None] + np.arange(self.HELD)[None, :]  # (n, HELD)
         kc = np.minimum(k, self._k_max - 1)
-        rows = np.arange(n)[:, None, None]
-        depth = np.arange(self.DEPTH)[None, None, :]
-        pr = self.earlier_robot[depth, rows, kc]
-        pv = self.earlier_visit[depth, rows, kc]
-        kind = self.earlier_kind[depth, rows, kc]
-        prc, pvc = np.maximum(pr, 0), np.maximum(pv, 0)
-        active = (pr >= 0) & (k <= self.allowed[:, None, None]) & (kind > 0) & \
-            (self.released[prc] <= pv)
-        exit_dirs = self.entry_dirs[prc, np.minimum(pvc + 1, self._k_max - 1)]
-        return Leaders(np.where(active, pr, -1), kind, kc, self.entry_dirs[rows, kc],
-                       exit_dirs, self.entry_dirs[prc, pvc])
+        rows = np.arange(n)[:, None]
+        pr = self._lead_robot[rows, kc]  # (n, HELD, DEPTH)
+        pv = self.earlier_visit[:self.DEPTH].transpose(1, 2, 0)[rows, kc]
+        held = (k <= self.allowed[:, None])[:, :, None]
+        active = held & (pr >= 0) & (self.released[np.maximum(pr, 0)] <= pv)
+        f, h, j = np.nonzero(active)
+        v = kc[f, h]
+        return Leaders(f, pr[f, h, j], self._lead_kind[f, v, j], v, self.entry_dirs[f, v],
+                       self._lead_exit[f, v, j], self._lead_entry[f, v, j])
 
     def held_cells(self) -> list[list[tuple[int, int]]]:
         """Per robot, the (row, col) cells it holds now."""

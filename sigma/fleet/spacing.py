@@ -66,10 +66,11 @@ import numpy as np
 
 from robots.mecanum.params import RobotParams
 
-DEFAULT_MARGIN = 0.005
-"""m added to every side of a simulated robot's chassis: 1 cm between two chassis. Robots in
-neighbouring cells, each inside its own, come that close (the executor keeps a chassis 1 cm
-inside its cells, the controller overshoots a stop by up to about 7 mm: BENCHMARKS.md)."""
+DEFAULT_MARGIN = 0.003
+"""m added to every side of a simulated robot's chassis: 6 mm between two chassis. No more can
+be promised while robots in neighbouring cells each keep inside their own: the executor plans
+a chassis 1 cm inside its cells, and the tracker's overshoot at a turn (up to 3.1 cm) brings it
+to 3.3 mm of a cell it does not hold (the review's footprint margin, BENCHMARKS.md)."""
 
 
 @dataclass(frozen=True)

@@ -72,6 +72,10 @@ class EnvelopeTracker:
     next one); it moves on to the next segment once past the segment's end and allowed onto it
     (granted its end, or short of its goal: the edge of its last granted cell)."""
 
+    CREEP = 0.01
+    """m/s below which a follower is not stopped hard: its planned braking stops it within a
+    tick and 0.1 mm, as the hard stop would."""
+
     def __init__(self, executor: Executor, limits: EnvelopeLimits,
                  rule: SpacingRule | None = None) -> None:
         if executor.follow and rule is None:
@@ -175,15 +179,14 @@ class EnvelopeTracker:
         vel = np.zeros_like(self._prev_xy) if prev is None else \
             (self._prev_xy - prev) / rule.control_period_s
         lead = ex.leaders()
-        r, j, depth = np.nonzero(lead.robot >= 0)
+        r = lead.follower
         cap = np.full(len(xy), np.inf)
         self.leader_gap = np.full(len(xy), np.inf)
         self.emergency = np.zeros(len(xy), dtype=bool)
         if r.size == 0:
             return cap
-        idx = (r, j, depth)
-        leader, visit, kind = lead.robot[idx], lead.visit[idx], lead.kind[idx]
-        d, e = lead.line[idx], lead.leader_exit[idx]
+        leader, visit, kind = lead.leader, lead.visit, lead.kind
+        d, e = lead.line, lead.leader_exit
         seg = self.segment[r]
         rows = np.arange(len(xy))
         along = ((xy - ex.centres[rows, self.segment]) * self.dirs[rows, self.segment]).sum(
@@ -199,7 +202,7 @@ class EnvelopeTracker:
         keep = ((seg < visit) | through) & ~gone
         # A leader that came into the cell across d (turning onto d, or off it) may settle
         # back towards the robot along d by its cross-track error: that much more room.
-        across_d = (lead.leader_entry[idx] * d).sum(axis=1) < 0.999
+        across_d = (lead.leader_entry * d).sum(axis=1) < 0.999
         gap_d = self._path_gap(xy, yaw, r, leader, d, visit - 1, seg, along) \
             - np.where(across_d | (kind != FOLLOW_STRAIGHT), rule.cross_track, 0.0)
         # Along e (a train round a corner), from the line into the cell on: from cell v's
@@ -218,7 +221,8 @@ class EnvelopeTracker:
         # Faster than the rule itself allows (a leader that stopped hard): brake now.
         exact = np.full(len(xy), np.inf)
         np.minimum.at(exact, r, rule.follow_speed(gap, v_lead, exact=True))
-        self.emergency = np.linalg.norm(vel, axis=1) > exact
+        speed = np.linalg.norm(vel, axis=1)
+        self.emergency = (speed > exact) & (speed > self.CREEP)
         return cap
 
     def _path_gap(self, xy: np.ndarray, yaw: np.ndarray, r: np.ndarray, leader: np.ndarray,

@@ -529,7 +529,7 @@ def test_demo_runs_both_sides_as_processes_survives_a_lost_body_and_logs_like_a_
                             capture_output=True, text=True, timeout=120)
     assert review.returncode == 0, review.stderr
     # The bridge's pose latency is in the rule the review checks (2 cm more margin too).
-    assert "spacing rule (follow hand-offs, margin 25 mm" in review.stdout
+    assert "spacing rule (follow hand-offs, margin 23 mm" in review.stdout
     for check in ("footprints apart: held", "order at every cell: held",
                   "followers keep their stopping distance: held"):
         assert check in review.stdout, review.stdout
