@@ -198,6 +198,10 @@ class Executor:
         """(DEPTH + 1, n, K): the earlier visitors of each visit's cell and the kind of
         following with each (`ActionDependencyGraph.earlier`; all 0 without following, and
         for the last)."""
+        # Per (robot, visit, depth), for `update`: one gather a round.
+        self._earlier_robot_t = self.earlier_robot.transpose(1, 2, 0).copy()
+        self._earlier_visit_t = self.earlier_visit.transpose(1, 2, 0).copy()
+        self._earlier_follow_t = (self.earlier_kind > 0).transpose(1, 2, 0).copy()
         # The same, per (robot, visit, depth), for `leaders`: the earlier visitor where it is
         # followed (else -1), and its entry and exit directions in that cell.
         follows_it = self.earlier_kind[:self.DEPTH] > 0
@@ -250,31 +254,38 @@ class Executor:
         # hand-off. Rounds until nothing changes, so that straight runs open up ahead of a
         # moving robot and a whole train starts in the tick its head does.
         blocked_by = np.full(rows.size, -1, dtype=np.int64)
+        k_last = adg.cells.shape[1] - 1
+        # Only robots that may take a cell now: short of their goal, not stopped, and holding
+        # fewer than the cells they look ahead to (a robot looks ahead at most two cells beyond
+        # the one it is leaving).
+        cand = (self.allowed < self.last) & (self.allowed - self.released < 2)
+        if stopped is not None:
+            cand &= ~stopped
+        sub = np.flatnonzero(cand)
         for _ in range(rows.size + 2):
-            nxt = np.minimum(self.allowed + 1, adg.cells.shape[1] - 1)
-            pending = self.allowed < self.last
-            if stopped is not None:
-                pending &= ~stopped
-            pr = adg.prev_robot[rows, nxt]
+            if sub.size == 0:
+                break
+            nxt = np.minimum(self.allowed[sub] + 1, k_last)
             # Every earlier visitor still in the cell has started to leave it, on a following
             # relation with this robot, or has left it; one further back than DEPTH must have.
-            free = np.ones(rows.size, dtype=bool)
-            for j in range(self.DEPTH + 1):  # the last: the one before the deepest checked
-                er = self.earlier_robot[j, rows, nxt]
-                ev = self.earlier_visit[j, rows, nxt]
-                erc = np.maximum(er, 0)
-                gone = (self.released[erc] > ev) | (
-                    (self.earlier_kind[j, rows, nxt] > 0) & (self.allowed[erc] > ev))
-                free &= (er < 0) | gone
-            # A robot looks ahead at most two cells beyond the one it is leaving.
-            near = self.allowed - self.released < 2
-            go = pending & free & near
-            blocked_by = np.where(pending & ~free & (blocked_by < 0), pr, blocked_by)
-            for r in np.flatnonzero(go):
-                events.allowed.append((int(r), int(nxt[r])))
-            self.allowed += go
-            if not go.any():
+            er = self._earlier_robot_t[sub, nxt]  # (m, DEPTH + 1)
+            ev = self._earlier_visit_t[sub, nxt]
+            erc = np.maximum(er, 0)
+            gone = (self.released[erc] > ev) | (self._earlier_follow_t[sub, nxt] &
+                                                (self.allowed[erc] > ev))
+            free = ((er < 0) | gone).all(axis=1)
+            pr = er[:, 0]
+            blocked_by[sub] = np.where(~free & (blocked_by[sub] < 0), pr, blocked_by[sub])
+            go = sub[free]
+            if go.size == 0:
                 break
+            for r in go:
+                events.allowed.append((int(r), int(self.allowed[r] + 1)))
+            self.allowed[go] += 1
+            blocked_by[go] = -1
+            # Whoever may take a cell now, again: one granted this round may free another.
+            sub = sub[(self.allowed[sub] < self.last[sub]) &
+                      (self.allowed[sub] - self.released[sub] < 2)]
         newly_waiting = (blocked_by >= 0) & (self.waiting_on != blocked_by)
         for r in np.flatnonzero(newly_waiting):
             events.waiting.append((int(r), int(self.allowed[r] + 1), int(blocked_by[r])))

@@ -243,13 +243,6 @@ def following(cells: np.ndarray, lengths: np.ndarray, prev_robot: np.ndarray,
     return np.where(has & leaves & ~reverses, kind, 0).astype(np.int8)
 
 
-def off_line(rule: SpacingRule, xy_f: np.ndarray, yaw_f: np.ndarray, xy_l: np.ndarray,
-             yaw_l: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """Whether a leader leaving along `e` (across the follower's line) has its footprint
-    clear of the follower's, across the line: from then on it only moves further away."""
-    return ((xy_l - xy_f) * e).sum(axis=-1) - rule.extent(yaw_l, e) - rule.extent(yaw_f, e) >= 0
-
-
 def footprint_gaps(rule: SpacingRule, xyyaw: np.ndarray, reach: float = 0.45,
                    chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
     """Rule 1 at every recorded pose: per frame of `xyyaw` (F, n, 3), the smallest footprint
@@ -322,4 +315,4 @@ def _separation(rule: SpacingRule, pa: np.ndarray, pb: np.ndarray) -> np.ndarray
 
 
 __all__ = ["FOLLOW_CLEAR", "FOLLOW_STRAIGHT", "FOLLOW_TURN", "SpacingRule", "following",
-           "footprint_gaps", "off_line", "world_direction"]
+           "footprint_gaps", "world_direction"]

@@ -36,7 +36,7 @@ import numpy as np
 from robots.mecanum.params import Controller
 
 from .executor import Executor
-from .spacing import FOLLOW_STRAIGHT, FOLLOW_TURN, SpacingRule, off_line
+from .spacing import FOLLOW_STRAIGHT, FOLLOW_TURN, SpacingRule
 
 
 @dataclass(frozen=True)
@@ -154,8 +154,8 @@ class EnvelopeTracker:
         # moves towards its follower).
         speed = np.maximum(np.minimum(speed, lim.stop_gain * d_stop), 0.0)
         if self.rule is not None:
-            speed = np.minimum(speed, self._follow_cap(xy, np.zeros(len(xy)) if yaw is None
-                                                       else yaw))
+            speed = np.minimum(speed, self._follow_cap(
+                xy, np.zeros(len(xy)) if yaw is None else yaw, along))
         v = speed[:, None] * u - lim.lateral_gain * perp
         norm = np.linalg.norm(v, axis=1, keepdims=True)
         v *= np.minimum(1.0, lim.max_speed / np.maximum(norm, 1e-12))
@@ -163,8 +163,9 @@ class EnvelopeTracker:
         self.stop_points = centres[rows, allowed]
         return v
 
-    def _follow_cap(self, xy: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-        """(n,) the fastest each robot may go behind the leaders it follows (inf: none).
+    def _follow_cap(self, xy: np.ndarray, yaw: np.ndarray, along: np.ndarray) -> np.ndarray:
+        """(n,) the fastest each robot may go behind the leaders it follows (inf: none);
+        `along` is each robot's progress along its current segment.
 
         For a held visit v whose cell the robot enters along line d from cell v - 1, the gap is
         measured along the robot's path: from where it is to cell v - 1's centre along its
@@ -173,71 +174,78 @@ class EnvelopeTracker:
         until the robot is past cell v's centre onto another line, and a turning leader along d
         until its footprint is off the robot's line; a `FOLLOW_TURN` leader also along its exit
         line e, from cell v's centre (plus the path there), until the robot is past the cell.
+        Lines are the grid's axes, so a footprint's extent along one is a per-robot sum of its
+        two half-sides (`SpacingRule.extent`, for axis directions).
         """
         rule, ex = self.rule, self.executor
+        n = len(xy)
         prev, self._prev_xy = self._prev_xy, np.array(xy, dtype=np.float64)
         vel = np.zeros_like(self._prev_xy) if prev is None else \
             (self._prev_xy - prev) / rule.control_period_s
         lead = ex.leaders()
         r = lead.follower
-        cap = np.full(len(xy), np.inf)
-        self.leader_gap = np.full(len(xy), np.inf)
-        self.emergency = np.zeros(len(xy), dtype=bool)
+        cap = np.full(n, np.inf)
+        self.leader_gap = np.full(n, np.inf)
+        self.emergency = np.zeros(n, dtype=bool)
         if r.size == 0:
             return cap
         leader, visit, kind = lead.leader, lead.visit, lead.kind
         d, e = lead.line, lead.leader_exit
+        # Per robot, its footprint's half-extent along x and along y (margin included).
+        c, s = np.abs(np.cos(yaw)), np.abs(np.sin(yaw))
+        ext = np.column_stack((rule.half_length * c + rule.half_width * s,
+                               rule.half_length * s + rule.half_width * c)) + rule.margin
+        ad, ae = np.abs(d), np.abs(e)
+        ext_fd = (ext[r] * ad).sum(axis=1) + (ext[leader] * ad).sum(axis=1)
+        ext_fe = (ext[r] * ae).sum(axis=1) + (ext[leader] * ae).sum(axis=1)
         seg = self.segment[r]
-        rows = np.arange(len(xy))
-        along = ((xy - ex.centres[rows, self.segment]) * self.dirs[rows, self.segment]).sum(
-            axis=1)
+        xr, xl = xy[r], xy[leader]
         # Off the robot's line: measured from the robot once it is on line d, else from cell
         # v - 1's centre (on d), where its path joins the line.
         on_d = seg >= visit - 1
-        at = np.where(on_d[:, None], xy[r], ex.centres[r, np.maximum(visit - 1, 0)])
-        gone = (kind != FOLLOW_STRAIGHT) & off_line(rule, at, yaw[r], xy[leader], yaw[leader], e)
+        corner_d = ex.centres[r, np.maximum(visit - 1, 0)]
+        at = np.where(on_d[:, None], xr, corner_d)
+        straight = kind == FOLLOW_STRAIGHT
+        gone = ~straight & (((xl - at) * e).sum(axis=1) >= ext_fe)
         through = (seg == visit) & ((self.dirs[r, visit] * d).sum(axis=1) > 0.999)
         # Along d (every kind; a turning leader until it is off the line): from the robot on
-        # line d, else from cell v - 1's centre plus the path there.
+        # line d, else from cell v - 1's centre plus the path there. A leader that came into
+        # the cell across d (turning onto d, or off it) may settle back towards the robot
+        # along d by its cross-track error: that much more room.
         keep = ((seg < visit) | through) & ~gone
-        # A leader that came into the cell across d (turning onto d, or off it) may settle
-        # back towards the robot along d by its cross-track error: that much more room.
         across_d = (lead.leader_entry * d).sum(axis=1) < 0.999
-        gap_d = self._path_gap(xy, yaw, r, leader, d, visit - 1, seg, along) \
-            - np.where(across_d | (kind != FOLLOW_STRAIGHT), rule.cross_track, 0.0)
+        to_d = np.maximum((visit - 1 - seg) * self.cell - along[r], 0.0)
+        gap_d = ((xl - at) * d).sum(axis=1) - ext_fd + np.where(on_d, 0.0, to_d) \
+            - np.where(across_d | ~straight, rule.cross_track, 0.0)
         # Along e (a train round a corner), from the line into the cell on: from cell v's
         # centre plus the path there, or from the robot once it has turned onto e. Before
         # that, the gap along d holds the robot back until the leader is off d, and from then
         # on it is at least a cell along e: no jump where this one starts.
         turn = (kind == FOLLOW_TURN) & on_d & (seg <= visit)
-        gap_e = self._path_gap(xy, yaw, r, leader, e, visit, seg, along)
-        gap = np.minimum(np.where(keep, gap_d, np.inf), np.where(turn, gap_e, np.inf))
-        v_lead = np.where(gap == gap_d, (vel[leader] * d).sum(axis=1),
-                          (vel[leader] * e).sum(axis=1))
+        on_e = seg >= visit
+        origin_e = np.where(on_e[:, None], xr, ex.centres[r, visit])
+        to_e = np.maximum((visit - seg) * self.cell - along[r], 0.0)
+        gap_e = ((xl - origin_e) * e).sum(axis=1) - ext_fe + np.where(on_e, 0.0, to_e)
+        gap_d = np.where(keep, gap_d, np.inf)
+        gap_e = np.where(turn, gap_e, np.inf)
         use = keep | turn
+        by_d = gap_d <= gap_e
+        gap = np.where(by_d, gap_d, gap_e)
+        v_lead = (vel[leader] * np.where(by_d[:, None], d, e)).sum(axis=1)
         r, gap, v_lead = r[use], gap[use], v_lead[use]
-        np.minimum.at(cap, r, rule.follow_speed(gap, v_lead))
-        np.minimum.at(self.leader_gap, r, gap)
+        if r.size == 0:
+            return cap
+        # Entries come per follower in order (`Executor.leaders`): the least per follower.
+        first = np.flatnonzero(np.r_[True, r[1:] != r[:-1]])
+        who = r[first]
+        cap[who] = np.minimum.reduceat(rule.follow_speed(gap, v_lead), first)
+        self.leader_gap[who] = np.minimum.reduceat(gap, first)
         # Faster than the rule itself allows (a leader that stopped hard): brake now.
-        exact = np.full(len(xy), np.inf)
-        np.minimum.at(exact, r, rule.follow_speed(gap, v_lead, exact=True))
+        exact = np.full(n, np.inf)
+        exact[who] = np.minimum.reduceat(rule.follow_speed(gap, v_lead, exact=True), first)
         speed = np.linalg.norm(vel, axis=1)
         self.emergency = (speed > exact) & (speed > self.CREEP)
         return cap
-
-    def _path_gap(self, xy: np.ndarray, yaw: np.ndarray, r: np.ndarray, leader: np.ndarray,
-                  u: np.ndarray, corner: np.ndarray, seg: np.ndarray,
-                  along: np.ndarray) -> np.ndarray:
-        """Footprint gap from robots `r` to `leader` along line `u`, which the robots' paths
-        join at visit `corner`: measured from the robot where it is past that visit's centre
-        (on the line), else from the centre, plus the path from the robot to it."""
-        ex, rule = self.executor, self.rule
-        on_line = seg >= corner
-        centre = ex.centres[r, np.maximum(corner, 0)]
-        to_corner = np.maximum((corner - seg) * self.cell - along[r], 0.0)
-        origin = np.where(on_line[:, None], xy[r], centre)
-        return rule.gap_along(origin, yaw[r], xy[leader], yaw[leader], u) \
-            + np.where(on_line, 0.0, to_corner)
 
 
 class CentreTracker:
