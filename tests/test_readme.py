@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -21,11 +23,13 @@ def test_readme_has_the_main_job_and_the_test_command_near_the_top():
     assert len(text.splitlines()) < 200
     assert run_commands()[0] == "python -m sigma.fleet_sim"
     test_block = re.search(r"^## Test\n.*?```bash\n(.*?)```", text, re.S | re.M).group(1)
-    assert test_block.strip() == "python -m pytest"
-    ci = (ROOT / ".ci" / "run").read_text()
-    assert ci.rstrip().splitlines()[-1] == "python -m pytest"  # exactly the README's command
+    assert test_block.strip() == 'python -m pytest -m "not slow"'
+    ci = (ROOT / ".ci" / "run").read_text().rstrip().splitlines()
+    # Exactly the README's command, then the slow tests.
+    assert ci[-2:] == ['python -m pytest -m "not slow"', "python -m pytest -m slow"]
 
 
+@pytest.mark.slow
 def test_every_run_command_succeeds_as_written_without_a_display(tmp_path):
     # A user's working copy: the repository's examples, nothing else; no display, no MUJOCO_GL.
     (tmp_path / "examples").symlink_to(ROOT / "examples", target_is_directory=True)

@@ -175,7 +175,12 @@ def test_review_video_without_mujoco_gl_on_a_machine_without_a_display(default_r
 def test_review_reads_a_truncated_log_and_says_so(default_run, tmp_path):
     out, _ = default_run
     data = (out / "run.mcap").read_bytes()
-    (tmp_path / "cut.mcap").write_bytes(data[: len(data) * 2 // 3])
+    # Cut inside the second chunk: the first chunk's messages are all there, the rest is not.
+    with open(out / "run.mcap", "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) >= 2
+    cut = chunks[1].chunk_start_offset + chunks[1].chunk_length // 2
+    (tmp_path / "cut.mcap").write_bytes(data[:cut])
     log = read_log(tmp_path / "cut.mcap")
     assert not log.complete and log.messages > 0 and log.plan is not None
     proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(tmp_path / "cut.mcap")],

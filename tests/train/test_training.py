@@ -252,6 +252,7 @@ def test_expert_actors_play_the_demo_settings():
         ((3, 12),)
 
 
+@pytest.mark.slow
 def test_a_short_training_run_clearly_beats_the_random_policy(tmp_path):
     cfg = TrainConfig(**SMOKE, learning_starts=1000, total_updates=800, eval_setting=(2, 10),
                       eval_every=10**9, eval_episodes=30, checkpoint_every=400, seed=0)
