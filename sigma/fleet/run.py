@@ -158,8 +158,7 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
             if scenario.checkpoint is not None:
                 raise RuntimeError(str(exc)) from None
             note = f"{exc}; planning with LaCAM instead"  # said once, in the summary
-            result = make_planner("lacam", rotations=False).plan(
-                inst, time_limit=scenario.plan_time_limit_s)
+            result = lacam_for_fleet(scenario, inst, emit)
             if not result.success:
                 raise RuntimeError(
                     f"LaCAM found no plan ({result.status}: {result.message})") from None
@@ -196,8 +195,7 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
                     f"key fallback: none executes {name}'s)")
             emit(f"{name} did not solve the instance on the grid: falling back to LaCAM "
                  f"(the summary says more)")
-            result = make_planner("lacam", rotations=False).plan(
-                inst, time_limit=scenario.plan_time_limit_s)
+            result = lacam_for_fleet(scenario, inst, emit)
             if result.success:
                 return GridPlan(result.plan, "lacam", True, note, checkpoint_sha256=sha,
                                 tried=name, **shielded)
@@ -205,10 +203,48 @@ def plan_grid(scenario: Scenario, inst: Instance, emit: Callable[[str], None]) -
         return GridPlan(Plan(np.stack(steps)), name, bool(info.success),
                         checkpoint_sha256=sha, **shielded)
     # Robots that can be late cannot execute rotations: plan without them.
-    result = make_planner(name, rotations=False).plan(inst, time_limit=scenario.plan_time_limit_s)
+    result = lacam_for_fleet(scenario, inst, emit) if name == "lacam" else \
+        make_planner(name, rotations=False).plan(inst, time_limit=scenario.plan_time_limit_s)
     if not result.success:
         raise RuntimeError(f"{name} found no plan ({result.status}: {result.message})")
     return GridPlan(result.plan, name, True)
+
+
+def lacam_for_fleet(scenario: Scenario, inst: Instance, emit: Callable[[str], None],
+                    params: RobotParams | None = None):
+    """LaCAM's plan for the fleet: of up to `scenario.plan_candidates` searches (seeds 0, 1,
+    ...; each more only while `plan_time_limit_s` is not spent), the plan whose execution bound
+    under the scenario's hand-off rule is lowest (the issue's plan side: LaCAM's seeds differ by
+    up to a third in how long robots need to execute them, at a tenth of a second each in a
+    128-robot room). Seed 0's result where it fails."""
+    params = params or RobotParams.load()
+    follow = scenario.handoff == "follow" and scenario.tracking == "envelope"
+    t0 = time.perf_counter()
+    first = make_planner("lacam", rotations=False).plan(
+        inst, time_limit=scenario.plan_time_limit_s)
+    if not first.success or scenario.plan_candidates == 1:
+        return first
+
+    def bound(result) -> float:
+        return execution_bound(ActionDependencyGraph.from_paths(result.plan.paths),
+                               scenario.cell_size, params, follow)
+
+    best, bounds = first, [bound(first)]
+    best_bound = bounds[0]
+    for seed in range(1, scenario.plan_candidates):
+        left = scenario.plan_time_limit_s - (time.perf_counter() - t0)
+        if left <= 0:
+            break
+        result = make_planner("lacam", rotations=False, seed=seed).plan(inst, time_limit=left)
+        if not result.success:
+            continue
+        bounds.append(bound(result))
+        if bounds[-1] < best_bound:
+            best, best_bound = result, bounds[-1]
+    if best is not first:  # said where the choice changed the plan
+        emit(f"lacam: the plan of the lowest execution bound of {len(bounds)} "
+             f"({best_bound:.1f} s, seed 0's {bounds[0]:.1f} s)")
+    return best
 
 
 class Faults:

@@ -18,7 +18,7 @@ PLANNERS = ("sigma", "dhc", "lacam", "pibt")
 FAULT_KEYS = {"kind", "robot", "start_s", "duration_s", "factor"}
 BOUNDS = {"map_size": 1024, "robots": 4096, "control_hz": 1000.0, "log_hz": 1000.0,
           "state_hz": 1000.0, "video_hz": 120.0, "time_limit_s": 86400.0, "cell_size": 10.0,
-          "max_plan_steps": 100_000, "plan_time_limit_s": 3600.0}
+          "max_plan_steps": 100_000, "plan_time_limit_s": 3600.0, "plan_candidates": 64}
 """The largest value of each key a scenario may ask for (a scenario file is input: a typo or a
 hostile file must not make the run allocate without bound or never end)."""
 SHIELDS = ("pibt", "none")
@@ -72,6 +72,10 @@ class Scenario:
     """Simulated seconds before the run stops; None: follows the plan (`time_limit_for`)."""
     plan_time_limit_s: float = 10.0
     max_plan_steps: int = 512
+    plan_candidates: int = 6
+    """LaCAM plans to choose from (seeds 0, 1, ...) wherever LaCAM plans for the fleet (the
+    lacam planner, the fallback): the one whose execution bound under the run's hand-off rule
+    is lowest (`sigma.fleet.run.execution_bound`) is executed; 1: LaCAM's seed-0 plan alone."""
     faults: tuple = ()
     """[{kind: delay|stop|slip|brake|stall, robot: i, start_s: t, duration_s: d, factor: f}, ...]:
     a late start, a halt (braking at the acceleration limit), a slip to `factor` of the
@@ -97,7 +101,8 @@ class Scenario:
             raise ValueError(f"handoff = {self.handoff!r}: allowed {list(HANDOFFS)}")
         if self.fidelity not in FIDELITIES:
             raise ValueError(f"fidelity = {self.fidelity!r}: allowed {list(FIDELITIES)}")
-        for key in ("map_size", "robots", "max_plan_steps", "instance_index"):
+        for key in ("map_size", "robots", "max_plan_steps", "instance_index",
+                    "plan_candidates"):
             value = getattr(self, key)
             if not isinstance(value, numbers.Integral) or isinstance(value, bool):
                 raise ValueError(f"{key} = {value!r}: must be an integer")
@@ -111,7 +116,7 @@ class Scenario:
                 raise ValueError(f"{key} = {value!r}: must be a finite number")
         for key in ("map_size", "robots", "control_hz", "log_hz", "state_hz", "video_hz",
                     "time_limit_s", "cell_size",
-                    "max_plan_steps", "plan_time_limit_s"):
+                    "max_plan_steps", "plan_time_limit_s", "plan_candidates"):
             if getattr(self, key) is not None and getattr(self, key) <= 0:
                 raise ValueError(f"{key} = {getattr(self, key)}: must be positive")
         for key, hi in BOUNDS.items():
