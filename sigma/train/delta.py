@@ -18,7 +18,7 @@ seed (seed, k); the loop stops at `--cap-gb` (the folder's size, both kinds toge
 
     python -m sigma.train.delta DIR --policy RUN/policy.pt [--recipe R]
         [--agents 32 64 96 128 192] [--families room-40 random-40 room-60] [--every 16]
-        [--window 32] [--threshold 3] [--horizon 256] [--shard-agent-steps 100000]
+        [--window 32] [--threshold 3] [--horizon 256] [--shard-agent-steps 20000]
         [--cap-gb 4] [--time-limit 2] [--seed 0] [--reload-s 600]
 """
 
@@ -143,20 +143,27 @@ def load_policy(cfg: TrainConfig, path: Path) -> SigmaPolicy:
 
 def make_delta_shard(index: int, seed: int, policy: SigmaPolicy, families: list[str],
                      agents: list[int], env_options: dict, agent_steps: int, every: int,
-                     window: int, threshold: int, horizon: int, time_limit: float
+                     window: int, threshold: int, horizon: int, time_limit: float,
+                     emit: Callable[[str], None] | None = None
                      ) -> tuple[list[Episode], DeltaStats]:
     """Delta shard `index`: windows from instances drawn from the seed (seed, index) until they
-    hold `agent_steps` agent-steps."""
+    hold `agent_steps` agent-steps; `emit` hears a line per instance."""
     rng = np.random.default_rng([seed, 1_000_003, index])
     stats = DeltaStats()
     episodes: list[Episode] = []
     held = 0
+    t0 = time.perf_counter()
     for _, instance in instances(rng, families, agents):
         try:
             ep = worst_window(policy, instance, env_options, every, horizon, window,
                               threshold, int(rng.integers(2**31)), time_limit, stats)
         except InstanceError:
             continue
+        if emit is not None:
+            emit(f"  delta shard {index}, instance {stats.instances} ({instance.name}): "
+                 + (f"window recorded, loss {stats.losses[-1]} steps" if ep is not None else
+                    "nothing recorded") + f"; {held + (ep.steps * ep.n_agents if ep else 0)}"
+                 f" of {agent_steps} agent-steps, {time.perf_counter() - t0:.0f} s")
         if ep is None:
             continue
         episodes.append(ep)
@@ -202,7 +209,7 @@ def run(out: Path, cfg: TrainConfig, policy_path: Path, families: list[str],
             loaded_at = time.monotonic()
         episodes, stats = make_delta_shard(index, seed, policy, families, agents, env_options,
                                            agent_steps, every, window, threshold, horizon,
-                                           time_limit)
+                                           time_limit, emit)
         bytes_ = write_shard(out / f"{PREFIX['delta']}-{index:06d}.npz", episodes, "delta")
         size = folder_bytes(out)
         written += 1
@@ -236,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threshold", type=int, default=3)
     ap.add_argument("--horizon", type=int, default=256)
     ap.add_argument("--shards", type=int)
-    ap.add_argument("--shard-agent-steps", type=int, default=100_000)
+    ap.add_argument("--shard-agent-steps", type=int, default=20_000)
     ap.add_argument("--cap-gb", type=float, default=4.0)
     ap.add_argument("--time-limit", type=float, default=2.0, help="seconds per LaCAM search")
     ap.add_argument("--seed", type=int, default=0)
