@@ -190,8 +190,6 @@ class Executor:
         self.follow = follow
         """Following dependencies open when the leader is granted its next cell (False: every
         dependency is a whole-cell hand-off, the rule before safe-distance following)."""
-        self.follows = adg.follows * follow
-        """(n, K) int8: following dependencies in force (all 0 without following)."""
         self.earlier_robot, self.earlier_visit, kind = adg.earlier(self.DEPTH + 1)
         kind[self.DEPTH] = 0  # one further back than DEPTH must have left the cell
         self.earlier_kind = kind * follow
