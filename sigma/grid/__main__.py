@@ -19,6 +19,7 @@ from .env import GridEnv
 from .formats import FormatError, load_instances
 from .instance import Instance
 from .metrics import EpisodeResult, summarize
+from .rules import STAY, UP
 from .testsets import load_testset
 
 
@@ -38,8 +39,8 @@ def greedy_actions(obs: np.ndarray, on_goal: np.ndarray, rng: np.random.Generato
     r = obs.shape[-1] // 2
     preferred = obs[:, 2:, r, r]  # (n, 4): up, down, left, right at the agent's own cell
     noise = rng.random(preferred.shape) * preferred
-    actions = np.argmax(noise, axis=1) + 1
-    return np.where(on_goal | ~preferred.any(axis=1), 0, actions)
+    actions = np.argmax(noise, axis=1) + UP  # heuristic channel d is action d + 1
+    return np.where(on_goal | ~preferred.any(axis=1), STAY, actions)
 
 
 def _demo(args: argparse.Namespace) -> int:

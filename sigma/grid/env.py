@@ -15,7 +15,16 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from .distances import heuristic_maps
 from .instance import Instance
-from .rules import RewardConfig, check_actions, resolve_moves, step_rewards
+from .rules import (
+    MOVE_DELTAS,
+    RewardConfig,
+    advance_priorities,
+    check_actions,
+    priority_ranks,
+    priority_tiebreaks,
+    resolve_moves,
+    step_rewards,
+)
 
 OBS_CHANNELS = 6
 """0 other agents, 1 obstacles (outside the map counts as obstacle), 2-5 heuristic
@@ -47,8 +56,8 @@ def obs_channel_count(priority_channel: bool = False, stuck_steps: int = 0,
 
 
 Obs = TypeVar("Obs")  # an array type: numpy's or torch's
-_NEIGHBOUR_ROWS = np.array([-1, 1, 0, 0])  # the heuristic channels' directions: up down left right
-_NEIGHBOUR_COLS = np.array([0, 0, -1, 1])
+_NEIGHBOUR_ROWS = MOVE_DELTAS[:, 0]  # the heuristic channels' directions: up down left right
+_NEIGHBOUR_COLS = MOVE_DELTAS[:, 1]
 
 
 def blocked(obs: Obs) -> Obs:
@@ -80,14 +89,6 @@ def outranked(obs: Obs) -> Obs:
     blocking = _blocking(obs)
     ahead = obs[..., PRIORITY_CHANNEL, r + _NEIGHBOUR_ROWS, r + _NEIGHBOUR_COLS]
     return blocking.any(-1) & ~(blocking & ~ahead).any(-1)
-
-
-def priority_tiebreaks(start_distance: np.ndarray) -> np.ndarray:
-    """PIBT's tie-breakers eps_i in [0, 1): each agent's start-goal distance over the largest
-    one plus one, so that of two agents equally long off their goals the one with the longer
-    trip goes first (Okumura et al., AIJ 2022). `sigma.planners.PIBT` and `GridEnv` share it."""
-    d = np.asarray(start_distance, dtype=np.float64)
-    return d / (d.max() + 1.0) if d.size else d
 
 
 @dataclass(frozen=True)
@@ -211,11 +212,12 @@ class GridEnv:
     @property
     def priorities(self) -> np.ndarray:
         """(n,) PIBT's priorities in the current state, as `sigma.planners.PIBT` computes them
-        for its next step from here: eps_i (`priority_tiebreaks`) plus the number of steps,
-        this one included, since agent i last stood on its goal (eps_i alone on the goal).
-        Higher goes first; equal priorities go by agent index. What a robot knows of itself
-        (how long it has been on its way), and what the priority channel shows of others."""
-        return self._tiebreak + self._since_goal
+        for its next step from here (the rule: `sigma.grid.rules`): eps_i (`priority_tiebreaks`)
+        plus the number of states, this one included, since agent i last stood on its goal
+        (eps_i on it). Higher goes first; equal priorities go by agent index. What a robot
+        knows of itself (how long it has been on its way), and what the priority channel shows
+        of others."""
+        return self._priorities.copy()
 
     @property
     def arrival_steps(self) -> np.ndarray:
@@ -233,17 +235,15 @@ class GridEnv:
     @property
     def ranks(self) -> np.ndarray:
         """(n,) each agent's place in PIBT's order by `priorities` (0 goes first)."""
-        order = np.argsort(-self.priorities, kind="stable")
-        ranks = np.empty_like(order)
-        ranks[order] = np.arange(order.size)
-        return ranks
+        return priority_ranks(self._priorities)
 
     def reset(self) -> tuple[np.ndarray, np.ndarray]:
         """Put every agent back on its start; returns `observe()`."""
         self._positions = self.instance.starts.copy()
         self.steps = 0
         self._done = False
-        self._since_goal = (~self.on_goal).astype(np.int64)
+        self._since_goal, self._priorities = advance_priorities(
+            self._tiebreak, np.zeros(self.n_agents, dtype=np.int64), self.on_goal)
         self._arrived_at = np.zeros(self.n_agents, dtype=np.int64)
         self._still = np.zeros(self.n_agents, dtype=np.int64)
         return self.observe()
@@ -339,7 +339,8 @@ class GridEnv:
         on_goal = self.on_goal
         self._still = np.where(stayed & ~on_goal, self._still + 1, 0)
         self._arrived_at[on_goal & ~was_on_goal] = self.steps
-        self._since_goal = np.where(on_goal, 0, self._since_goal + 1)
+        self._since_goal, self._priorities = advance_priorities(self._tiebreak,
+                                                                self._since_goal, on_goal)
         self._done = bool(on_goal.all()) or self.steps >= self.max_steps
         return self.observe()
 
@@ -359,7 +360,8 @@ class GridEnv:
         self._still = np.where((self._positions == before).all(axis=1) & ~on_goal,
                                self._still + 1, 0)
         self._arrived_at[on_goal & ~was_on_goal] = self.steps
-        self._since_goal = np.where(on_goal, 0, self._since_goal + 1)
+        self._since_goal, self._priorities = advance_priorities(self._tiebreak,
+                                                                self._since_goal, on_goal)
         success = bool(on_goal.all())
         timeout = not success and self.steps >= self.max_steps
         self._done = success or timeout

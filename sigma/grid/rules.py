@@ -1,4 +1,6 @@
-"""DHC's movement rules (SIGMA paper, section III-B), vectorized over agents.
+"""The grid world's shared rules, vectorized over agents: the actions, DHC's movement rules (SIGMA
+paper, section III-B), the table of each agent's next cells, and PIBT's priority rule. The grid
+env, PIBT, LaCAM and the collision shield take them from here.
 
 Actions: 0 stay, 1 up (row - 1), 2 down (row + 1), 3 left (col - 1), 4 right (col + 1).
 A move off the map or into an obstacle is cancelled; two agents swapping cells are both
@@ -6,6 +8,13 @@ cancelled; among movers into one cell the lowest-numbered proceeds; a mover into
 occupant ends the step there is cancelled; cancellation repeats until no conflict remains, so a
 train of agents may follow each other and a rotation of three or more agents goes through
 (`rotations=False` cancels rotations too: robots that can be late cannot execute them).
+
+Cells are also named by flat vertex ids, r * W + c on an H x W map (-1: none).
+
+PIBT's priority rule (Okumura et al., AIJ 2022): agent i's priority in a state is its tie-breaker
+eps_i in [0, 1) (`priority_tiebreaks`) plus the number of states, this one included, since it
+last stood on its goal (so 1 + eps_i at a start off the goal); on its goal it is eps_i. Higher
+goes first; equal priorities go by agent index (`priority_order`).
 """
 
 from __future__ import annotations
@@ -14,10 +23,90 @@ from dataclasses import dataclass
 
 import numpy as np
 
+STAY, UP, DOWN, LEFT, RIGHT = 0, 1, 2, 3, 4
+"""The action ids."""
+N_ACTIONS = 5
+"""Actions per agent: stay and the four moves."""
+N_MOVES = N_ACTIONS - 1
+"""The moves, actions 1..4: the columns of `neighbour_table` and DHC's heuristic channels
+(`sigma.grid.heuristic_maps`), in that order (column d is action d + 1)."""
+
 ACTION_DELTAS = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.int64)
 """Row/col displacement of each action, indexed by action id."""
+MOVE_DELTAS = ACTION_DELTAS[1:]
+"""(4, 2) row/col displacement of the moves, actions 1..4 in order."""
 
 ACTION_NAMES = ("stay", "up", "down", "left", "right")
+
+_ACTION_OF_CODE = np.full(9, -1, dtype=np.int64)
+_ACTION_OF_CODE[(ACTION_DELTAS[:, 0] + 1) * 3 + (ACTION_DELTAS[:, 1] + 1)] = np.arange(N_ACTIONS)
+
+
+def move_actions(delta: object) -> np.ndarray:
+    """(..., 2) row/col displacements of one step -> (...) int64 action ids, -1 where the
+    displacement is no action (a jump: more than one cell, or diagonal)."""
+    d = np.asarray(delta)
+    if d.shape[-1:] != (2,) or not np.issubdtype(d.dtype, np.integer):
+        raise ValueError(f"move_actions: expected (..., 2) integer row/col displacements, got "
+                         f"shape {d.shape} dtype {d.dtype}")
+    one = (np.abs(d) <= 1).all(axis=-1)
+    code = np.where(one, (d[..., 0] + 1) * 3 + (d[..., 1] + 1), 0)
+    return np.where(one, _ACTION_OF_CODE[code], -1)
+
+
+def neighbour_table(grid: np.ndarray) -> np.ndarray:
+    """(H*W, 4) int32: for each vertex, the vertex each move (actions 1..4, in order) leads to,
+    -1 where the move leaves the map or enters an obstacle (an obstacle's row is all -1)."""
+    h, w = grid.shape
+    free = (np.asarray(grid) == 0).reshape(-1)
+    rows, cols = np.divmod(np.arange(h * w, dtype=np.int64), w)
+    r = rows[:, None] + MOVE_DELTAS[:, 0]
+    c = cols[:, None] + MOVE_DELTAS[:, 1]
+    inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    there = np.where(inside, r * w + c, 0)
+    legal = inside & free[there] & free[:, None]
+    return np.where(legal, there, -1).astype(np.int32)
+
+
+def candidate_vertices(neighbours: np.ndarray,
+                       vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each agent's next cells by action: ((n, 5) int32 vertex ids, (n, 5) bool legal). Column
+    a is the vertex that action a leads to from `vertices` (n,) (column 0: the agent's own),
+    -1 where the move is illegal; `neighbours` is `neighbour_table`'s."""
+    table = np.empty((len(vertices), N_ACTIONS), dtype=np.int32)
+    table[:, STAY] = vertices
+    table[:, 1:] = neighbours[vertices]  # the moves, actions 1..4
+    return table, table >= 0
+
+
+def priority_tiebreaks(start_distance: np.ndarray) -> np.ndarray:
+    """PIBT's tie-breakers eps_i in [0, 1): each agent's start-goal distance over the largest
+    one plus one, so that of two agents equally long off their goals the one with the longer
+    trip goes first (Okumura et al., AIJ 2022)."""
+    d = np.asarray(start_distance, dtype=np.float64)
+    return d / (d.max() + 1.0) if d.size else d
+
+
+def advance_priorities(tiebreaks: np.ndarray, since_goal: np.ndarray,
+                       on_goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """PIBT's priority rule, advanced to a state where `on_goal` (n,) bool holds: (since_goal,
+    priorities), the states since each agent was last on its goal, this one included (0 on
+    it), and `tiebreaks` plus that. `since_goal` is zeros before the first state."""
+    since_goal = np.where(on_goal, 0, since_goal + 1)
+    return since_goal, tiebreaks + since_goal
+
+
+def priority_order(priorities: np.ndarray) -> np.ndarray:
+    """(n,) int64 agents in PIBT's order: highest priority first, equal ones by index."""
+    return np.argsort(-priorities, kind="stable")
+
+
+def priority_ranks(priorities: np.ndarray) -> np.ndarray:
+    """(n,) int64 each agent's place in `priority_order` (0 goes first)."""
+    order = priority_order(priorities)
+    ranks = np.empty_like(order)
+    ranks[order] = np.arange(order.size)
+    return ranks
 
 
 @dataclass(frozen=True)
@@ -40,7 +129,7 @@ def check_actions(actions: object, n_agents: int) -> np.ndarray:
         if not (np.issubdtype(arr.dtype, np.floating) and np.all(arr == np.round(arr))):
             raise ValueError(f"actions must be integers 0..4, got dtype {arr.dtype}")
     arr = arr.astype(np.int64)
-    bad = (arr < 0) | (arr > 4)
+    bad = (arr < 0) | (arr >= N_ACTIONS)
     if bad.any():
         i = int(np.argmax(bad))
         raise ValueError(f"agent {i}: action {arr[i]} is not one of 0..4 "
@@ -65,7 +154,7 @@ def resolve_moves(
     if not in_cycle.any():
         return nxt, collided
     # Cancelling moves only sends agents back, so no new rotation can appear.
-    nxt, collided = _resolve(grid, positions, np.where(in_cycle, 0, actions))
+    nxt, collided = _resolve(grid, positions, np.where(in_cycle, STAY, actions))
     return nxt, collided | in_cycle
 
 
@@ -96,7 +185,7 @@ def _resolve(
     n = positions.shape[0]
     h, w = grid.shape
     agent_ids = np.arange(n)
-    moving = actions != 0
+    moving = actions != STAY
     target = positions + ACTION_DELTAS[actions]
     inside = (target[:, 0] >= 0) & (target[:, 0] < h) & (target[:, 1] >= 0) & (target[:, 1] < w)
     ok = moving & inside
@@ -147,7 +236,7 @@ def step_rewards(
     if all_on_goal:
         return np.full(actions.shape[0], rewards.finish, dtype=np.float32)
     r = np.where(
-        actions != 0,
+        actions != STAY,
         rewards.move,
         np.where(was_on_goal, rewards.stay_on_goal, rewards.stay_off_goal),
     )

@@ -5,13 +5,15 @@ agents that must pass each other in a corridor.
 
 numba-jitted: PIBT is sequential by nature (each agent's choice depends on the ones before
 it), so it cannot be vectorized over agents; compiled, one step for 128 agents takes
-microseconds. Vertices are flat cell ids r * W + c; -1 means none.
+microseconds. Vertices are flat cell ids r * W + c; -1 means none. `nbrs` is
+`sigma.grid.neighbour_table`'s, `cand` and `prefs` have `N_ACTIONS` columns.
 """
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit, uint64
+
+from sigma.grid.rules import N_MOVES
 
 _GOLDEN = uint64(0x9E3779B97F4A7C15)
 _MIX1 = uint64(0xBF58476D1CE4E5B9)
@@ -34,7 +36,7 @@ def _ways_on(x, back, nbrs, degree, occ_now, goals):
     held by an agent on its own goal is no way on: that agent need not move."""
     count = 0
     way = -1
-    for d in range(4):
+    for d in range(N_MOVES):
         u = nbrs[x, d]
         if u < 0 or u == back:
             continue
@@ -88,7 +90,7 @@ def _swap_partner(i, v, u0, q_to, occ_now, nbrs, degree, goals, dist):
                                                     dist):
         if _swap_possible(u0, v, nbrs, degree, occ_now, goals):
             return j  # j is in my way and needs to get past me
-    for d in range(4):
+    for d in range(N_MOVES):
         u = nbrs[v, d]
         if u < 0 or u == u0:
             continue
@@ -141,7 +143,7 @@ def _plan_agent(i, q_from, q_to, occ_now, occ_next, nbrs, dist, seed, cand, degr
             cand[i, k] = u
             k += 1
     else:
-        for d in range(4):
+        for d in range(N_MOVES):
             u = nbrs[v, d]
             if u >= 0:
                 cand[i, k] = u
@@ -239,17 +241,3 @@ def configure(q_from, order, fixed_agents, fixed_vertices, nbrs, dist, seed, q_t
         if q_to[i] >= 0:
             occ_next[q_to[i]] = -1
     return ok
-
-
-def neighbour_table(grid: np.ndarray) -> np.ndarray:
-    """(H*W, 4) int32 flat ids of the free up / down / left / right neighbours, -1 where none."""
-    h, w = grid.shape
-    free = grid == 0
-    ids = np.arange(h * w, dtype=np.int32).reshape(h, w)
-    table = np.full((h, w, 4), -1, dtype=np.int32)
-    table[1:, :, 0] = np.where(free[:-1, :], ids[:-1, :], -1)
-    table[:-1, :, 1] = np.where(free[1:, :], ids[1:, :], -1)
-    table[:, 1:, 2] = np.where(free[:, :-1], ids[:, :-1], -1)
-    table[:, :-1, 3] = np.where(free[:, 1:], ids[:, 1:], -1)
-    table[~free] = -1
-    return table.reshape(h * w, 4)

@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 
 from sigma.grid import Instance, distance_tables
+from sigma.grid.rules import N_ACTIONS, neighbour_table
 
-from ._pibt_core import configure, neighbour_table
+from ._pibt_core import configure
 
 
 class SearchSpace:
@@ -27,9 +28,9 @@ class SearchSpace:
         n = instance.n_agents
         self._occ_now = np.full(h * w, -1, dtype=np.int32)
         self._occ_next = np.full(h * w, -1, dtype=np.int32)
-        self._cand = np.empty((n, 5), dtype=np.int32)
+        self._cand = np.empty((n, N_ACTIONS), dtype=np.int32)
         self._no_agents = np.empty(0, dtype=np.int32)
-        self._no_prefs = np.empty((0, 5), dtype=np.int32)
+        self._no_prefs = np.empty((0, N_ACTIONS), dtype=np.int32)
         self._all_swap = np.empty(0, dtype=np.bool_)
 
     def to_vertices(self, cells: np.ndarray) -> np.ndarray:

@@ -26,6 +26,7 @@ from typing import Literal
 import numpy as np
 
 from sigma.grid import Instance
+from sigma.grid.rules import priority_order, priority_tiebreaks
 
 from .graph import SearchSpace
 from .plan import Plan, PlanResult
@@ -63,7 +64,7 @@ class _Node:
         self.config = config
         self.parent = parent
         self.priorities = priorities
-        self.order = np.argsort(-priorities, kind="stable").astype(np.int32)
+        self.order = priority_order(priorities).astype(np.int32)
         self.constraints: deque[_Constraint] = deque([_ROOT])
         self.g, self.h = g, h
         self.successors: set[_Node] = set()
@@ -119,9 +120,8 @@ class LaCAMPlanner:
             def cost(a: np.ndarray, b: np.ndarray) -> int:
                 return int(np.count_nonzero((a != goals) | (b != goals)))
 
-        start_dist = dist[agents, space.starts].astype(np.float64)
-        root = _Node(space.starts.copy(), None, start_dist / (start_dist.max() + 1.0), 0,
-                     heuristic(space.starts))
+        root = _Node(space.starts.copy(), None, priority_tiebreaks(dist[agents, space.starts]),
+                     0, heuristic(space.starts))
         explored: dict[bytes, _Node] = {root.config.tobytes(): root}
         stack: list[_Node] = [root]
         goal: _Node | None = root if root.config.tobytes() == goal_key else None

@@ -12,7 +12,15 @@ import time
 
 import numpy as np
 
-from sigma.grid import Instance, priority_tiebreaks
+from sigma.grid import Instance
+from sigma.grid.rules import (
+    N_ACTIONS,
+    advance_priorities,
+    candidate_vertices,
+    move_actions,
+    priority_order,
+    priority_tiebreaks,
+)
 
 from .graph import SearchSpace
 from .plan import Plan, PlanResult
@@ -21,21 +29,14 @@ _TIE_RANK = np.array([0.4, 0.0, 0.1, 0.2, 0.3])
 """`PIBT(fixed_ties=True)`: the tie order of the actions stay, up, down, left, right."""
 
 
-def _actions(delta: np.ndarray) -> np.ndarray:
-    """(n,) action ids (0 stay, 1 up, 2 down, 3 left, 4 right) of one-cell moves (n, 2)."""
-    return np.select(
-        [delta[:, 0] == -1, delta[:, 0] == 1, delta[:, 1] == -1, delta[:, 1] == 1],
-        [1, 2, 3, 4], default=0,
-    )
-
-
 class PIBT:
     """PIBT's state over one instance: priorities carried from step to step.
 
-    Priority of agent i: its tie-breaker eps_i (from its initial distance to goal, in [0, 1))
-    plus the number of steps since it was last on its goal; on the goal it drops back to eps_i.
-    `GridEnv.priorities` follows the same rule, so that a policy shown them (the env's priority
-    channel) sees what this expert decides by.
+    Priorities follow PIBT's rule (`sigma.grid.rules`): agent i's tie-breaker eps_i (from its
+    initial distance to goal, in [0, 1)) plus the number of states since it was last on its
+    goal; on the goal it drops back to eps_i. `GridEnv.priorities` and the collision shield
+    take the same rule from there, so that a policy shown them (the env's priority channel)
+    sees what this expert decides by.
     """
 
     def __init__(self, instance: Instance, seed: int = 0, rotations: bool = True,
@@ -49,7 +50,7 @@ class PIBT:
         agent sees, so a policy can imitate it exactly (the training pipeline's option)."""
         n = instance.n_agents
         self._rows = np.arange(n)
-        self._eps = priority_tiebreaks(self.space.dist[np.arange(n), self.space.starts])
+        self._eps = priority_tiebreaks(self.space.dist[self._rows, self.space.starts])
         self.reset()
 
     def reset(self) -> None:
@@ -61,7 +62,7 @@ class PIBT:
         """One PIBT step from configuration `q` (vertex ids): priorities advanced to `q`, the
         agents planned in priority order; the next configuration."""
         self._update_priorities(q)
-        order = np.argsort(-self.priorities, kind="stable").astype(np.int32)
+        order = priority_order(self.priorities).astype(np.int32)
         prefs = self._fixed_order(q) if self.fixed_ties else None
         q_next = self.space.step(q, order, int(self._rng.integers(2**62)), prefs=prefs)
         if q_next is None:  # impossible without constraints; a failed invariant, not input
@@ -72,10 +73,7 @@ class PIBT:
         """Each agent's candidates (its cell and free neighbours) by distance to goal, ties in
         the order of the actions up, down, left, right (a move and staying never tie on a
         grid: a step changes the distance by one)."""
-        targets = np.empty((len(v), 5), dtype=np.int32)  # by action: stay, up, down, left, right
-        targets[:, 0] = v
-        targets[:, 1:] = self.space.neighbours[v]
-        valid = targets >= 0
+        targets, valid = candidate_vertices(self.space.neighbours, v)
         dist = self.space.dist[self._rows[:, None], np.where(valid, targets, 0)]
         key = np.where(valid, dist + _TIE_RANK, np.inf)
         order = np.argsort(key, axis=1, kind="stable")
@@ -89,7 +87,7 @@ class PIBT:
     def next_actions(self, positions: np.ndarray) -> np.ndarray:
         """(n,) action ids (0 stay, 1 up, 2 down, 3 left, 4 right) for the grid env."""
         positions = np.asarray(positions, dtype=np.int64)
-        return _actions(self.next_positions(positions) - positions)
+        return move_actions(self.next_positions(positions) - positions)
 
     def next_actions_and_ties(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """`next_actions`, and with them (n,) uint8 bit masks (bit a: action a) of the actions
@@ -98,7 +96,7 @@ class PIBT:
         positions = np.asarray(positions, dtype=np.int64)
         v = self.space.to_vertices(positions)
         v_next = self.step_vertices(v)
-        actions = _actions(self.space.to_cells(v_next) - positions)
+        actions = move_actions(self.space.to_cells(v_next) - positions)
         return actions, self.tied_actions(v, v_next)
 
     def tied_actions(self, v: np.ndarray, v_next: np.ndarray) -> np.ndarray:
@@ -109,11 +107,8 @@ class PIBT:
         ties could have chosen any of them with the rest of the step unchanged, so a label
         that singles one out teaches noise; a set-valued loss lets the policy pick any one."""
         v, v_next = np.asarray(v, dtype=np.int64), np.asarray(v_next, dtype=np.int64)
-        n, rows = len(v), self._rows[: len(v)]
-        targets = np.empty((n, 5), dtype=np.int64)  # by action: stay, up, down, left, right
-        targets[:, 0] = v
-        targets[:, 1:] = self.space.neighbours[v]
-        valid = targets >= 0
+        rows = self._rows[: len(v)]
+        targets, valid = candidate_vertices(self.space.neighbours, v)
         cells = np.where(valid, targets, 0)
         dist = self.space.dist[rows[:, None], cells]
         entering = np.full(self.space.neighbours.shape[0], -1, dtype=np.int64)
@@ -127,12 +122,11 @@ class PIBT:
         tied = valid & (dist == self.space.dist[rows, v_next][:, None]) \
             & ((by < 0) | (by == rows[:, None])) & ~swaps
         tied |= targets == v_next[:, None]  # PIBT's own move, always
-        return (tied * (1 << np.arange(5))).sum(axis=1).astype(np.uint8)
+        return (tied * (1 << np.arange(N_ACTIONS))).sum(axis=1).astype(np.uint8)
 
     def _update_priorities(self, q: np.ndarray) -> None:
-        on_goal = q == self.space.goals
-        self._since_goal = np.where(on_goal, 0, self._since_goal + 1)
-        self.priorities = self._eps + self._since_goal
+        self._since_goal, self.priorities = advance_priorities(self._eps, self._since_goal,
+                                                               q == self.space.goals)
 
 
 class PIBTPlanner:

@@ -12,7 +12,8 @@ from typing import Literal
 
 import numpy as np
 
-from sigma.grid import ACTION_DELTAS, Instance
+from sigma.grid import Instance
+from sigma.grid.rules import move_actions
 
 Status = Literal["solved", "unsolvable", "timeout", "failed"]
 
@@ -69,11 +70,7 @@ class Plan:
 
     def actions(self) -> np.ndarray:
         """(T, n) action ids (0 stay, 1 up, 2 down, 3 left, 4 right) that replay the plan."""
-        delta = self.paths[1:] - self.paths[:-1]
-        codes = (delta[..., 0] + 1) * 3 + (delta[..., 1] + 1)
-        lookup = np.full(9, -1, dtype=np.int64)
-        lookup[(ACTION_DELTAS[:, 0] + 1) * 3 + (ACTION_DELTAS[:, 1] + 1)] = np.arange(5)
-        actions = lookup[codes]
+        actions = move_actions(self.paths[1:] - self.paths[:-1])
         if np.any(actions < 0):
             t, i = np.argwhere(actions < 0)[0]
             raise ValueError(f"agent {i} jumps at step {t + 1}: not a grid move")

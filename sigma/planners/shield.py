@@ -9,8 +9,9 @@ policy's greedy action first and the rest by distance to goal:
 - an agent tries its greedy action first, then the cells around it by distance to its goal
   (ties by the policy's Q-values), then staying put; PIBT pushes lower-priority agents out of
   the way and backtracks where they cannot move, so a head-on standoff always resolves;
-- priority: steps since the agent was last on its goal (PIBT's rule, which lets the agent that
-  has waited longest go first), ties broken by the initial distance to goal;
+- priority: PIBT's rule (`sigma.grid.rules`, shared with PIBT and `GridEnv.priorities`): steps
+  since the agent was last on its goal, which lets the agent that has waited longest go first,
+  ties broken by the initial distance to goal, then by agent index;
 - the swap operation of "Engineering LaCAM*" (Okumura, AAMAS 2024): an agent that would push
   another along a corridor which the other must come back through backs away with it instead,
   so that the two pass at the next branch. It applies only to agents whose first candidate is
@@ -19,10 +20,9 @@ policy's greedy action first and the rest by distance to goal:
   farthest way, and two agents with neighbouring goals can then chase each other round the
   same four cells forever;
 - an agent on its goal stays there unless another agent pushes it, as in PIBT: a policy that
-  walks an agent off its goal and back (a SIGMA trained by imitation does, now and then) makes
-  a cycle that the stuck rule does not see, since the agent is on its goal once a cycle (without
-  these two rules the SIGMA trained to yield failed 26 of 1200 40 x 40 instances in the shield,
-  with the swap rule alone 13, with both 1; RESULTS.md);
+  walks an agent off its goal and back makes a cycle that the stuck rule does not see, since
+  the agent is on its goal once a cycle (RESULTS.md, "The SIGMA that ships since 2026-12-20,
+  and the two rules it needed");
 - stuck rule: an agent that has come no closer to its goal for `stuck_after` steps drops the
   policy's greedy action and tries the cells by distance only, until it gets closer than
   ever (a policy that oscillates, or wanders, moves without progress: counting steps without
@@ -39,9 +39,8 @@ policy's greedy action first and the rest by distance to goal:
   with probability `swap_drop_p` a step, which breaks such cycles.
 
 An agent keeps its greedy action unless PIBT has to change it: another agent of higher
-priority takes the cell, pushes it, or the swap operation foresees a corridor standoff (without
-that look-ahead, keeping every greedy action that breaks no rule this step, the shielded SIGMA
-solved 8 of 10 40 x 40 instances with 32 agents instead of 10 of 10). `rotations=False` plans
+priority takes the cell, pushes it, or the swap operation foresees a corridor standoff (so a
+greedy action that breaks no rule this step can still be replaced). `rotations=False` plans
 no rotations (a cycle of agents each entering the next one's cell), as a fleet of robots that
 can be late needs.
 
@@ -57,7 +56,15 @@ from typing import Protocol
 
 import numpy as np
 
-from sigma.grid import Instance, priority_tiebreaks
+from sigma.grid import Instance
+from sigma.grid.rules import (
+    N_ACTIONS,
+    advance_priorities,
+    candidate_vertices,
+    move_actions,
+    priority_order,
+    priority_tiebreaks,
+)
 
 from .graph import SearchSpace
 
@@ -164,8 +171,8 @@ class Shield:
         n = self.instance.n_agents
         q = np.asarray(q, dtype=np.float64)
         pos = np.asarray(pos, dtype=np.int64)
-        if q.shape != (n, 5) or pos.shape != (n, 2):
-            raise ValueError(f"expected Q-values ({n}, 5) and positions ({n}, 2), got "
+        if q.shape != (n, N_ACTIONS) or pos.shape != (n, 2):
+            raise ValueError(f"expected Q-values ({n}, {N_ACTIONS}) and positions ({n}, 2), got "
                              f"{q.shape} and {pos.shape}")
         greedy = q.argmax(1)
         self.decisions += n
@@ -179,11 +186,11 @@ class Shield:
         seed = int(self._rng.integers(2**62))
         drop = self._rng.random(n) < self.swap_drop_p
         swap_agents = ~(drop & (self.stuck >= self.swap_drop_after)) & self._heading(v, prefs)
-        order = np.argsort(-self.priorities, kind="stable").astype(np.int32)
+        order = priority_order(self.priorities).astype(np.int32)
         nxt = space.step(v, order, seed, prefs=prefs, swap_agents=swap_agents)
         if nxt is None:  # impossible without fixed agents: a broken invariant, not bad input
             raise RuntimeError("the shield's PIBT step found no configuration")
-        actions = vertex_actions(space, v, nxt)
+        actions = move_actions(space.to_cells(nxt) - space.to_cells(v))
         self.overridden += int((actions != greedy).sum())
         return actions
 
@@ -191,16 +198,15 @@ class Shield:
         """(n,) bool: each agent's first candidate is as close to its goal as any cell it can
         reach this step (its own included)."""
         space = self.space
-        reach = np.concatenate([v[:, None], space.neighbours[v]], axis=1)
-        dist = space.dist[self._rows[:, None], np.where(reach >= 0, reach, v[:, None])]
+        reach, valid = candidate_vertices(space.neighbours, v)
+        dist = space.dist[self._rows[:, None], np.where(valid, reach, v[:, None])]
         return space.dist[self._rows, prefs[:, 0]] == dist.min(1)
 
     def _count_stuck(self, v: np.ndarray) -> None:
-        """Advance priorities (steps since last on goal) and stuck counters to state v."""
+        """Advance priorities (PIBT's rule, `sigma.grid.rules`) and stuck counters to state v."""
         space = self.space
         goal = v == space.goals
-        self._since_goal = np.where(goal, 0, self._since_goal + 1)
-        self.priorities = self._eps + self._since_goal
+        self._since_goal, self.priorities = advance_priorities(self._eps, self._since_goal, goal)
         d = space.dist[self._rows, v]
         if self._last is None:
             self._best = d.copy()
@@ -218,10 +224,7 @@ class Shield:
         distance to goal, ties by Q-value. A greedy move into a wall or off the map gives way to
         the best legal one."""
         space = self.space
-        targets = np.empty((len(v), 5), dtype=np.int32)  # by action: stay, up, down, left, right
-        targets[:, 0] = v
-        targets[:, 1:] = space.neighbours[v]
-        valid = targets >= 0
+        targets, valid = candidate_vertices(space.neighbours, v)
         dist = space.dist[self._rows[:, None], np.where(valid, targets, 0)].astype(np.float64)
         q = np.where(valid, q, -np.inf)
         q_rank = np.argsort(np.argsort(-q, axis=1, kind="stable"), axis=1)  # 0: the best
@@ -246,10 +249,3 @@ class Shield:
         prefs = np.take_along_axis(np.where(valid, targets, -1), order, axis=1)
         return np.ascontiguousarray(prefs, dtype=np.int32)
 
-
-def vertex_actions(space: SearchSpace, v: np.ndarray, nxt: np.ndarray) -> np.ndarray:
-    """Action ids (0 stay, 1 up, 2 down, 3 left, 4 right) that move vertices v to nxt."""
-    delta = nxt.astype(np.int64) - v.astype(np.int64)
-    w = space.width
-    return np.select([delta == -w, delta == w, delta == -1, delta == 1], [1, 2, 3, 4],
-                     default=0)

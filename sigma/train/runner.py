@@ -36,9 +36,15 @@ from sigma.policy import (
 from .actor import Actor, Curriculum, actor_roles
 from .config import MOVED_TO_NETWORK, TrainConfig
 from .learner import Learner, build_network
-from .replay import Episode, SequenceReplay
+from .replay import Batch, Episode, SequenceReplay
 
 CHECKPOINT_FORMAT = "sigma-train/1"
+PUBLISH_EVERY = 5
+"""Learner updates between two publications of its weights to the actors' copy (the
+shared-memory network of `train_local`, the Ray weight store of `train_ray`; `train_inline`'s
+actors read the learner's network itself). Publishing copies every parameter, and the actors
+take a copy only every `actor_sync_every` env steps, so publishing after every update would
+mostly copy weights that no actor reads; 5 is the pipeline's first setting, not a tuned one."""
 
 
 def _replay(cfg: TrainConfig) -> SequenceReplay:
@@ -301,6 +307,20 @@ class _Bookkeeping:
                 "curriculum": self.curriculum.settings}
 
 
+def _learn(learner: Learner, book: _Bookkeeping, batch: Batch,
+           send_priorities: Callable[[np.ndarray, np.ndarray], object],
+           publish: Callable[[], object] | None = None) -> None:
+    """One learner update, as every runner makes it: update on `batch`, hand its TD errors to
+    the replay (`send_priorities(slots, td)`), publish the weights to the actors every
+    `PUBLISH_EVERY` updates (`publish()`, where the actors have their own copy), then the
+    bookkeeping (progress, evaluation, checkpoints)."""
+    td, stats = learner.update(batch)
+    send_priorities(batch.slots, td)
+    if publish is not None and learner.updates % PUBLISH_EVERY == 0:
+        publish()
+    book.after_update(stats)
+
+
 def pretrain(cfg: TrainConfig, learner: Learner, book: _Bookkeeping) -> None:
     """DQfD's pre-training phase (Hester et al. 2018): the learner trains on expert episodes
     alone, with the TD, n-step and large-margin terms, for `pretrain_updates` updates before
@@ -318,10 +338,8 @@ def pretrain(cfg: TrainConfig, learner: Learner, book: _Bookkeeping) -> None:
             book.report(f"pre-training: expert episodes {k + 1}/{cfg.pretrain_episodes} "
                         f"({rate:.1f}/s)", force=True)
     while learner.updates < cfg.pretrain_updates:
-        batch = replay.sample(cfg.batch_size, cfg.max_agents)
-        td, stats = learner.update(batch)
-        replay.update_priorities(batch.slots, td)
-        book.after_update(stats)
+        _learn(learner, book, replay.sample(cfg.batch_size, cfg.max_agents),
+               replay.update_priorities)
         book.report(f"pre-training{'' if book.sr is None else f' eval SR {book.sr:.2f}'}")
 
 
@@ -355,10 +373,8 @@ def train_inline(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
             if len(replay) < cfg.learning_starts:
                 continue
             for _ in range(min(updates_per_episode, cfg.total_updates - learner.updates)):
-                batch = replay.sample(cfg.batch_size, cfg.max_agents)
-                td, stats = learner.update(batch)
-                replay.update_priorities(batch.slots, td)
-                book.after_update(stats)
+                _learn(learner, book, replay.sample(cfg.batch_size, cfg.max_agents),
+                       replay.update_priorities)
             book.report()
     finally:
         # Also on Ctrl-C or SIGTERM: whatever was learned is kept for --resume.
@@ -461,6 +477,12 @@ def train_local(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
               for i, role in actor_roles(cfg)]
     for p in procs:
         p.start()
+
+    def publish() -> None:
+        with torch.no_grad():
+            for dst, src in zip(shared_net.parameters(), learner.net.parameters(), strict=True):
+                dst.copy_(src)
+
     finished = False
     try:
         while learner.updates < cfg.total_updates and not finished:
@@ -484,14 +506,7 @@ def train_local(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
             except queue.Empty:
                 book.report("waiting for replay")
                 continue
-            td, stats = learner.update(batch)
-            priorities.put((batch.slots, td))
-            if learner.updates % 5 == 0:
-                with torch.no_grad():
-                    for dst, src in zip(shared_net.parameters(), learner.net.parameters(),
-                                        strict=True):
-                        dst.copy_(src)
-            book.after_update(stats)
+            _learn(learner, book, batch, lambda slots, td: priorities.put((slots, td)), publish)
             book.report()
     finally:
         stop.set()
@@ -615,11 +630,8 @@ def train_ray(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 book.report("waiting for replay")
                 time.sleep(0.2)
                 continue
-            td, stats = learner.update(batch)
-            replay.update_priorities.remote(batch.slots, td)
-            if learner.updates % 5 == 0:
-                weights.set.remote(learner.net.state_dict())
-            book.after_update(stats)
+            _learn(learner, book, batch, replay.update_priorities.remote,
+                   lambda: weights.set.remote(learner.net.state_dict()))
             book.report()
     finally:
         ray.get(weights.stop.remote())
