@@ -2,7 +2,7 @@
 one transform per robot) and the robot states (`sigma.RobotStates`), encoded and written to
 an MCAP file through the Foxglove SDK, compared side by side in one process:
 
-- protobuf, vectorized (`sigma.fleet.wire.Records`: what the recorder does);
+- protobuf, vectorized (`sigma.fleet.runlog.wire.Records`: what the recorder does);
 - protobuf, the SDK's typed messages (one `FrameTransform` object per robot, `encode()`);
 - JSON, the same fields (`json.dumps`, on a JSON channel of the same SDK writer).
 
@@ -29,7 +29,8 @@ from foxglove import Channel
 from foxglove import messages as fm
 from foxglove.mcap import MCAPWriteOptions
 
-from sigma.fleet.recorder import Recorder, frame_names
+from sigma.fleet.runlog.channels import frame_names
+from sigma.fleet.runlog.recorder import Recorder
 
 
 def _median_us(fn, count: int, repeats: int) -> float:
@@ -57,7 +58,7 @@ def bench(n: int, repeats: int, out: Path) -> dict:
     count = 200
     # The recorder gathers a tick's message and encodes a batch of them every BATCH_S of
     # the run (`tick`): both are in the time per message.
-    rec = Recorder(out / "records.mcap", {})
+    rec = Recorder.to_file(out / "records.mcap", {})
     clock = iter(range(10**9))
 
     def tf_records(_k: int) -> None:
@@ -67,7 +68,7 @@ def bench(n: int, repeats: int, out: Path) -> dict:
 
     tf_vec = _median_us(tf_records, count, repeats)
     rec.close()
-    rec = Recorder(out / "states.mcap", {})
+    rec = Recorder.to_file(out / "states.mcap", {})
     clock = iter(range(10**9))
 
     def st_records(_k: int) -> None:
@@ -140,7 +141,7 @@ def bench(n: int, repeats: int, out: Path) -> dict:
     for label in ("protobuf", "json"):
         path = out / f"minute-{label}.mcap"
         if label == "protobuf":
-            rec = Recorder(path, {})
+            rec = Recorder.to_file(path, {})
             for k in range(25 * 60):
                 poses[:, :2] += rng.normal(0, 0.01, (n, 2))
                 rec.write_transforms(k / 25, poses)

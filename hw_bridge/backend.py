@@ -19,7 +19,8 @@ import numpy as np
 
 from robots.mecanum import kinematics
 from robots.mecanum.params import RobotParams
-from sigma.fleet.backend import BackendFactory, Contact, PoseReading
+from sigma.fleet.backend import BackendFactory, Contact, DriveTuning, PoseReading
+from sigma.fleet.runlog.channels import COMMANDS, MOCAP
 
 from .client import NatNetClient, Received
 from .command_link import CommandSender
@@ -44,6 +45,18 @@ class HardwareBackend:
 
     name = "hardware"
     fidelity = None  # real robots
+    TUNING = DriveTuning(
+        # Poses come late (tracking, the link) and stops overshoot by up to 2 cm or so
+        # (measured on the emulator's robots: without it, a few of 300 recorded footprints per
+        # run reached 1 to 5 mm into a cell not held).
+        footprint_margin=0.02,
+        turn_speed=0.1,
+        # Real robots' stops were not measured: a follower counts on the envelope's planned
+        # braking only, at this share of the acceleration limit.
+        brake_share=0.4, stops_measured=False,
+        real_time=True)
+    """How the fleet drives real robots (`sigma.fleet.backend.DriveTuning`): a wider
+    footprint, slower turns, softer planned braking."""
 
     def __init__(self, config: BridgeConfig, n_robots: int, params: RobotParams | None = None,
                  client: NatNetClient | None = None,
@@ -58,6 +71,7 @@ class HardwareBackend:
         self.safety_limits = config.safety
         self.geofence_margin = config.geofence_margin
         self.pose_latency_s = config.pose_latency_s
+        self.tuning = self.TUNING
         links = config.robots[:n_robots]
         nat = config.natnet
         self.client = client or NatNetClient(
@@ -180,7 +194,7 @@ class HardwareBackend:
         bodies = rec.frame.rigid_bodies
         t = rec.received_at - self.clock.t0
         self.frames_received += 1
-        self._traffic.append((t, "/bridge/mocap", _mocap_fields(rec)))
+        self._traffic.append((t, MOCAP, _mocap_fields(rec)))
         # Rigid body id -> robot index (-1: a body that is not ours), vectorized.
         at = np.minimum(np.searchsorted(self._sorted_ids, bodies.ids), self.n_robots - 1)
         robots = np.where(self._sorted_ids[at] == bodies.ids, self._order[at], -1)
@@ -214,7 +228,7 @@ class HardwareBackend:
         self.commands_sent += self.sender.send(ids, twists)
         stamps = self.sender.last_stamps(ids).tolist()
         t = self.clock.now()
-        self._traffic.append((t, "/bridge/commands", {
+        self._traffic.append((t, COMMANDS, {
             "robots": ids, "stamp_us": stamps, "vx": twists[:, 0], "vy": twists[:, 1],
             "wz": twists[:, 2], "ttl_s": self.config.ttl_s, "flags": 0}))
 
@@ -270,7 +284,7 @@ class HardwareBackend:
     def _log_estop(self) -> None:
         t = self.clock.now()
         zeros = np.zeros(self.n_robots)
-        self._traffic.append((t, "/bridge/commands", {
+        self._traffic.append((t, COMMANDS, {
             "robots": np.arange(self.n_robots),
             "stamp_us": self.sender.last_stamps(np.arange(self.n_robots)), "vx": zeros,
             "vy": zeros, "wz": zeros, "ttl_s": self.config.ttl_s, "flags": 1}))
@@ -293,6 +307,21 @@ class HardwareBackend:
 
     def stats(self) -> dict:
         return {"link": self.link_stats()}
+
+    def report(self) -> list[str]:
+        """What the link carried, and how late the control loop ran, for the printed summary."""
+        link = self.link_stats()
+        natnet = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in link["natnet"].items())
+        signed = "signed" if link["signed"] else "UNSIGNED (insecure)"
+        lines = [f"bridge             {link['frames_received']} mocap frames in, "
+                 f"{link['commands_sent']} {signed} commands out, "
+                 f"{link['send_errors']} send errors" + (f"; NatNet: {natnet}" if natnet else "")]
+        loop = link["loop"]
+        lines.append(f"control loop       {loop['late_ticks']} of {loop['ticks']} ticks late"
+                     + (f" (at most {loop['max_late_ms']:.1f} ms, at t = "
+                        f"{loop['max_late_at_s']:.2f} s): the robots kept their last command "
+                        f"meanwhile" if loop["late_ticks"] else ""))
+        return lines
 
     def link_stats(self) -> dict:
         return {"frames_received": self.frames_received, "commands_sent": self.commands_sent,

@@ -39,7 +39,7 @@ import yaml
 from robots.mecanum.params import RobotParams
 from scenes import build_room_scene
 from sigma.fleet.backend import MujocoBackend
-from sigma.fleet.live import DEFAULT_PORT
+from sigma.fleet.runlog.live import DEFAULT_PORT
 from sigma.fleet.scenario import Scenario
 
 from . import natnet

@@ -27,9 +27,9 @@ import threading
 import time
 from pathlib import Path
 
+from sigma.fleet import describe, run_fleet
 from sigma.fleet.backend import BackendFactory, MujocoBackend
-from sigma.fleet.live import DEFAULT_PORT
-from sigma.fleet.run import describe, run_fleet
+from sigma.fleet.runlog.live import DEFAULT_PORT
 from sigma.fleet.scenario import FIDELITIES, HANDOFFS, PLANNERS, SHIELDS, TRACKINGS, Scenario
 from sigma.paths import check_output_file
 
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         estop = _estop_on_enter() if args.backend == "hardware" else None
         live = None
         if args.live is not None:
-            from sigma.fleet.live import LiveView
+            from sigma.fleet.runlog.live import LiveView
 
             live = LiveView(args.live, args.live_host)
             print(f"live: {live.url} (Foxglove: Open connection, Foxglove WebSocket)",

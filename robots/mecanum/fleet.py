@@ -82,6 +82,18 @@ class MecanumFleet:
         q = data.qpos[self._qpos]
         return np.column_stack((self._origin + q[:, :2], self._yaw0 + q[:, 2]))
 
+    def place(self, data: mujoco.MjData, xyyaw: np.ndarray) -> None:
+        """Put every planar robot at the world pose (n, 3) x, y, yaw, at rest (re-rendering a
+        recorded run: robots placed, not simulated); `mujoco.mj_forward` then updates the
+        scene."""
+        if self.fidelity != "planar":
+            raise ValueError(f"place: planar robots only (this fleet is {self.fidelity!r})")
+        xyyaw = np.asarray(xyyaw, dtype=np.float64).reshape(self.n, 3)
+        data.qpos[self._qpos[:, 0]] = xyyaw[:, 0] - self._origin[:, 0]
+        data.qpos[self._qpos[:, 1]] = xyyaw[:, 1] - self._origin[:, 1]
+        data.qpos[self._qpos[:, 2]] = xyyaw[:, 2] - self._yaw0
+        data.qvel[self._qvel] = 0.0
+
     def twists(self, data: mujoco.MjData) -> np.ndarray:
         """(n, 3) body-frame vx, vy, wz."""
         yaw = self.poses(data)[:, 2]

@@ -20,6 +20,7 @@ from robots.mecanum.params import RobotParams
 from scenes import build_room_scene
 
 from .safety import SafetyLimits
+from .tracker import EnvelopeLimits
 
 if TYPE_CHECKING:
     from sigma.grid import Instance
@@ -49,6 +50,31 @@ class Contact(NamedTuple):
     other: int
 
 
+@dataclass(frozen=True)
+class DriveTuning:
+    """How the fleet drives a backend's robots where real and simulated robots differ: the
+    backend says, the loop applies it (the loop never asks which backend it has). The
+    defaults are simulated robots'; `hw_bridge.backend.HardwareBackend.TUNING` is real ones'."""
+
+    footprint_margin: float = 0.0
+    """m added a side to the spacing rule's footprint margin (`sigma.fleet.spacing`): where
+    poses come late and stops overshoot, a robot is released later and waited for further
+    back."""
+    turn_speed: float | None = None
+    """m/s through a turn; None: the envelope's own (`EnvelopeLimits.turn_speed`)."""
+    brake_share: float = EnvelopeLimits.BRAKE_SHARE
+    """Share of the acceleration limit the envelope plans braking with."""
+    stops_measured: bool = True
+    """The robots' emergency stop was measured (`python -m robots.mecanum.braking`): a
+    follower counts on it. False: a follower counts on the envelope's planned braking only."""
+    real_time: bool = False
+    """The robots run on the wall clock: the log is written in short batches, so that a live
+    viewer sees them at most `REALTIME_BATCH_S` late."""
+
+
+SIMULATED = DriveTuning()
+
+
 class Clock(Protocol):
     epoch_ns: int
     """Wall-clock time (epoch nanoseconds) at which `now()` was 0: where the log's times start."""
@@ -74,6 +100,8 @@ class Backend(Protocol):
     pose_latency_s: float
     """s a pose is old when `poses()` returns it: part of the spacing rule's reaction time
     (`sigma.fleet.spacing`); 0 in simulation."""
+    tuning: DriveTuning
+    """What differs in how the fleet drives these robots (`SIMULATED` for MuJoCo's)."""
     robot_robot_contacts: int
     robot_wall_contacts: int | None
     """None where a backend cannot measure it (real robots: poses only)."""
@@ -122,6 +150,10 @@ class Backend(Protocol):
     def stats(self) -> dict:
         """Backend-specific entries of the run's summary (say, link counters)."""
 
+    def report(self) -> list[str]:
+        """Lines the run's printed summary adds for this backend (say, what the link carried):
+        `describe` prints them under the summary's `backend_report`; [] for none."""
+
     def close(self) -> None: ...
 
 
@@ -158,6 +190,7 @@ class MujocoBackend:
         self.safety_limits = SafetyLimits()
         self.geofence_margin = self.GEOFENCE_MARGIN
         self.pose_latency_s = 0.0
+        self.tuning = SIMULATED
         self._twists = np.zeros((self.n_robots, 3))
         # Contacts: which robot each geom belongs to (-1: none), and which geoms are walls.
         names = [model.geom(i).name for i in range(model.ngeom)]
@@ -193,6 +226,9 @@ class MujocoBackend:
 
     def stats(self) -> dict:
         return {}
+
+    def report(self) -> list[str]:
+        return []
 
     def take_contacts(self) -> list[Contact]:
         out, self._contacts = self._contacts, []

@@ -236,10 +236,16 @@ class Executor:
     def update(self, xy: np.ndarray, stopped: np.ndarray | None = None) -> ExecutorEvents:
         """Advance with the measured positions (n, 2); `stopped` (n,) marks robots that must
         not be given new cells (a stale pose, an e-stop)."""
-        adg, rows = self.adg, self._rows
         self.last_xy = np.asarray(xy, dtype=np.float64).copy()
         events = ExecutorEvents([], [], [], [])
-        # Release cells whose footprint is clear (never the cell a robot may still be in).
+        self._release(xy, events)
+        self._grant(stopped, events)
+        self._arrive(xy, events)
+        return events
+
+    def _release(self, xy: np.ndarray, events: ExecutorEvents) -> None:
+        """Release cells whose footprint is clear (never the cell a robot may still be in)."""
+        adg, rows = self.adg, self._rows
         for _ in range(2):
             idx = np.minimum(self.released, adg.cells.shape[1] - 1)
             far = np.abs(xy - self.centres[rows, idx]).max(axis=1) >= self.release_distance
@@ -247,6 +253,10 @@ class Executor:
             for r in np.flatnonzero(can):
                 events.released.append((int(r), int(self.released[r])))
             self.released += can
+
+    def _grant(self, stopped: np.ndarray | None, events: ExecutorEvents) -> None:
+        """Grant the next cell where the previous visitors allow it; note who waits for whom."""
+        adg, rows = self.adg, self._rows
         # Allow the next cell where the previous visitor of that cell has started to leave it:
         # granted its next cell on a following dependency, its footprint out of the cell on a
         # hand-off. Rounds until nothing changes, so that straight runs open up ahead of a
@@ -288,13 +298,16 @@ class Executor:
         for r in np.flatnonzero(newly_waiting):
             events.waiting.append((int(r), int(self.allowed[r] + 1), int(blocked_by[r])))
         self.waiting_on = blocked_by
+
+    def _arrive(self, xy: np.ndarray, events: ExecutorEvents) -> None:
+        """Robots granted their goal and standing on it have arrived."""
+        rows = self._rows
         at_end = (self.allowed == self.last) & ~self.arrived
         goal_xy = self.centres[rows, self.last]
         there = np.linalg.norm(xy - goal_xy, axis=1) < self.arrive_tolerance
         for r in np.flatnonzero(at_end & there):
             events.arrived.append(int(r))
         self.arrived |= at_end & there
-        return events
 
     def leaders(self) -> Leaders:
         """The robots each robot must keep its stopping distance behind (rule 3): for each

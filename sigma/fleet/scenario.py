@@ -75,7 +75,7 @@ class Scenario:
     plan_candidates: int = 6
     """LaCAM plans to choose from (seeds 0, 1, ...) wherever LaCAM plans for the fleet (the
     lacam planner, the fallback): the one whose execution bound under the run's hand-off rule
-    is lowest (`sigma.fleet.run.execution_bound`) is executed; 1: LaCAM's seed-0 plan alone."""
+    is lowest (`sigma.fleet.planning.execution_bound`) is executed; 1: LaCAM's seed-0 plan alone."""
     faults: tuple = ()
     """[{kind: delay|stop|slip|brake|stall, robot: i, start_s: t, duration_s: d, factor: f}, ...]:
     a late start, a halt (braking at the acceleration limit), a slip to `factor` of the
@@ -86,6 +86,12 @@ class Scenario:
     """Frames per second of the video (simulated time)."""
 
     def __post_init__(self) -> None:
+        self._check_choices()
+        self._check_numbers()
+        self._check_cells()
+        self._check_faults()
+
+    def _check_choices(self) -> None:
         if not isinstance(self.seed, numbers.Integral) or isinstance(self.seed, bool) \
                 or self.seed < 0:
             raise ValueError(f"seed = {self.seed!r}: must be an integer >= 0")
@@ -101,6 +107,14 @@ class Scenario:
             raise ValueError(f"handoff = {self.handoff!r}: allowed {list(HANDOFFS)}")
         if self.fidelity not in FIDELITIES:
             raise ValueError(f"fidelity = {self.fidelity!r}: allowed {list(FIDELITIES)}")
+        if not isinstance(self.video, bool):
+            raise ValueError(f"video = {self.video!r}: must be true or false")
+        for key in ("map", "checkpoint"):
+            value = getattr(self, key)
+            if value is not None and not isinstance(value, str):
+                raise ValueError(f"{key} = {value!r}: must be a string")
+
+    def _check_numbers(self) -> None:
         for key in ("map_size", "robots", "max_plan_steps", "instance_index",
                     "plan_candidates"):
             value = getattr(self, key)
@@ -127,12 +141,8 @@ class Scenario:
             if getattr(self, key) > self.control_hz:
                 raise ValueError(f"{key} = {getattr(self, key)}: at most control_hz "
                                  f"({self.control_hz})")
-        if not isinstance(self.video, bool):
-            raise ValueError(f"video = {self.video!r}: must be true or false")
-        for key in ("map", "checkpoint"):
-            value = getattr(self, key)
-            if value is not None and not isinstance(value, str):
-                raise ValueError(f"{key} = {value!r}: must be a string")
+
+    def _check_cells(self) -> None:
         if (self.starts is None) != (self.goals is None):
             raise ValueError("starts and goals: give both or neither")
         for key in ("starts", "goals"):
@@ -145,6 +155,8 @@ class Scenario:
                         and 0 <= v <= BOUNDS["map_size"] for v in c) for c in cells):
                 raise ValueError(f"{key}: expected at most {BOUNDS['robots']} [row, col] pairs "
                                  f"of integers in 0..{BOUNDS['map_size']}")
+
+    def _check_faults(self) -> None:
         if len(self.faults) > 1000:
             raise ValueError(f"faults: {len(self.faults)} entries, at most 1000")
         for k, f in enumerate(self.faults):

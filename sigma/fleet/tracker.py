@@ -183,13 +183,33 @@ class EnvelopeTracker:
         vel = np.zeros_like(self._prev_xy) if prev is None else \
             (self._prev_xy - prev) / rule.control_period_s
         lead = ex.leaders()
-        r = lead.follower
         cap = np.full(n, np.inf)
         self.leader_gap = np.full(n, np.inf)
         self.emergency = np.zeros(n, dtype=bool)
+        if lead.follower.size == 0:
+            return cap
+        r, gap, v_lead = self._leader_gaps(lead, xy, yaw, along, vel)
         if r.size == 0:
             return cap
-        leader, visit, kind = lead.leader, lead.visit, lead.kind
+        # Entries come per follower in order (`Executor.leaders`): the least per follower.
+        first = np.flatnonzero(np.r_[True, r[1:] != r[:-1]])
+        who = r[first]
+        cap[who] = np.minimum.reduceat(rule.follow_speed(gap, v_lead), first)
+        self.leader_gap[who] = np.minimum.reduceat(gap, first)
+        # Faster than the rule itself allows (a leader that stopped hard): brake now.
+        exact = np.full(n, np.inf)
+        exact[who] = np.minimum.reduceat(rule.follow_speed(gap, v_lead, exact=True), first)
+        speed = np.linalg.norm(vel, axis=1)
+        self.emergency = (speed > exact) & (speed > self.CREEP)
+        return cap
+
+    def _leader_gaps(self, lead, xy: np.ndarray, yaw: np.ndarray, along: np.ndarray,
+                     vel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For every (follower, leader) entry of `lead` that holds the follower back now: the
+        follower, the gap along its path to the leader's footprint, and the leader's speed
+        along the line the gap is measured on (`_follow_cap` says how)."""
+        rule, ex = self.rule, self.executor
+        r, leader, visit, kind = lead.follower, lead.leader, lead.visit, lead.kind
         d, e = lead.line, lead.leader_exit
         # Per robot, its footprint's half-extent along x and along y (margin included).
         c, s = np.abs(np.cos(yaw)), np.abs(np.sin(yaw))
@@ -232,20 +252,7 @@ class EnvelopeTracker:
         by_d = gap_d <= gap_e
         gap = np.where(by_d, gap_d, gap_e)
         v_lead = (vel[leader] * np.where(by_d[:, None], d, e)).sum(axis=1)
-        r, gap, v_lead = r[use], gap[use], v_lead[use]
-        if r.size == 0:
-            return cap
-        # Entries come per follower in order (`Executor.leaders`): the least per follower.
-        first = np.flatnonzero(np.r_[True, r[1:] != r[:-1]])
-        who = r[first]
-        cap[who] = np.minimum.reduceat(rule.follow_speed(gap, v_lead), first)
-        self.leader_gap[who] = np.minimum.reduceat(gap, first)
-        # Faster than the rule itself allows (a leader that stopped hard): brake now.
-        exact = np.full(n, np.inf)
-        exact[who] = np.minimum.reduceat(rule.follow_speed(gap, v_lead, exact=True), first)
-        speed = np.linalg.norm(vel, axis=1)
-        self.emergency = (speed > exact) & (speed > self.CREEP)
-        return cap
+        return r[use], gap[use], v_lead[use]
 
 
 class CentreTracker:

@@ -16,7 +16,7 @@ from google.protobuf.descriptor import FieldDescriptor
 from google.protobuf.unknown_fields import UnknownFieldSet
 from mcap.reader import make_reader
 
-from sigma.fleet import logschema
+from sigma.fleet.runlog import schema as logschema
 
 NAMED = {"frame_id", "parent_frame_id", "child_frame_id", "id"}
 

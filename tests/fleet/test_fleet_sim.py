@@ -400,9 +400,9 @@ def test_summary_json_into_a_missing_folder_is_refused_before_the_run(tmp_path):
 
 
 def test_review_of_a_log_with_a_corrupt_chunk(tmp_path, monkeypatch):
-    from sigma.fleet import recorder
+    from sigma.fleet.runlog import mcapfile
 
-    monkeypatch.setattr(recorder, "CHUNK_SIZE", 32 * 1024)  # a short run, several chunks
+    monkeypatch.setattr(mcapfile, "CHUNK_SIZE", 32 * 1024)  # a short run, several chunks
     out = tmp_path / "run"
     run_fleet(Scenario(robots=3, seed=4, map_size=12, planner="lacam"), out,
               emit=lambda line: None, progress=False)
@@ -588,7 +588,7 @@ def test_a_solved_learned_rollout_is_what_the_robots_execute(tmp_path):
 
 def test_no_shipped_checkpoint_plans_with_lacam_and_a_wrong_variant_is_refused(tmp_path,
                                                                               monkeypatch):
-    from sigma.fleet.run import plan_grid
+    from sigma.fleet.planning import plan_grid
     from sigma.policy import policy as policy_module
     from tests.heuristic import heuristic_policy
 
@@ -615,7 +615,7 @@ def test_no_shipped_checkpoint_plans_with_lacam_and_a_wrong_variant_is_refused(t
 def test_the_shield_keeps_a_crowd_moving_and_the_run_says_so(tmp_path):
     """14 robots in a 12 x 12 room: the hand-set agent alone pushes into its neighbours and
     never finishes; in the PIBT shield its rollout solves, and that is what the robots drive."""
-    from sigma.fleet.run import time_limit_for
+    from sigma.fleet.planning import time_limit_for
     from tests.heuristic import heuristic_policy
 
     ckpt = tmp_path / "heuristic.pt"
@@ -676,11 +676,11 @@ def test_a_tiny_log_whose_chunk_claims_a_terabyte_is_refused_not_allocated(tmp_p
 
 
 def test_the_shipped_foxglove_layout_is_current_and_shows_what_a_run_logs(default_run):
-    from sigma.fleet import logschema
-    from sigma.fleet.layout import LAYOUT_FILE, SCENE_TOPICS, layout_json
+    from sigma.fleet.runlog import schema as logschema
+    from sigma.fleet.runlog.layout import LAYOUT_FILE, SCENE_TOPICS, layout_json
 
     assert LAYOUT_FILE.read_text() == layout_json(), \
-        "stale layout: python -m sigma.fleet.layout"
+        "stale layout: python -m sigma.fleet.runlog.layout"
     layout = json.loads(LAYOUT_FILE.read_text())
     text = json.dumps(layout)
     out, _ = default_run

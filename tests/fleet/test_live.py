@@ -14,7 +14,7 @@ from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from websockets.sync.client import connect
 
-from sigma.fleet.live import LiveView
+from sigma.fleet.runlog.live import LiveView
 
 from .logcheck import check_log
 

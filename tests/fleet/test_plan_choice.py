@@ -1,12 +1,12 @@
 """The fleet's LaCAM plan: of several seeds, the one robots execute fastest under the run's
-hand-off rule (`sigma.fleet.run.lacam_for_fleet`)."""
+hand-off rule (`sigma.fleet.planning.lacam_for_fleet`)."""
 
 import numpy as np
 import pytest
 
 from robots.mecanum.params import RobotParams
 from sigma.fleet import ActionDependencyGraph, Scenario
-from sigma.fleet.run import execution_bound, lacam_for_fleet
+from sigma.fleet.planning import execution_bound, lacam_for_fleet
 from sigma.planners import LaCAMPlanner
 
 P = RobotParams.load()

@@ -8,7 +8,7 @@ import pytest
 from robots.mecanum.controller import PoseController
 from robots.mecanum.params import RobotParams
 from sigma.fleet import ActionDependencyGraph, Executor
-from sigma.fleet.run import execution_times
+from sigma.fleet.planning import execution_times
 from sigma.fleet.spacing import SpacingRule, footprint_gaps
 from sigma.fleet.tracker import CentreTracker, EnvelopeLimits, EnvelopeTracker, hop_seconds
 from sigma.grid import room_map, sample_instance

@@ -1,4 +1,4 @@
-"""The log's vectorized protobuf encoder (`sigma.fleet.wire`) against the libraries' own
+"""The log's vectorized protobuf encoder (`sigma.fleet.runlog.wire`) against the libraries' own
 encoding: what it writes decodes, with Foxglove's published schema, to the message the SDK and
 the protobuf library build from the same values."""
 
@@ -10,9 +10,10 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sigma.fleet import logschema
-from sigma.fleet.recorder import Recorder, frame_names
-from sigma.fleet.wire import Records, fixed_strings, frame, timestamp_body, unframe, varint
+from sigma.fleet.runlog import schema as logschema
+from sigma.fleet.runlog.channels import frame_names
+from sigma.fleet.runlog.recorder import Recorder
+from sigma.fleet.runlog.wire import Records, fixed_strings, frame, timestamp_body, unframe, varint
 
 
 def _transform(v, _flags, s):
@@ -41,7 +42,7 @@ def test_records_decode_to_what_the_sdk_writes_for_the_same_transforms():
 
 def test_robot_states_with_flags_match_the_protobuf_library():
     rng = np.random.default_rng(2)
-    rec = Recorder(None, {}, start_ns=1_797_000_000_123_456_789)
+    rec = Recorder([], start_ns=1_797_000_000_123_456_789)
     n = 5
     poses, twists = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
     wheels, targets, err = rng.normal(size=(n, 4)), rng.normal(size=(n, 2)), rng.random(n)
@@ -77,7 +78,7 @@ def _capture(monkeypatch):
 @settings(max_examples=30, deadline=None)
 @given(st.lists(st.integers(0, 10**9 - 1), min_size=1, max_size=12), st.integers(1, 40))
 def test_transforms_batched_across_timestamps_of_every_length(nanos, n):
-    rec = Recorder(None, {}, start_ns=1_797_000_000_000_000_000)
+    rec = Recorder([], start_ns=1_797_000_000_000_000_000)
     poses = np.random.default_rng(n).normal(size=(n, 3))
     times = sorted({k / 1e9 for k in nanos})
     for t in times:
@@ -97,7 +98,7 @@ def test_transforms_batched_across_timestamps_of_every_length(nanos, n):
 
 
 def test_granted_cells_decode_as_foxglove_scene_entities():
-    rec = Recorder(None, {}, start_ns=1_797_000_000_000_000_000)
+    rec = Recorder([], start_ns=1_797_000_000_000_000_000)
     centres = np.arange(3 * 4 * 2, dtype=float).reshape(3, 4, 2) * 0.3
     colors = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
     rec.set_visit_centres(centres, colors, 0.3)
@@ -144,7 +145,7 @@ def test_a_layout_that_is_not_fixed_is_refused():
 
 
 def test_a_bool_is_found_where_the_record_crosses_128_bytes():
-    from sigma.fleet.logschema import message_class
+    from sigma.fleet.runlog.schema import message_class
 
     frame_cls = message_class("ExecutorEvents")
 
@@ -177,13 +178,13 @@ def test_wire_helpers_refuse_what_they_cannot_encode():
     assert records.encode(0, doubles=np.zeros((0, 4)),
                           strings={"child": np.zeros((0, 8), np.uint8)}) == b""
     with pytest.raises(ValueError, match="wall-clock epoch"):
-        Recorder(None, {}, start_ns=0)
+        Recorder([], start_ns=0)
 
 
 def test_a_batch_interrupted_by_ctrl_c_is_written_at_close(tmp_path, monkeypatch):
     from mcap.reader import make_reader
 
-    rec = Recorder(tmp_path / "run.mcap", {}, batch_s=1.0)
+    rec = Recorder.to_file(tmp_path / "run.mcap", {}, batch_s=1.0)
     poses = np.zeros((3, 3))
     for k in range(10):
         rec.write_transforms(k * 0.1, poses)
@@ -213,7 +214,7 @@ def test_a_failing_last_batch_still_finishes_the_file(tmp_path, monkeypatch):
     from sigma.fleet.review import read_log
 
     monkeypatch.undo()
-    rec = Recorder(tmp_path / "run.mcap", {})
+    rec = Recorder.to_file(tmp_path / "run.mcap", {})
     rec.log(0.0, "start")
     rec.tick(2.0)
     rec.write_transforms(2.1, np.zeros((3, 3)))
@@ -230,7 +231,7 @@ def test_a_failing_last_batch_still_finishes_the_file(tmp_path, monkeypatch):
 
 
 def test_bridge_traffic_that_does_not_fit_its_schema_is_logged_not_raised():
-    rec = Recorder(None, {}, start_ns=1_797_000_000_000_000_000)
+    rec = Recorder([], start_ns=1_797_000_000_000_000_000)
     rec.traffic(0.5, "/bridge/mocap", {"frame": -7, "ids": np.array([1, 2]),
                                        "valid": np.array([True, False])})
     rec.traffic(0.6, "/bridge/commands", {"robots": [-1], "ttl_s": 0.2})  # uint32: no

@@ -119,7 +119,7 @@ def test_vectorized_rules_match_the_reference(state):
 @settings(max_examples=800, deadline=None)
 @given(random_states())
 def test_without_rotations_no_step_contains_one_and_only_rotations_are_cancelled(state):
-    from sigma.fleet.run import rotations
+    from sigma.fleet.planning import rotations
 
     grid, positions, actions = state
     with_rot, _ = resolve_moves(grid, positions, actions)

@@ -16,6 +16,8 @@ import foxglove
 from foxglove import Channel
 from foxglove.websocket import ChannelView, Client
 
+from .channels import LIVE_TOPICS, make_channel
+
 DEFAULT_PORT = 8765
 """`--live`'s port when none is given: the Foxglove WebSocket default."""
 
@@ -31,15 +33,14 @@ class _Listener:
 
 
 class LiveView:
-    """A Foxglove WebSocket server with its own logging context; `Recorder(live=...)` writes
-    every channel to it as well as to the file."""
+    """A Foxglove WebSocket server with its own logging context: one of the recorder's sinks
+    (`sigma.fleet.runlog.mcapfile.Sink`), beside the file. Its owner closes it (a viewer still
+    sees the run's last state after the run ends)."""
 
     def __init__(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
                  name: str = "sigma-fleet") -> None:
         if not 0 <= port <= 65535:
             raise ValueError(f"--live: port {port} is not in 0..65535")
-        from .recorder import LIVE_TOPICS, make_channel
-
         self.context = foxglove.Context()
         self._subscribed = threading.Event()
         # Every channel a run writes exists before a viewer can connect, so the viewer sees
@@ -66,12 +67,24 @@ class LiveView:
     def url(self) -> str:
         return f"ws://{self.host}:{self.port}"
 
-    def take_subscribed(self) -> bool:
+    def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        ch = self.channels.get(topic)
+        if ch is None:  # the bridge's channels, declared when a hardware run first writes
+            ch = self.channels[topic] = make_channel(topic, self.context)
+        ch.log(data, log_time=log_time_ns)
+
+    def replay_wanted(self) -> bool:
         """True once after any viewer subscribed to a channel."""
         if self._subscribed.is_set():
             self._subscribed.clear()
             return True
         return False
+
+    def flush(self) -> None:
+        pass  # the server sends as it is given
+
+    def finish(self, summary: dict | None) -> None:
+        pass  # the server stays up until `close`
 
     def close(self) -> None:
         self.server.stop()

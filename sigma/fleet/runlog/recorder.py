@@ -1,76 +1,58 @@
-"""The run log: one MCAP file per run, written by the Foxglove SDK, every message protobuf.
+"""The run log's recorder: every message of a run encoded as protobuf and written, in time
+order, to its sinks: the MCAP file (`mcapfile.McapFile`) and, where a run is watched, a live
+view (`live.LiveView`); the sinks know nothing of each other, the channels are
+`channels.TOPICS`.
 
 Foxglove's well-known types (`foxglove.FrameTransforms`, `SceneUpdate`, `Grid`, `Log`) are
 the SDK's own, with the SDK's schemas; the project's channels (`sigma.Plan`, robot states,
-executor events, the hardware bridge's traffic) have theirs in `sigma.fleet.logschema`. Times
-are real: wall-clock epoch nanoseconds at the run's start plus the run's clock (simulated time
-for a simulated run, elapsed wall time for a hardware one); the start is in the `run`
-metadata.
+executor events, the hardware bridge's traffic) have theirs in `schema`. Times are real:
+wall-clock epoch nanoseconds at the run's start plus the run's clock (simulated time for a
+simulated run, elapsed wall time for a hardware one); the start is in the `run` metadata.
 
 Channels are declared when first written, so a log declares only what it holds. The per-tick
 channels (poses, states, events, granted cells) are gathered over 2 s of the run (0.2 s in a
-run at real time) and then encoded together, in one numpy pass each (`tick`,
-`sigma.fleet.wire`), and written in time order. zstd chunks, closed and flushed to the file
-at least every second of wall time: a killed run loses at most its last batch and second and
-its file stays readable by a streaming reader; `close()` (also on Ctrl-C) writes the summary
-and index.
-
-With a `LiveView` the same channels go, as they are written, to Foxglove's WebSocket server;
-a viewer that connects late gets the static parts (map, walls, plan, robot models, granted
-cells, alerts) again when it subscribes.
+run at real time) and then encoded together, in one numpy pass each (`tick`, `wire`), and
+written in time order; `close()` (also on Ctrl-C) writes what is left and ends every sink. A
+sink that asks for it (a viewer that subscribed late) is sent the static parts (map, walls,
+plan, robot models) and each robot's granted cells and alert again.
 """
 
 from __future__ import annotations
 
-import json
+import functools
 import math
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-import foxglove
 import numpy as np
-from foxglove import Channel, Schema
 from foxglove import messages as fm
-from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from sigma.grid.frames import cell_to_world
 
-from . import logschema
-from .events import FleetEvent
+from ..events import FleetEvent
+from . import schema
+from .channels import (
+    ALERTS,
+    EVENTS,
+    GRANTED,
+    LATCHED,
+    LOG,
+    MAP,
+    MARKERS,
+    PLAN,
+    SCENE,
+    STATE,
+    STATIC,
+    TF,
+    TOPICS,
+    frame_names,
+)
+from .mcapfile import McapFile, Sink
 from .wire import Records, fixed_strings, frame, timestamp_body, unframe
-
-if TYPE_CHECKING:
-    from .live import LiveView
-
-PROFILE = "sigma-fleet"
-"""The MCAP profile: Foxglove's well-known types plus `sigma.*`, protobuf, epoch log times."""
-
-TOPICS: dict[str, str] = {
-    "/tf": "foxglove.FrameTransforms",
-    "/map": "foxglove.Grid",
-    "/scene": "foxglove.SceneUpdate",  # walls; every robot's goal and planned path
-    "/robots/markers": "foxglove.SceneUpdate",  # the robots: chassis, wheels, number
-    "/robots/granted": "foxglove.SceneUpdate",  # the cells the executor has granted each robot
-    "/robots/alerts": "foxglove.SceneUpdate",  # robots the safety layer has stopped
-    "/log": "foxglove.Log",
-    "/plan": "sigma.Plan",
-    "/robots/state": "sigma.RobotStates",
-    "/executor/events": "sigma.ExecutorEvents",
-    "/bridge/mocap": "sigma.MocapFrame",
-    "/bridge/commands": "sigma.RobotCommands",
-}
-STATIC = ("/map", "/scene", "/robots/markers", "/plan")
-LIVE_TOPICS = tuple(t for t in TOPICS if not t.startswith("/bridge/"))
-"""What a live view declares before a viewer can connect (`LiveView`); the bridge's channels
-are declared when a hardware run first writes them."""
-"""Written once at the start; sent again to a live viewer that subscribes later."""
 
 LOG_LEVEL = {"debug": fm.LogLevel.Debug, "info": fm.LogLevel.Info,
              "warning": fm.LogLevel.Warning, "error": fm.LogLevel.Error}
-CHUNK_SIZE = 256 * 1024
-"""Uncompressed bytes per MCAP chunk (the default of `Recorder`)."""
 BATCH_S = 2.0
 """Run seconds of per-tick messages gathered before they are encoded together (`tick`), in a
 run faster than real time (2 s of a simulated run are a tenth of a second of wall time at its
@@ -84,28 +66,10 @@ REALTIME_BATCH_S = 0.2
 the robots at most this late, and logging costs little at that pace."""
 
 
-def frame_names(n: int) -> list[str]:
-    """The robots' frame ids: robot_00 .. robot_NN, zero-padded to one width."""
-    width = max(2, len(str(max(n - 1, 0))))
-    return [f"robot_{i:0{width}d}" for i in range(n)]
-
-
-def make_channel(topic: str, context) -> Channel:
-    """A protobuf channel of `topic`'s type in a logging context (the file's, or a live
-    view's)."""
-    return Channel(topic, message_encoding="protobuf", schema=_schema(TOPICS[topic]),
-                   context=context)
-
-
-def _schema(name: str) -> Schema:
-    if name.startswith("foxglove."):
-        return getattr(fm, name.removeprefix("foxglove.")).get_schema()
-    return Schema(name=name, encoding="protobuf", data=logschema.descriptor_set())
-
-
 def _timed(method):
     """Count the wall time of a public write call (outermost only) in `self.seconds`."""
 
+    @functools.wraps(method)
     def wrapper(self, *args, **kwargs):
         if self._timing:
             return method(self, *args, **kwargs)
@@ -117,7 +81,6 @@ def _timed(method):
             self.seconds += time.perf_counter() - t0
             self._timing = False
 
-    wrapper.__name__, wrapper.__doc__ = method.__name__, method.__doc__
     return wrapper
 
 
@@ -138,50 +101,20 @@ _WHEEL_AXIS = fm.Quaternion(x=math.sqrt(0.5), y=0.0, z=0.0, w=math.sqrt(0.5))
 
 
 class Recorder:
-    """Writes a run to `path` (and to `live`, if given); every write takes the run's time in
-    seconds since its start, `start_ns` (epoch nanoseconds, default now). `batch_s`: run
-    seconds between the batches of per-tick messages (`BATCH_S`, `REALTIME_BATCH_S`)."""
+    """Encodes a run's messages and writes them to its sinks (`McapFile`, `LiveView`); every
+    write takes the run's time in seconds since its start, `start_ns` (epoch nanoseconds,
+    default now). `batch_s`: run seconds between the batches of per-tick messages
+    (`BATCH_S`, `REALTIME_BATCH_S`). `Recorder.to_file` opens the usual one."""
 
-    def __init__(self, path: str | Path | None, metadata: dict[str, dict],
-                 start_ns: int | None = None, chunk_size: int | None = None,
-                 flush_every_s: float = 1.0, live: LiveView | None = None,
+    def __init__(self, sinks: Sequence[Sink], start_ns: int | None = None,
                  batch_s: float = BATCH_S) -> None:
-        self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
-        if self.start_ns < MIN_START_NS:
-            raise ValueError(f"start_ns = {self.start_ns}: log times are wall-clock epoch "
-                             f"nanoseconds (at least {MIN_START_NS}, 2001-09-09)")
-        self.path = None if path is None else Path(path)
-        self._context = foxglove.Context()
-        self._writer = None
-        if self.path is not None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = foxglove.open_mcap(
-                self.path, allow_overwrite=True, context=self._context,
-                writer_options=MCAPWriteOptions(
-                    profile=PROFILE, chunk_size=chunk_size or CHUNK_SIZE,
-                    # level 1: a third faster than the default 3, files as small
-                    # (BENCHMARKS.md, "Run log encoding")
-                    compression=MCAPCompression.Zstd, compression_level=1,
-                    # compress in the caller's thread: its time is then in `seconds`, and
-                    # the control loop keeps the other cores
-                    compression_threads=0))
-            self._writer.write_metadata("run", {
-                "start_time_ns": str(self.start_ns),
-                "start_time": time.strftime("%Y-%m-%dT%H:%M:%S",
-                                            time.gmtime(self.start_ns / 1e9))
-                + f".{self.start_ns % 1_000_000_000 // 1_000_000:03d}Z",
-                "log_time": "epoch ns: start_time_ns + the run's clock"})
-            for name, values in metadata.items():
-                self._writer.write_metadata(name, {k: str(v) for k, v in values.items()})
-        self.live = live
-        self._channels: dict[str, Channel] = {}
+        self.start_ns = check_start_ns(time.time_ns() if start_ns is None else int(start_ns))
+        self.sinks = list(sinks)
         self._static: dict[str, tuple[int, bytes]] = {}
-        self._latched: dict[str, dict] = {"/robots/granted": {}, "/robots/alerts": {}}
+        self._latched: dict[str, dict] = {topic: {} for topic in LATCHED}
         """What a late live viewer is sent again: each robot's granted cells (encoded) and
         alert (an entity)."""
-        self._flush_every = flush_every_s
         self._batch_s = batch_s
-        self._last_flush = time.perf_counter()
         self.seconds = 0.0
         """Wall time spent building, serializing, compressing and writing messages."""
         self._timing = False
@@ -202,6 +135,19 @@ class Recorder:
         self.traffic_dropped = 0
         """Bridge messages that did not fit their schema (`traffic`)."""
 
+    @classmethod
+    def to_file(cls, path: str | Path | None, metadata: dict[str, dict],
+                start_ns: int | None = None, live: Sink | None = None,
+                batch_s: float = BATCH_S, chunk_size: int | None = None,
+                flush_every_s: float = 1.0) -> Recorder:
+        """A recorder writing the MCAP file `path` (none where None) and `live`, if given."""
+        start_ns = check_start_ns(time.time_ns() if start_ns is None else int(start_ns))
+        sinks: list[Sink] = [] if path is None else [
+            McapFile(path, metadata, start_ns, chunk_size, flush_every_s)]
+        if live is not None:
+            sinks.append(live)
+        return cls(sinks, start_ns, batch_s)
+
     # -- plumbing -----------------------------------------------------------------------------
 
     def ns(self, t: float) -> int:
@@ -216,14 +162,6 @@ class Recorder:
         sec, nsec = divmod(self.ns(t), 1_000_000_000)
         msg.timestamp.seconds, msg.timestamp.nanos = sec, nsec
 
-    def _channel(self, topic: str, live: bool = False) -> Channel:
-        table, context = (self.live.channels, self.live.context) if live else \
-            (self._channels, self._context)
-        ch = table.get(topic)
-        if ch is None:
-            ch = table[topic] = make_channel(topic, context)
-        return ch
-
     @_timed
     def write_bytes(self, topic: str, t: float, data: bytes) -> None:
         """A message already encoded for `topic`'s schema. The static parts go out at once;
@@ -236,11 +174,8 @@ class Recorder:
             self._queue.append((ns, topic, data))
 
     def _emit(self, topic: str, ns: int, data: bytes) -> None:
-        if self._writer is not None:
-            ch = self._channels.get(topic) or self._channel(topic)
-            ch.log(data, log_time=ns)
-        if self.live is not None:
-            self._channel(topic, live=True).log(data, log_time=ns)
+        for sink in self.sinks:
+            sink.write(topic, ns, data)
 
     def tick(self, t: float) -> None:
         """Once per control tick: every BATCH_S of run time, encode what the ticks gathered
@@ -253,24 +188,24 @@ class Recorder:
     @_timed
     def _batch(self, t: float) -> None:
         self._drain(t)
-        now = time.perf_counter()
-        if self._writer is not None and now - self._last_flush >= self._flush_every:
-            self._writer.flush()
-            self._last_flush = now
+        for sink in self.sinks:
+            sink.flush()
 
     def _drain(self, t: float) -> None:
         self._batch_t = t
-        self._resend_to_live()
+        for sink in self.sinks:
+            if sink.replay_wanted():
+                self._replay(sink)
         self._encode_transforms()
         self._encode_states()
         if self._events:
-            msg = logschema.message_class("ExecutorEvents")(t=self._events_t)
+            msg = schema.message_class("ExecutorEvents")(t=self._events_t)
             self._pb_stamp(msg, self._events_t)
             for e in self._events:
                 msg.events.add(t=e.t, kind=e.kind, robot=int(e.robot), visit=int(e.visit),
                                row=int(e.cell[0]), col=int(e.cell[1]), other=int(e.other),
                                detail=e.detail)
-            self._queue.append((self.ns(self._events_t), "/executor/events",
+            self._queue.append((self.ns(self._events_t), EVENTS,
                                 msg.SerializeToString()))
             self._events = []
         if self._granted:
@@ -285,28 +220,25 @@ class Recorder:
         finally:
             del self._queue[:done]
 
-    def _resend_to_live(self) -> None:
-        """A viewer subscribed since the last tick: give it what was written once."""
-        if self.live is None or not self.live.take_subscribed():
-            return
+    def _replay(self, sink: Sink) -> None:
+        """A viewer subscribed since the last batch: give it what was written once, and each
+        robot's latest granted cells and alert."""
         for topic, (ns, data) in self._static.items():
-            self._channel(topic, live=True).log(data, log_time=ns)
-        granted = self._latched["/robots/granted"]
+            sink.write(topic, ns, data)
+        granted = self._latched[GRANTED]
         if granted:
-            self._channel("/robots/granted", live=True).log(
-                b"".join(frame(tag, body) for tag, body in granted.values()),
-                log_time=self.ns(self._batch_t))
-        alerts = self._latched["/robots/alerts"]
+            sink.write(GRANTED, self.ns(self._batch_t),
+                       b"".join(frame(tag, body) for tag, body in granted.values()))
+        alerts = self._latched[ALERTS]
         if alerts:
-            self._channel("/robots/alerts", live=True).log(
-                fm.SceneUpdate(entities=list(alerts.values())).encode(),
-                log_time=self.ns(self._batch_t))
+            sink.write(ALERTS, self.ns(self._batch_t),
+                       fm.SceneUpdate(entities=list(alerts.values())).encode())
 
     # -- occasional messages --------------------------------------------------------------
 
     @_timed
     def log(self, t: float, message: str, level: str = "info") -> None:
-        self.write_bytes("/log", t, fm.Log(timestamp=self.stamp(t), level=LOG_LEVEL[level],
+        self.write_bytes(LOG, t, fm.Log(timestamp=self.stamp(t), level=LOG_LEVEL[level],
                                            message=message, name="fleet_sim").encode())
 
     @_timed
@@ -321,7 +253,7 @@ class Recorder:
     def traffic(self, t: float, topic: str, fields: dict) -> None:
         """The hardware bridge's traffic: `fields` of `sigma.MocapFrame` (/bridge/mocap) or
         `sigma.RobotCommands` (/bridge/commands), arrays as lists or numpy arrays."""
-        msg = logschema.message_class(TOPICS[topic])(t=t)
+        msg = schema.message_class(TOPICS[topic])(t=t)
         self._pb_stamp(msg, t)
         try:
             for key, value in fields.items():
@@ -349,7 +281,7 @@ class Recorder:
         stamp = self.stamp(t)
         # Grid rows run along +y from the pose: map row h-1 first.
         data = np.ascontiguousarray(grid[::-1].astype(np.uint8) * 100)
-        self.write_bytes("/map", t, fm.Grid(
+        self.write_bytes(MAP, t, fm.Grid(
             timestamp=stamp, frame_id="world", pose=_pose(-cell_size / 2, -cell_size / 2, 0.0),
             column_count=w, cell_size=fm.Vector2(x=cell_size, y=cell_size), row_stride=w,
             cell_stride=1, fields=[fm.PackedElementField(
@@ -384,14 +316,14 @@ class Recorder:
                     thickness=0.015, scale_invariant=False,
                     points=[fm.Point3(x=float(px), y=float(py), z=0.0) for px, py in path_xy],
                     color=_color(colors[i], 0.8))]))
-        self.write_bytes("/scene", t, fm.SceneUpdate(entities=entities).encode())
-        plan = logschema.message_class("Plan")(
+        self.write_bytes(SCENE, t, fm.SceneUpdate(entities=entities).encode())
+        plan = schema.message_class("Plan")(
             cell_size=cell_size, height=h, width=w, planner=planner,
             grid_success=bool(grid_success), makespan_steps=int(paths.shape[0] - 1))
         self._pb_stamp(plan, t)
         for i in range(paths.shape[1]):
             plan.paths.add(robot=i, rows=paths[:, i, 0].tolist(), cols=paths[:, i, 1].tolist())
-        self.write_bytes("/plan", t, plan.SerializeToString())
+        self.write_bytes(PLAN, t, plan.SerializeToString())
 
     @_timed
     def write_robot_markers(self, t: float, colors: np.ndarray, chassis, wheels) -> None:
@@ -423,7 +355,7 @@ class Recorder:
                     pose=_pose(0.0, 0.0, chassis.clearance + chassis.height + 0.05),
                     billboard=True, font_size=14.0, scale_invariant=True,
                     color=_color((0.1, 0.1, 0.1)), text=str(i))]))
-        self.write_bytes("/robots/markers", t, fm.SceneUpdate(entities=entities).encode())
+        self.write_bytes(MARKERS, t, fm.SceneUpdate(entities=entities).encode())
 
     # -- the moving parts -----------------------------------------------------------------
 
@@ -444,7 +376,7 @@ class Recorder:
 
     def _encode_transforms(self) -> None:
         """The gathered poses, one `foxglove.FrameTransforms` each, encoded by `Records`
-        (`sigma.fleet.wire`) in one pass per length of the timestamps' encoding."""
+        (`sigma.fleet.runlog.wire`) in one pass per length of the timestamps' encoding."""
         if not self._tf_buf:
             return
         n = self._tf_buf[0][1].shape[0]
@@ -472,7 +404,7 @@ class Recorder:
                          .reshape(m * n, -1),
                          "stamp": np.repeat(stamps.reshape(m, length), n, axis=0)})
             size = n * records.size
-            out += [(ns, "/tf", data[k * size:(k + 1) * size])
+            out += [(ns, TF, data[k * size:(k + 1) * size])
                     for k, (ns, _, _) in enumerate(items)]
         self._queue += out  # the buffer is emptied only with its messages queued
         self._tf_buf = []
@@ -532,18 +464,18 @@ class Recorder:
                      "held_to": rows[:, 15].astype(np.uint32),
                      "id": rows[:, 16].astype(np.uint32)},
             bools={"arrived": rows[:, 17] != 0, "stopped": rows[:, 18] != 0})
-        size, cls = n * self._states.size, logschema.message_class("RobotStates")
+        size, cls = n * self._states.size, schema.message_class("RobotStates")
         out = []
         for k, (t, _) in enumerate(self._state_buf):
             head = cls(t=t)
             self._pb_stamp(head, t)
-            out.append((self.ns(t), "/robots/state",
+            out.append((self.ns(t), STATE,
                         head.SerializeToString() + data[k * size:(k + 1) * size]))
         self._queue += out
         self._state_buf = []
 
     def _state_records(self) -> Records:
-        cls = logschema.message_class("RobotStates")
+        cls = schema.message_class("RobotStates")
 
         def make(v, flags, s):
             msg = cls()
@@ -599,7 +531,7 @@ class Recorder:
         the SDK, once per batch, its tiles from `set_visit_centres` (a SceneEntity's repeated
         `cubes` field is the concatenation of its cubes)."""
         t = self._granted_t
-        latched = self._latched["/robots/granted"]
+        latched = self._latched[GRANTED]
         name0 = f"{self._names[0]}/granted".encode()
         tag, head0 = unframe(fm.SceneUpdate(entities=[fm.SceneEntity(
             timestamp=self.stamp(t), frame_id="world", id=name0.decode())]).encode())
@@ -614,7 +546,7 @@ class Recorder:
             latched[key] = (tag, body)
             parts.append(frame(tag, body))
         self._granted = {}
-        self._queue.append((self.ns(t), "/robots/granted", b"".join(parts)))
+        self._queue.append((self.ns(t), GRANTED, b"".join(parts)))
 
     @_timed
     def write_alerts(self, t: float, stopped: np.ndarray, reason: str) -> None:
@@ -629,7 +561,7 @@ class Recorder:
             return
         stamp = self.stamp(t)
         entities, deletions = [], []
-        latched = self._latched["/robots/alerts"]
+        latched = self._latched[ALERTS]
         for r in np.flatnonzero(changed):
             name = self._names[r]
             key = f"{name}/stopped"
@@ -652,32 +584,65 @@ class Recorder:
                 deletions.append(fm.SceneEntityDeletion(
                     timestamp=stamp, type=fm.SceneEntityDeletionType.MatchingId, id=key))
         self._stopped = stopped.copy()
-        self.write_bytes("/robots/alerts", t, fm.SceneUpdate(deletions=deletions,
+        self.write_bytes(ALERTS, t, fm.SceneUpdate(deletions=deletions,
                                                              entities=entities).encode())
 
     def close(self, summary: dict | None = None) -> None:
+        """Write what is gathered, then end every sink (the file gets `summary` and its
+        index, whatever the last batch did)."""
         if self._closed:
             return
         self._closed = True
         try:
             self._drain(self._batch_t)
-        finally:  # whatever the last batch did, the file gets its summary and index
-            if self._writer is not None:
-                if summary is not None:
-                    self._writer.write_metadata(
-                        "summary", {k: json.dumps(v) for k, v in summary.items()})
-                self._writer.close()
-            for ch in self._channels.values():
-                ch.close()  # a live view's channels are its own (LiveView.close)
+        finally:
+            for sink in self.sinks:
+                sink.finish(summary)
+
+
+def check_start_ns(start_ns: int) -> int:
+    if start_ns < MIN_START_NS:
+        raise ValueError(f"start_ns = {start_ns}: log times are wall-clock epoch "
+                         f"nanoseconds (at least {MIN_START_NS}, 2001-09-09)")
+    return start_ns
 
 
 class NullRecorder:
-    """Takes every call a Recorder takes and keeps nothing: for measuring what logging costs."""
+    """Takes every write a Recorder takes and keeps nothing: for measuring what logging costs
+    (a test holds its methods to the Recorder's)."""
 
     seconds = 0.0
+    traffic_dropped = 0
 
-    def __init__(self, *args, **kwargs) -> None:
-        pass
+    def log(self, t: float, message: str, level: str = "info") -> None: ...
 
-    def __getattr__(self, name: str):
-        return lambda *args, **kwargs: None
+    def events(self, t: float, events: list[FleetEvent]) -> None: ...
+
+    def traffic(self, t: float, topic: str, fields: dict) -> None: ...
+
+    def write_world(self, t: float, grid: np.ndarray, cell_size: float, walls: list,
+                    goals: np.ndarray, paths: np.ndarray, colors: np.ndarray,
+                    wall_height: float, planner: str, grid_success: bool) -> None: ...
+
+    def write_robot_markers(self, t: float, colors: np.ndarray, chassis, wheels) -> None: ...
+
+    def write_transforms(self, t: float, poses: np.ndarray) -> None: ...
+
+    def write_state(self, t: float, poses: np.ndarray, twists: np.ndarray, wheels: np.ndarray,
+                    targets: np.ndarray, held_from: np.ndarray, held_to: np.ndarray,
+                    arrived: np.ndarray, tracking_error: np.ndarray,
+                    stopped: np.ndarray) -> None: ...
+
+    def set_visit_centres(self, centres: np.ndarray, colors: np.ndarray,
+                          cell_size: float) -> None: ...
+
+    def write_granted(self, t: float, robots: Sequence[int], held_from: np.ndarray,
+                      held_to: np.ndarray) -> None: ...
+
+    def write_alerts(self, t: float, stopped: np.ndarray, reason: str) -> None: ...
+
+    def write_bytes(self, topic: str, t: float, data: bytes) -> None: ...
+
+    def tick(self, t: float) -> None: ...
+
+    def close(self, summary: dict | None = None) -> None: ...

@@ -31,7 +31,7 @@ TIMESTAMP = "google.protobuf.Timestamp"
 # message: [(field, type, repeated)], numbered in order from 1. Fixed-width types (double,
 # fixed32; `name` is the robot's frame, robot_NN, one length in a run) in RobotState keep
 # every record the same size, which the recorder's vectorized encoder needs
-# (`sigma.fleet.wire`); its flags come last.
+# (`sigma.fleet.runlog.wire`); its flags come last.
 MESSAGES: dict[str, list[tuple[str, str, bool]]] = {
     "RobotPath": [("robot", "uint32", False), ("rows", "int32", True), ("cols", "int32", True)],
     "Plan": [("timestamp", TIMESTAMP, False), ("cell_size", "double", False),
