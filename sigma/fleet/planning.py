@@ -173,9 +173,9 @@ def lacam_for_fleet(scenario: Scenario, inst: Instance, emit: Callable[[str], No
                     params: RobotParams | None = None):
     """LaCAM's plan for the fleet: of up to `scenario.plan_candidates` searches (seeds 0, 1,
     ...; each more only while `plan_time_limit_s` is not spent), the plan whose execution bound
-    under the scenario's hand-off rule is lowest (the issue's plan side: LaCAM's seeds differ by
-    up to a third in how long robots need to execute them, at a tenth of a second each in a
-    128-robot room). Seed 0's result where it fails."""
+    under the scenario's hand-off rule is lowest: LaCAM's seeds differ in how long robots need
+    to execute their plans, and a search costs little beside the drive (BENCHMARKS.md, "Robots
+    keep the plan's pace"). Seed 0's result where it fails."""
     params = params or RobotParams.load()
     follow = scenario.handoff == "follow" and scenario.tracking == "envelope"
     t0 = time.perf_counter()
