@@ -198,6 +198,7 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
     part that needs closing goes on `stack` as it opens."""
     inst = scenario.instance()
     n = inst.n_agents
+    faults = Faults(scenario.faults, n)  # a fault naming a robot not there: before anything opens
     grid_plan = plan_for_fleet(scenario, inst, emit)
     adg = ActionDependencyGraph.from_paths(grid_plan.plan.paths)
     follow = scenario.handoff == "follow" and scenario.tracking == "envelope"
@@ -223,7 +224,7 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
                            rule=rule if follow else None)
     run = _Run(scenario, inst, grid_plan, backend, Safety(_limits(backend, inst, scenario), n),
                adg, executor, tracker, rule, PoseController(params.controller, n),
-               Faults(scenario.faults, n), recorder, video, time_limit, estop, emit, outcome,
+               faults, recorder, video, time_limit, estop, emit, outcome,
                execution_bound=bound,
                video_path=str(out_dir / "video.mp4") if video is not None else None)
     recorder.set_visit_centres(executor.centres, colors, scenario.cell_size)

@@ -109,7 +109,12 @@ class Safety:
         out[:, :2] *= scale[:, None]
         out[:, 2] = np.clip(out[:, 2], -lim.max_yaw_rate, lim.max_yaw_rate)
         step = np.array([lim.max_accel, lim.max_accel, lim.max_yaw_accel]) * dt
-        out = self._last + np.clip(out - self._last, -step, step)
+        delta = np.clip(out - self._last, -step, step)
+        # Each axis's acceleration step can carry a turning robot's speed past the limit (by up
+        # to 1 %): shorten the step until it is inside. The last command is (every output is),
+        # so both limits hold.
+        delta[:, :2] *= _inside_disc(self._last[:, :2], delta[:, :2], lim.max_speed)[:, None]
+        out = self._last + delta
         out[self.stale] = 0.0  # stops are immediate
         if immediate is not None:
             out[np.asarray(immediate, dtype=bool)] = 0.0
@@ -117,3 +122,15 @@ class Safety:
             out[:] = 0.0
         self._last = out
         return out
+
+
+def _inside_disc(start: np.ndarray, step: np.ndarray, radius: float) -> np.ndarray:
+    """(n,) the largest share a in [0, 1] of each `step` (n, 2) that keeps start + a step
+    within `radius` of the origin, for starts within it."""
+    a = (step * step).sum(axis=1)
+    b = 2.0 * (start * step).sum(axis=1)
+    c = np.minimum((start * start).sum(axis=1) - radius**2, 0.0)
+    root = (-b + np.sqrt(np.maximum(b * b - 4.0 * a * c, 0.0))) / np.maximum(2.0 * a, 1e-300)
+    end = start + step
+    return np.where((end * end).sum(axis=1) <= radius**2, 1.0, np.clip(root, 0.0, 1.0))
+

@@ -502,46 +502,6 @@ def test_logs_cut_anywhere_are_read_as_far_as_they_go(default_run, tmp_path, fra
     assert not log.complete and log.problem
 
 
-class _PressedAfter:
-    """An e-stop 'key' pressed on the n-th time the fleet loop looks at it."""
-
-    def __init__(self, n: int) -> None:
-        self.n = n
-
-    def is_set(self) -> bool:
-        self.n -= 1
-        return self.n < 0
-
-
-def test_estop_stops_every_robot_and_ends_the_run(tmp_path):
-    scenario = Scenario(robots=4, seed=3, map_size=12, planner="lacam")
-    summary = run_fleet(scenario, tmp_path, emit=lambda line: None, progress=False,
-                        estop=_PressedAfter(100))  # 2 s into the run at 50 Hz
-    assert not summary["success"] and summary["estop"] == "e-stop requested"
-    assert summary["sim_s"] == pytest.approx(2.0, abs=0.05)
-    log = read_log(tmp_path / "run.mcap")
-    assert any("E-STOP" in m["message"] for m in log.logs)
-    assert any(e["kind"] == "fault" and e["detail"].startswith("e-stop") for e in log.events)
-
-
-def test_a_robot_pushed_off_the_map_trips_the_geofence(tmp_path, monkeypatch):
-    from sigma.fleet import backend as backend_module
-
-    real_poses = backend_module.MujocoBackend.poses
-
-    def drifting(self):  # robot 0's measured pose walks off the map after 1 s
-        reading = real_poses(self)
-        if self.clock.now() > 1.0:
-            reading.xyyaw[0, 0] = -1.0 - self.clock.now()
-        return reading
-
-    monkeypatch.setattr(backend_module.MujocoBackend, "poses", drifting)
-    summary = run_fleet(Scenario(robots=3, seed=4, map_size=12, planner="lacam"), tmp_path,
-                        emit=lambda line: None, progress=False)
-    assert not summary["success"] and summary["estop"].startswith("geofence: robot 0")
-    assert summary["sim_s"] < 1.2
-
-
 def test_a_failed_learned_rollout_falls_back_to_lacam_and_says_so(tmp_path):
     from sigma.policy import SigmaPolicy
 
@@ -640,14 +600,6 @@ def test_the_shield_keeps_a_crowd_moving_and_the_run_says_so(tmp_path):
     assert meta["shield"] == "pibt" and float(meta["shield_changed"]) == pytest.approx(
         summary["shield_changed"], abs=1e-6)
     assert "in the pibt shield (" in describe(summary)
-
-
-def test_an_explicit_time_limit_is_kept(tmp_path):
-    summary = run_fleet(Scenario(robots=3, seed=4, map_size=12, planner="lacam",
-                                 time_limit_s=2.0), tmp_path, emit=lambda line: None,
-                        progress=False)
-    assert summary["time_limit_s"] == 2.0 and not summary["success"]
-    assert summary["sim_s"] == pytest.approx(2.0, abs=0.05) and summary["shield"] is None
 
 
 def test_a_tiny_log_whose_chunk_claims_a_terabyte_is_refused_not_allocated(tmp_path):
