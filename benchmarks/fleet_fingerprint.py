@@ -2,7 +2,8 @@
 
 Runs the embedded default (`python -m sigma.fleet_sim`'s scenario), 32 robots on a 40 x 40
 room (LaCAM, following), the same with whole-cell hand-offs and with seeded faults, and 128
-robots on a 40 x 40 room (LaCAM, following; `--large`), then the review of each log; writes
+robots on a 40 x 40 room (LaCAM, and the shipped SIGMA in its shield, following; `--large`),
+then the review of each log; writes
 one JSON of every summary (wall-clock entries left out) and every review verdict line.
 
     python benchmarks/fleet_fingerprint.py OUT.json [--large]
@@ -40,6 +41,7 @@ def scenarios(large: bool) -> dict[str, dict]:
                            "faults": faults}}
     if large:
         found["128-follow"] = {"map_size": 40, "robots": 128, "seed": 0, "planner": "lacam"}
+        found["128-sigma"] = {"map_size": 40, "robots": 128, "seed": 0, "planner": "sigma"}
     return found
 
 

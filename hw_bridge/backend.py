@@ -308,6 +308,9 @@ class HardwareBackend:
     def stats(self) -> dict:
         return {"link": self.link_stats()}
 
+    def alarm(self) -> str:
+        return ""
+
     def report(self) -> list[str]:
         """What the link carried, and how late the control loop ran, for the printed summary."""
         link = self.link_stats()

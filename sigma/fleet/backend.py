@@ -150,6 +150,11 @@ class Backend(Protocol):
     def stats(self) -> dict:
         """Backend-specific entries of the run's summary (say, link counters)."""
 
+    def alarm(self) -> str:
+        """Why the run must stop now, as the backend sees it ('' for nothing): a tracking
+        stream it no longer trusts, say. The safety layer then e-stops every robot with this
+        reason (on the console, in the log and the summary)."""
+
     def report(self) -> list[str]:
         """Lines the run's printed summary adds for this backend (say, what the link carried):
         `describe` prints them under the summary's `backend_report`; [] for none."""
@@ -229,6 +234,9 @@ class MujocoBackend:
 
     def report(self) -> list[str]:
         return []
+
+    def alarm(self) -> str:
+        return ""
 
     def take_contacts(self) -> list[Contact]:
         out, self._contacts = self._contacts, []

@@ -375,9 +375,12 @@ def _guard(run: _Run, now: _Now) -> None:
     e-stop stops every robot by the backend's strongest means, at once."""
     t, reading, recorder = now.t, now.reading, run.recorder
     watch = now.watch = run.safety.check(t, reading.xyyaw, reading.stamp, reading.valid)
+    alarm = run.backend.alarm()
+    if alarm:
+        run.safety.estop(alarm)
     if run.estop is not None and run.estop.is_set():
         run.safety.estop("e-stop requested")
-        watch.estop = watch.estop or run.safety.estop_reason
+    watch.estop = watch.estop or run.safety.take_estop()
     for r in watch.stale:
         now.events.append(FleetEvent(t, "fault", r, detail="tracking lost"))
         recorder.log(t, f"watchdog: robot {r} pose stale or invalid: robot stopped, fleet held",

@@ -92,6 +92,12 @@ class Safety:
         events.estop, self._pending_estop = self._pending_estop, ""
         return events
 
+    def take_estop(self) -> str:
+        """The reason of an e-stop latched since the last `check` or `take_estop` ('' for
+        none): reported once."""
+        reason, self._pending_estop = self._pending_estop, ""
+        return reason
+
     @property
     def hold(self) -> bool:
         """Hold the executor: some robot is not tracked, or the e-stop is on."""

@@ -78,6 +78,9 @@ class Script:
     raise_at: float | None = None
     """`advance` raises `raise_exc` once the clock reaches this time (once)."""
     raise_exc: BaseException = field(default_factory=KeyboardInterrupt)
+    alarm_at: float | None = None
+    """`alarm()` says `alarm` from this time on (a backend that no longer trusts its robots)."""
+    alarm: str = "tracking stream not trusted"
 
 
 class FakeBackend:
@@ -248,6 +251,10 @@ class FakeBackend:
 
     def report(self) -> list[str]:
         return []
+
+    def alarm(self) -> str:
+        at = self.script.alarm_at
+        return self.script.alarm if at is not None and self.clock.now() >= at - 1e-9 else ""
 
     def close(self) -> None:
         self.calls.append((self.clock.now(), "close"))

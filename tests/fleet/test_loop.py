@@ -146,6 +146,19 @@ def test_an_estop_requested_stops_every_robot_at_once_and_ends_the_run(tmp_path,
     assert log.logs[-1]["message"] == "stop: e-stop (e-stop requested)"
 
 
+def test_a_backend_alarm_stops_every_robot_with_its_reason(tmp_path, map_file):
+    lines: list[str] = []
+    s, fake = fleet(tmp_path, map_file, Script(alarm_at=1.5, alarm="a second NatNet stream"),
+                    emit=lines.append, record=True)
+    assert s["estop"] == "a second NatNet stream" and not s["success"]
+    assert s["sim_s"] == pytest.approx(1.5, abs=1e-9) and fake.called("estop") == [1.5]
+    t_last, last = fake.commands[-1]
+    assert t_last == 1.5 and not last.any()
+    assert "E-STOP: a second NatNet stream" in lines
+    log = read_log(tmp_path / "run.mcap")
+    assert faults_of(log) == [(1.5, -1, "e-stop: a second NatNet stream")]
+
+
 def test_a_robot_measured_off_the_map_trips_the_geofence(tmp_path, map_file):
     s, fake = fleet(tmp_path, map_file, Script(jumps=[Jump(0, 1.0, dx=-1.0)]), record=True)
     assert not s["success"] and s["estop"].startswith("geofence: robot 0 at (")
