@@ -148,9 +148,12 @@ def build_room_scene(
     for k, (r, c, rh, rw) in enumerate(rects):
         # Centre of the block of cells rows r..r+rh-1, cols c..c+rw-1.
         centre = cell_to_world(np.array([r + (rh - 1) / 2, c + (rw - 1) / 2]), h, cell_size)
-        world.add_geom(wall_cls, name=f"wall_{k:04d}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                       size=[rw * cell_size / 2, rh * cell_size / 2, WALL_HEIGHT / 2],
-                       pos=[centre[0], centre[1], WALL_HEIGHT / 2])
+        # Each wall in a body of its own (static: no joint): MuJoCo's broad phase bounds each
+        # body, and one body holding every wall would be as large as the room, sending every
+        # robot to the narrow phase against every wall, every step (half of a 256-robot step).
+        body = world.add_body(name=f"wall_{k:04d}", pos=[centre[0], centre[1], WALL_HEIGHT / 2])
+        body.add_geom(wall_cls, name=f"wall_{k:04d}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                      size=[rw * cell_size / 2, rh * cell_size / 2, WALL_HEIGHT / 2])
     t = cell_size / 4  # outer walls just outside the map
     z = WALL_HEIGHT / 2
     for name, pos, size in (
@@ -159,7 +162,8 @@ def build_room_scene(
         ("outer_east", [cx + half_w + t, cy, z], [t, half_h, z]),
         ("outer_west", [cx - half_w - t, cy, z], [t, half_h, z]),
     ):
-        world.add_geom(wall_cls, name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos)
+        world.add_body(name=name, pos=pos).add_geom(wall_cls, name=name,
+                                                    type=mujoco.mjtGeom.mjGEOM_BOX, size=size)
 
     sun = world.add_light(name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
                           pos=[cx, cy, 10], dir=[0.2, 0.3, -1], diffuse=[0.6, 0.6, 0.6])
@@ -182,7 +186,7 @@ def build_room_scene(
     for i, cell in enumerate(starts):
         xy = cell_to_world(cell, h, cell_size)
         prefix = robot_prefix(i)
-        child = build_robot(fidelity, p, rgba=(*robot_color(i), 1.0))
+        child = build_robot(fidelity, p, rgba=(*robot_color(i), 1.0), sensors=False)
         frame = world.add_frame(pos=[xy[0], xy[1], 0.0],
                                 quat=[np.cos(yaw[i] / 2), 0, 0, np.sin(yaw[i] / 2)])
         frame.attach_body(child.body("base"), prefix, "")

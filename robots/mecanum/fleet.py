@@ -65,6 +65,14 @@ class MecanumFleet:
         else:
             raise ValueError(f"fidelity must be 'rollers' or 'planar', got {fidelity!r}")
         self.wheel_command = np.zeros((self.n, 4))
+        # Planar robots' yaw joints and drive actuators, where they lie evenly in the model's
+        # arrays (a scene of robots alone does): read and written as views, every step.
+        self._yaw_slice = self._ctrl_slice = None
+        if fidelity == "planar":
+            self._yaw_slice = _even(self._qpos[:, 2])
+            start = int(self.actuators[0, 0])
+            if np.array_equal(self.actuators.ravel(), np.arange(start, start + 3 * self.n)):
+                self._ctrl_slice = slice(start, start + 3 * self.n)
         # The planar level moves as the rollers model does, slip included (calibrated).
         self._efficiency = np.array([p.planar.efficiency_x, p.planar.efficiency_y,
                                      p.planar.efficiency_yaw])
@@ -107,17 +115,7 @@ class MecanumFleet:
     def command_wheels(self, data: mujoco.MjData, wheels: np.ndarray, dt: float) -> np.ndarray:
         """Command (n, 4) wheel speeds (rad/s) for the next `dt` seconds; returns what was
         applied after the speed and acceleration limits."""
-        m = self.params.motors
-        wheels = np.asarray(wheels, dtype=np.float64)
-        peak = np.abs(wheels).max(axis=1, keepdims=True)
-        wheels = wheels * np.minimum(1.0, m.max_speed / np.maximum(peak, 1e-12))
-        step = m.max_acceleration * dt
-        self.wheel_command = self.wheel_command + np.clip(wheels - self.wheel_command, -step, step)
-        if self.fidelity == "rollers":
-            data.ctrl[self.actuators] = self.wheel_command
-        else:
-            body = kinematics.forward(self.wheel_command, *self._geometry) * self._efficiency
-            data.ctrl[self.actuators] = kinematics.body_to_world(body, self.poses(data)[:, 2])
+        self.actuate(data, self._drive(self._ramp(np.asarray(wheels, dtype=np.float64), dt, 1)[0]))
         return self.wheel_command
 
     def command_twists(self, data: mujoco.MjData, twists: np.ndarray, dt: float) -> np.ndarray:
@@ -125,9 +123,67 @@ class MecanumFleet:
         wheels = kinematics.inverse(twists, *self._geometry, max_speed=self.params.motors.max_speed)
         return self.command_wheels(data, wheels, dt)
 
+    def hold_twists(self, twists: np.ndarray, dt: float, steps: int) -> np.ndarray:
+        """(n, 3) body twists held over the next `steps` physics steps of `dt` seconds: what
+        `actuate` takes at each of them, (steps, n, 4) wheel speeds (rollers) or (steps, n, 3)
+        body velocities (planar), all at once. The same as `command_twists` step by step: the
+        wheels ramp towards the twists' speeds at the acceleration limit."""
+        wheels = kinematics.inverse(twists, *self._geometry, max_speed=self.params.motors.max_speed)
+        return self._drive(self._ramp(wheels, dt, steps))
+
+    def actuate(self, data: mujoco.MjData, drive: np.ndarray) -> None:
+        """One step's commands from `hold_twists` to the actuators (planar: the body velocities
+        turned into the world at each robot's heading now)."""
+        if self.fidelity == "rollers":
+            data.ctrl[self.actuators] = drive
+            return
+        yaw = self._yaw0 + (data.qpos[self._yaw_slice] if self._yaw_slice is not None
+                            else data.qpos[self._qpos[:, 2]])
+        c, s = np.cos(yaw), np.sin(yaw)
+        vx, vy = drive[:, 0], drive[:, 1]
+        if self._ctrl_slice is None:
+            data.ctrl[self.actuators] = np.column_stack((c * vx - s * vy, s * vx + c * vy,
+                                                         drive[:, 2]))
+            return
+        ctrl = data.ctrl[self._ctrl_slice].reshape(self.n, 3)  # a view: written in place
+        np.subtract(c * vx, s * vy, out=ctrl[:, 0])
+        np.add(s * vx, c * vy, out=ctrl[:, 1])
+        ctrl[:, 2] = drive[:, 2]
+
+    def _ramp(self, wheels: np.ndarray, dt: float, steps: int) -> np.ndarray:
+        """(steps, n, 4): the wheel commands of the next `steps` steps of `dt` towards `wheels`
+        (scaled down as a whole where a wheel is over the speed limit), each at most the
+        acceleration limit from the one before; `wheel_command` ends at the last."""
+        m = self.params.motors
+        peak = np.abs(wheels).max(axis=1, keepdims=True)
+        wheels = wheels * np.minimum(1.0, m.max_speed / np.maximum(peak, 1e-12))
+        bound = (m.max_acceleration * dt) * np.arange(1, steps + 1, dtype=np.float64)
+        bound = bound[:, None, None]
+        ramp = self.wheel_command + np.clip(wheels - self.wheel_command, -bound, bound)
+        self.wheel_command = ramp[-1].copy()
+        return ramp
+
+    def _drive(self, wheels: np.ndarray) -> np.ndarray:
+        """What the actuators take for wheel speeds (..., n, 4), before the heading."""
+        if self.fidelity == "rollers":
+            return wheels
+        return kinematics.forward(wheels, *self._geometry) * self._efficiency
+
     def stop(self, data: mujoco.MjData, robots: np.ndarray | None = None) -> None:
         """Zero command at once (e-stop: the acceleration limit does not apply), to every
         robot or to those of the (n,) mask `robots`."""
         rows = slice(None) if robots is None else np.asarray(robots, dtype=bool)
         self.wheel_command[rows] = 0.0
         data.ctrl[self.actuators[rows]] = 0.0
+
+
+def _even(index: np.ndarray) -> slice | None:
+    """`index` as a slice where its entries step evenly (None where they do not)."""
+    index = np.asarray(index)
+    if index.size < 2:
+        return slice(int(index[0]), int(index[0]) + 1) if index.size else None
+    step = int(index[1] - index[0])
+    if step <= 0 or not np.array_equal(index, index[0] + step * np.arange(index.size)):
+        return None
+    return slice(int(index[0]), int(index[-1]) + 1, step)
+

@@ -77,9 +77,11 @@ def roller_mesh(params: RobotParams, rings: int = 15, sides: int = 32) -> np.nda
 
 
 def build_robot(fidelity: str = "rollers", params: RobotParams | None = None,
-                rgba: tuple[float, float, float, float] = (0.15, 0.45, 0.85, 1.0)) -> mujoco.MjSpec:
+                rgba: tuple[float, float, float, float] = (0.15, 0.45, 0.85, 1.0),
+                sensors: bool = True) -> mujoco.MjSpec:
     """The robot alone: a spec whose world holds the `base` body at the origin (wheel axles at
-    z = wheel radius above z = 0)."""
+    z = wheel radius above z = 0). `sensors`: its IMU-like sensors and wheel encoders (MuJoCo
+    computes them every step; a fleet, which reads its poses from the joints, goes without)."""
     if fidelity not in FIDELITIES:
         raise ValueError(f"fidelity must be one of {FIDELITIES}, got {fidelity!r}")
     p = params or RobotParams.load()
@@ -176,8 +178,9 @@ def build_robot(fidelity: str = "rollers", params: RobotParams | None = None,
         act.ctrllimited = True
         act.forcerange = [-p.motors.max_torque, p.motors.max_torque]
         act.forcelimited = True
-        spec.add_sensor(name=f"wheel_{wheel}_vel", type=mujoco.mjtSensor.mjSENS_JOINTVEL,
-                        objtype=mujoco.mjtObj.mjOBJ_JOINT, objname=f"wheel_{wheel}")
+        if sensors:
+            spec.add_sensor(name=f"wheel_{wheel}_vel", type=mujoco.mjtSensor.mjSENS_JOINTVEL,
+                            objtype=mujoco.mjtObj.mjOBJ_JOINT, objname=f"wheel_{wheel}")
     if fidelity == "planar":
         for axis, joint, limit in (("x", "base_x", p.planar.max_force),
                                    ("y", "base_y", p.planar.max_force),
@@ -187,7 +190,8 @@ def build_robot(fidelity: str = "rollers", params: RobotParams | None = None,
             act.set_to_velocity(kv=p.planar.velocity_gain * (c.mass if axis != "yaw" else 0.01))
             act.forcerange = [-limit, limit]
             act.forcelimited = True
-    for name, sensor_type in (("base_pos", mujoco.mjtSensor.mjSENS_FRAMEPOS),
+    for name, sensor_type in () if not sensors else (
+                             ("base_pos", mujoco.mjtSensor.mjSENS_FRAMEPOS),
                               ("base_quat", mujoco.mjtSensor.mjSENS_FRAMEQUAT),
                               ("base_linvel", mujoco.mjtSensor.mjSENS_VELOCIMETER),
                               ("base_gyro", mujoco.mjtSensor.mjSENS_GYRO)):

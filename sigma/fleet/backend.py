@@ -264,14 +264,18 @@ class MujocoBackend:
     def advance(self, dt: float) -> None:
         m, d = self.model, self.data
         steps = max(1, round(dt / m.opt.timestep))
-        for _ in range(steps):
-            self.fleet.command_twists(d, self._twists, m.opt.timestep)
+        # The commands of every physics step of the tick at once (the wheels' ramp); each
+        # step only turns its command to the robot's heading.
+        for drive in self.fleet.hold_twists(self._twists, m.opt.timestep, steps):
+            self.fleet.actuate(d, drive)
             mujoco.mj_step(m, d)
             self.clock.t += m.opt.timestep
             self._count_contacts()
 
     def _count_contacts(self) -> None:
         d = self.data
+        if not d.ncon and not self._touching_pairs and not self._touching_walls:
+            return  # the usual step: nobody touches anything, before or now
         if d.ncon:
             geoms = d.contact.geom[: d.ncon]
             robots = self._geom_robot[geoms]

@@ -20,6 +20,7 @@ import numpy as np
 
 from sigma.grid.frames import DEFAULT_CELL_SIZE, cell_to_world
 
+from ._vec import at, norm2
 from .spacing import following, world_direction
 
 FOOTPRINT_HALF = 0.125
@@ -203,9 +204,11 @@ class Executor:
         # The same, per (robot, visit, depth), for `leaders`: the earlier visitor where it is
         # followed (else -1), and its entry and exit directions in that cell.
         follows_it = self.earlier_kind[:self.DEPTH] > 0
-        self._lead_robot = np.where(follows_it, self.earlier_robot[:self.DEPTH],
-                                    -1).transpose(1, 2, 0)
-        self._lead_kind = self.earlier_kind[:self.DEPTH].transpose(1, 2, 0)
+        # (contiguous: `leaders` gathers from them every tick)
+        self._lead_robot = np.ascontiguousarray(np.where(
+            follows_it, self.earlier_robot[:self.DEPTH], -1).transpose(1, 2, 0))
+        self._lead_visit = np.ascontiguousarray(self.earlier_visit[:self.DEPTH].transpose(1, 2, 0))
+        self._lead_kind = np.ascontiguousarray(self.earlier_kind[:self.DEPTH].transpose(1, 2, 0))
         k_max = adg.cells.shape[1]
         entry = np.zeros_like(adg.cells)
         entry[:, 1:] = adg.cells[:, 1:] - adg.cells[:, :-1]
@@ -222,6 +225,7 @@ class Executor:
         self.arrive_tolerance = arrive_tolerance
         n = adg.n_robots
         self.centres = cell_to_world(adg.cells, height, cell_size)  # (n, K, 2)
+        self._goal_xy = self.centres[np.arange(n), adg.lengths - 1]
         self.allowed = np.zeros(n, dtype=np.int64)
         self.released = np.zeros(n, dtype=np.int64)
         self.arrived = np.zeros(n, dtype=bool)
@@ -248,7 +252,8 @@ class Executor:
         adg, rows = self.adg, self._rows
         for _ in range(2):
             idx = np.minimum(self.released, adg.cells.shape[1] - 1)
-            far = np.abs(xy - self.centres[rows, idx]).max(axis=1) >= self.release_distance
+            off = np.abs(xy - at(self.centres, rows, idx))
+            far = np.maximum(off[:, 0], off[:, 1]) >= self.release_distance
             can = far & (self.released < self.allowed)
             for r in np.flatnonzero(can):
                 events.released.append((int(r), int(self.released[r])))
@@ -276,10 +281,10 @@ class Executor:
             nxt = np.minimum(self.allowed[sub] + 1, k_last)
             # Every earlier visitor still in the cell has started to leave it, on a following
             # relation with this robot, or has left it; one further back than DEPTH must have.
-            er = self._earlier_robot_t[sub, nxt]  # (m, DEPTH + 1)
-            ev = self._earlier_visit_t[sub, nxt]
+            er = at(self._earlier_robot_t, sub, nxt)  # (m, DEPTH + 1)
+            ev = at(self._earlier_visit_t, sub, nxt)
             erc = np.maximum(er, 0)
-            gone = (self.released[erc] > ev) | (self._earlier_follow_t[sub, nxt] &
+            gone = (self.released[erc] > ev) | (at(self._earlier_follow_t, sub, nxt) &
                                                 (self.allowed[erc] > ev))
             free = ((er < 0) | gone).all(axis=1)
             pr = er[:, 0]
@@ -301,10 +306,8 @@ class Executor:
 
     def _arrive(self, xy: np.ndarray, events: ExecutorEvents) -> None:
         """Robots granted their goal and standing on it have arrived."""
-        rows = self._rows
         at_end = (self.allowed == self.last) & ~self.arrived
-        goal_xy = self.centres[rows, self.last]
-        there = np.linalg.norm(xy - goal_xy, axis=1) < self.arrive_tolerance
+        there = norm2(xy - self._goal_xy) < self.arrive_tolerance
         for r in np.flatnonzero(at_end & there):
             events.arrived.append(int(r))
         self.arrived |= at_end & there
@@ -313,18 +316,25 @@ class Executor:
         """The robots each robot must keep its stopping distance behind (rule 3): for each
         held visit, each earlier visitor of its cell on a following relation that has not yet
         left it."""
-        n = self.adg.n_robots
+        n, K, D = self.adg.n_robots, self._k_max, self.DEPTH
         k = self.released[:, None] + np.arange(self.HELD)[None, :]  # (n, HELD)
-        kc = np.minimum(k, self._k_max - 1)
-        rows = np.arange(n)[:, None]
-        pr = self._lead_robot[rows, kc]  # (n, HELD, DEPTH)
-        pv = self.earlier_visit[:self.DEPTH].transpose(1, 2, 0)[rows, kc]
-        held = (k <= self.allowed[:, None])[:, :, None]
+        kc = np.minimum(k, K - 1)
+        # Gathers by flat row (robot * K + visit): a fraction of a 2-D fancy index's cost.
+        at = (self._rows[:, None] * K + kc).ravel()  # (n * HELD,)
+        pr = self._lead_robot.reshape(n * K, D)[at]  # (n * HELD, DEPTH)
+        pv = self._lead_visit.reshape(n * K, D)[at]
+        held = (k <= self.allowed[:, None]).ravel()[:, None]
         active = held & (pr >= 0) & (self.released[np.maximum(pr, 0)] <= pv)
-        f, h, j = np.nonzero(active)
-        v = kc[f, h]
-        return Leaders(f, pr[f, h, j], self._lead_kind[f, v, j], v, self.entry_dirs[f, v],
-                       self._lead_exit[f, v, j], self._lead_entry[f, v, j])
+        flat = np.flatnonzero(active)
+        row, j = np.divmod(flat, D)  # row: follower * HELD + h
+        f = row // self.HELD
+        v = kc.ravel()[row]
+        lead = pr.ravel()[flat]
+        fv = f * K + v
+        fvj = fv * D + j
+        return Leaders(f, lead, self._lead_kind.reshape(-1)[fvj], v,
+                       self.entry_dirs.reshape(-1, 2)[fv],
+                       self._lead_exit.reshape(-1, 2)[fvj], self._lead_entry.reshape(-1, 2)[fvj])
 
     def held_cells(self) -> list[list[tuple[int, int]]]:
         """Per robot, the (row, col) cells it holds now."""

@@ -133,10 +133,13 @@ class Safety:
 def _inside_disc(start: np.ndarray, step: np.ndarray, radius: float) -> np.ndarray:
     """(n,) the largest share a in [0, 1] of each `step` (n, 2) that keeps start + a step
     within `radius` of the origin, for starts within it."""
+    end = start + step
+    outside = (end * end).sum(axis=1) > radius**2
+    if not outside.any():  # the usual tick
+        return np.ones(len(step))
     a = (step * step).sum(axis=1)
     b = 2.0 * (start * step).sum(axis=1)
     c = np.minimum((start * start).sum(axis=1) - radius**2, 0.0)
     root = (-b + np.sqrt(np.maximum(b * b - 4.0 * a * c, 0.0))) / np.maximum(2.0 * a, 1e-300)
-    end = start + step
-    return np.where((end * end).sum(axis=1) <= radius**2, 1.0, np.clip(root, 0.0, 1.0))
+    return np.where(outside, np.clip(root, 0.0, 1.0), 1.0)
 

@@ -35,6 +35,7 @@ import numpy as np
 
 from robots.mecanum.params import Controller
 
+from ._vec import at, dot2, norm2
 from .executor import Executor
 from .spacing import FOLLOW_STRAIGHT, FOLLOW_TURN, SpacingRule
 
@@ -113,7 +114,7 @@ class EnvelopeTracker:
         nxt = np.full((n, k_max + 1), k_max, dtype=np.int64)
         for k in range(k_max - 1, -1, -1):  # once per plan, over the path's length
             nxt[:, k] = np.where(turn[:, k], k, nxt[:, k + 1])
-        self.next_turn = nxt[:, 1:]
+        self.next_turn = np.ascontiguousarray(nxt[:, 1:])
         self.edge = max(0.0, self.cell / 2 - executor.release_distance + self.cell / 2)
         """m a robot may go beyond its last granted cell's centre with its footprint inside it:
         half a cell less the footprint's half (`FOOTPRINT_HALF`, which has a 1 cm margin)."""
@@ -132,18 +133,18 @@ class EnvelopeTracker:
         slack = np.where(more, self.edge, 0.0)
         for _ in range(2):  # past a segment's end and allowed onto the next one: move on
             k = self.segment
-            along = ((xy - centres[rows, k]) * self.dirs[rows, k]).sum(axis=1)
+            along = dot2(xy - at(centres, rows, k), at(self.dirs, rows, k))
             onto = (k + 1 < allowed) | ((k + 1 == allowed) & more)
             self.segment = k + ((along >= cell) & onto)
         k = self.segment
-        start, u = centres[rows, k], self.dirs[rows, k]
+        start, u = at(centres, rows, k), at(self.dirs, rows, k)
         rel = xy - start
-        along = (rel * u).sum(axis=1)
+        along = dot2(rel, u)
         perp = rel - along[:, None] * u
         d_stop = (allowed - k) * cell - along + slack
-        j = self.next_turn[rows, k]
+        j = at(self.next_turn, rows, k)
         ahead = (j < allowed) | ((j == allowed) & more)  # a turn before the stop point
-        v_turn = self.turn_speed[rows, np.minimum(j, self.turn_speed.shape[1] - 1)]
+        v_turn = at(self.turn_speed, rows, np.minimum(j, self.turn_speed.shape[1] - 1))
         d_turn = (j - k) * cell - along
         speed = np.minimum(lim.max_speed, np.sqrt(2 * lim.brake * np.maximum(d_stop, 0.0)))
         speed = np.where(ahead, np.minimum(speed, np.sqrt(
@@ -157,10 +158,10 @@ class EnvelopeTracker:
             speed = np.minimum(speed, self._follow_cap(
                 xy, np.zeros(len(xy)) if yaw is None else yaw, along))
         v = speed[:, None] * u - lim.lateral_gain * perp
-        norm = np.linalg.norm(v, axis=1, keepdims=True)
+        norm = norm2(v)[:, None]
         v *= np.minimum(1.0, lim.max_speed / np.maximum(norm, 1e-12))
-        self.cross_track = np.linalg.norm(perp, axis=1)
-        self.stop_points = centres[rows, allowed]
+        self.cross_track = norm2(perp)
+        self.stop_points = at(centres, rows, allowed)
         return v
 
     def _follow_cap(self, xy: np.ndarray, yaw: np.ndarray, along: np.ndarray) -> np.ndarray:
@@ -199,7 +200,7 @@ class EnvelopeTracker:
         # Faster than the rule itself allows (a leader that stopped hard): brake now.
         exact = np.full(n, np.inf)
         exact[who] = np.minimum.reduceat(rule.follow_speed(gap, v_lead, exact=True), first)
-        speed = np.linalg.norm(vel, axis=1)
+        speed = norm2(vel)
         self.emergency = (speed > exact) & (speed > self.CREEP)
         return cap
 
@@ -216,26 +217,26 @@ class EnvelopeTracker:
         ext = np.column_stack((rule.half_length * c + rule.half_width * s,
                                rule.half_length * s + rule.half_width * c)) + rule.margin
         ad, ae = np.abs(d), np.abs(e)
-        ext_fd = (ext[r] * ad).sum(axis=1) + (ext[leader] * ad).sum(axis=1)
-        ext_fe = (ext[r] * ae).sum(axis=1) + (ext[leader] * ae).sum(axis=1)
+        ext_fd = dot2(ext[r], ad) + dot2(ext[leader], ad)
+        ext_fe = dot2(ext[r], ae) + dot2(ext[leader], ae)
         seg = self.segment[r]
         xr, xl = xy[r], xy[leader]
         # Off the robot's line: measured from the robot once it is on line d, else from cell
         # v - 1's centre (on d), where its path joins the line.
         on_d = seg >= visit - 1
-        corner_d = ex.centres[r, np.maximum(visit - 1, 0)]
-        at = np.where(on_d[:, None], xr, corner_d)
+        corner_d = at(ex.centres, r, np.maximum(visit - 1, 0))
+        origin_d = np.where(on_d[:, None], xr, corner_d)
         straight = kind == FOLLOW_STRAIGHT
-        gone = ~straight & (((xl - at) * e).sum(axis=1) >= ext_fe)
-        through = (seg == visit) & ((self.dirs[r, visit] * d).sum(axis=1) > 0.999)
+        gone = ~straight & (dot2(xl - origin_d, e) >= ext_fe)
+        through = (seg == visit) & (dot2(at(self.dirs, r, visit), d) > 0.999)
         # Along d (every kind; a turning leader until it is off the line): from the robot on
         # line d, else from cell v - 1's centre plus the path there. A leader that came into
         # the cell across d (turning onto d, or off it) may settle back towards the robot
         # along d by its cross-track error: that much more room.
         keep = ((seg < visit) | through) & ~gone
-        across_d = (lead.leader_entry * d).sum(axis=1) < 0.999
+        across_d = dot2(lead.leader_entry, d) < 0.999
         to_d = np.maximum((visit - 1 - seg) * self.cell - along[r], 0.0)
-        gap_d = ((xl - at) * d).sum(axis=1) - ext_fd + np.where(on_d, 0.0, to_d) \
+        gap_d = dot2(xl - origin_d, d) - ext_fd + np.where(on_d, 0.0, to_d) \
             - np.where(across_d | ~straight, rule.cross_track, 0.0)
         # Along e (a train round a corner), from the line into the cell on: from cell v's
         # centre plus the path there, or from the robot once it has turned onto e. Before
@@ -243,15 +244,15 @@ class EnvelopeTracker:
         # on it is at least a cell along e: no jump where this one starts.
         turn = (kind == FOLLOW_TURN) & on_d & (seg <= visit)
         on_e = seg >= visit
-        origin_e = np.where(on_e[:, None], xr, ex.centres[r, visit])
+        origin_e = np.where(on_e[:, None], xr, at(ex.centres, r, visit))
         to_e = np.maximum((visit - seg) * self.cell - along[r], 0.0)
-        gap_e = ((xl - origin_e) * e).sum(axis=1) - ext_fe + np.where(on_e, 0.0, to_e)
+        gap_e = dot2(xl - origin_e, e) - ext_fe + np.where(on_e, 0.0, to_e)
         gap_d = np.where(keep, gap_d, np.inf)
         gap_e = np.where(turn, gap_e, np.inf)
         use = keep | turn
         by_d = gap_d <= gap_e
         gap = np.where(by_d, gap_d, gap_e)
-        v_lead = (vel[leader] * np.where(by_d[:, None], d, e)).sum(axis=1)
+        v_lead = dot2(vel[leader], np.where(by_d[:, None], d, e))
         return r[use], gap[use], v_lead[use]
 
 

@@ -88,3 +88,37 @@ def test_big_scene_compiles():
     spec, info = build_room_scene(inst.map, inst.starts, inst.goals, fidelity="planar")
     model = spec.compile()
     assert len(info.prefixes) == 128 and model.nu == 3 * 128
+
+
+def test_a_held_command_equals_the_step_by_step_one_and_walls_are_bodies_of_their_own():
+    """`hold_twists` + `actuate` (a tick's commands at once, written as views) give the
+    actuators what `command_twists` gives step by step; each wall is its own static body (the
+    broad phase then bounds walls one by one)."""
+    grid = room_map(12, np.random.default_rng(3))
+    inst = sample_instance(grid, 4, np.random.default_rng(3))
+    spec, _ = build_room_scene(inst.map, inst.starts, inst.goals, "planar", 0.3)
+    model = spec.compile()
+    walls = [model.geom(i) for i in range(model.ngeom) if model.geom(i).name.startswith("wall_")]
+    assert walls and len({int(g.bodyid[0]) for g in walls}) == len(walls)
+    assert all(model.body_jntnum[g.bodyid[0]] == 0 for g in walls)
+    a, b = mujoco.MjData(model), mujoco.MjData(model)
+    fa = MecanumFleet(model, _prefixes(model), "planar")
+    fb = MecanumFleet(model, _prefixes(model), "planar")
+    assert fa._yaw_slice is not None and fa._ctrl_slice is not None  # the fast path is taken
+    rng = np.random.default_rng(0)
+    dt = model.opt.timestep
+    for _ in range(20):
+        twists = rng.normal(0, 0.3, (4, 3))
+        for drive in fa.hold_twists(twists, dt, 4):
+            fa.actuate(a, drive)
+            ctrl_a = a.ctrl.copy()
+            fb.command_twists(b, twists, dt)
+            np.testing.assert_allclose(ctrl_a, b.ctrl, rtol=0, atol=1e-12)
+            mujoco.mj_step(model, a)
+            mujoco.mj_step(model, b)
+        np.testing.assert_allclose(fa.wheel_command, fb.wheel_command, atol=1e-12)
+
+
+def _prefixes(model) -> list[str]:
+    names = [model.body(i).name for i in range(model.nbody)]
+    return [name.removesuffix("base") for name in names if name.endswith("base")]
