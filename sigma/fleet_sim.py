@@ -31,7 +31,7 @@ from sigma.fleet import describe, run_fleet
 from sigma.fleet.backend import BackendFactory, MujocoBackend
 from sigma.fleet.runlog.live import DEFAULT_PORT
 from sigma.fleet.scenario import FIDELITIES, HANDOFFS, PLANNERS, SHIELDS, TRACKINGS, Scenario
-from sigma.paths import check_output_file
+from sigma.paths import check_output_file, write_output, writes_fail_not_kill
 
 
 def _stop_like_ctrl_c() -> None:
@@ -94,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     _stop_like_ctrl_c()
+    writes_fail_not_kill()  # past `ulimit -f`: a write error, said; not a silent SIGXFSZ
     try:
         check_output_file(args.summary_json, "--summary-json")
         scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario()
@@ -104,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
                                        **{k: v for k, v in overrides.items() if v is not None}},
                                       where="command line")
         out = args.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+        for name in ("run.mcap", "video.mp4") if scenario.video else ("run.mcap",):
+            check_output_file(out / name, "--out", folder_made_later=True)
         factory = make_backend(args.backend, args.config)
         if args.pace is not None and not (args.pace > 0 and math.isfinite(args.pace)):
             raise ValueError(f"--pace {args.pace}: must be a positive number")
@@ -133,14 +136,31 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # before the control loop began (planning, connecting)
         print("interrupted before the robots started", file=sys.stderr)
         return 130
-    print(describe(summary))
-    if args.summary_json:
-        try:
-            args.summary_json.write_text(json.dumps(summary, indent=2))
-        except OSError as exc:  # checked before the run; the folder may have gone since
-            print(f"error: cannot write {exc.filename}: {exc.strerror}", file=sys.stderr)
-            return 2
-    return 0 if summary["success"] else 1
+    return _report(summary, args.summary_json)
+
+
+def _report(summary: dict, summary_json: Path | None) -> int:
+    """Print the summary and write it to `summary_json`, whatever became of the log; a log
+    that could not be written, or is gone, is said (the summary then names none) and the exit
+    is 2, as for an output that cannot be written."""
+    log = summary.get("log")
+    if log and not Path(log).is_file():  # removed since the log was closed
+        summary["log"], summary["log_error"] = None, f"{log}: the file no longer exists"
+    shown = summary if summary.get("log") or not summary.get("log_error") else \
+        {**summary, "log": f"not written ({summary['log_error']})"}
+    print(describe(shown), flush=True)
+    code = 0 if summary["success"] else 1
+    if summary_json:
+        try:  # checked before the run; the folder may have gone since, the disk filled up
+            write_output(summary_json, json.dumps(summary, indent=2), "--summary-json")
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            code = 2
+    if summary.get("log_error"):
+        print(f"error: the run log could not be written: {summary['log_error']}",
+              file=sys.stderr)
+        code = 2
+    return code
 
 
 BACKENDS = ("mujoco", "hardware")

@@ -36,7 +36,9 @@ def describe(summary: dict) -> str:
            else "not measured (poses only)"),
         f"time               {summary['sim_s']:.1f} sim s in {summary['wall_s']:.1f} wall s "
         f"(real-time factor {summary['realtime_factor']:.1f})",
-        f"log                {summary['log']}",
+        "log                " + (f"not written ({summary['log_error']})"
+                                 if not summary.get("log") and summary.get("log_error")
+                                 else f"{summary['log']}"),
     ]
     if summary.get("estop"):
         lines.insert(1, f"E-STOP             {summary['estop']}")

@@ -62,10 +62,7 @@ def footprint_violations(log: RunLog, half_length: float, half_width: float,
     n = len(log.plan["paths"])
     height = int(np.asarray(log.grid).shape[0])
     cell = _cell_size(log)
-    times = np.array([t for t, _ in log.states])
-    pose = np.array([[(r["x"], r["y"], r["yaw"]) for r in robots] for _, robots in log.states
-                     if len(robots) == n])
-    times = times[: len(pose)]
+    times, pose = _poses(log, n)
     visits = _held_visits(log, n)
     count, problems = 0, []
     for r in range(n):  # a review, once per robot; vectorized over the run's poses
@@ -81,7 +78,18 @@ def footprint_violations(log: RunLog, half_length: float, half_width: float,
 
 
 def _cell_size(log: RunLog) -> float:
-    return float(json.loads(log.metadata.get("scenario", {}).get("cell_size", "0.3")))
+    """The run's cell size (m), from its scenario record; ValueError where it is no positive
+    number."""
+    raw = log.metadata.get("scenario", {}).get("cell_size", "0.3")
+    try:
+        value = json.loads(raw) if len(raw) <= 64 else None  # a number is short
+    except ValueError:
+        value = None
+    if isinstance(value, bool) or not isinstance(value, int | float) or \
+            not (np.isfinite(value) and value > 0):
+        raise ValueError(f"the log's scenario record: cell_size = {raw[:40]!r} is not a "
+                         f"positive number")
+    return float(value)
 
 
 def _held_visits(log: RunLog, n: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -350,10 +358,13 @@ def _follower_check(rule: SpacingRule, adg: ActionDependencyGraph, spans: tuple[
 
 
 def summarize_log(log: RunLog) -> dict:
+    """The run's summary recomputed from its log (`read_log` has skipped what does not fit
+    the plan; a frame of another fleet size, an event for a robot not there are passed over
+    here too)."""
     n = len(log.plan["paths"]) if log.plan else (len(log.states[-1][1]) if log.states else 0)
     arrival = [None] * n
     for e in log.events:
-        if e["kind"] == "arrived":
+        if e["kind"] == "arrived" and 0 <= e["robot"] < n:
             arrival[e["robot"]] = e["t"]
     contacts = [e for e in log.events if e["kind"] == "contact"]
     rr = sum(1 for e in contacts if e["detail"].startswith("robot-robot"))
@@ -362,9 +373,9 @@ def summarize_log(log: RunLog) -> dict:
     rw = None if hardware else sum(1 for e in contacts if e["detail"] == "robot-wall")
     # Distance driven per robot, from the recorded states.
     dist = np.zeros(n)
-    if len(log.states) > 1:
-        xy = np.array([[(r["x"], r["y"]) for r in robots] for _, robots in log.states])
-        dist = np.linalg.norm(np.diff(xy, axis=0), axis=2).sum(axis=0)
+    _, pose = _poses(log, n)
+    if len(pose) > 1:
+        dist = np.linalg.norm(np.diff(pose[..., :2], axis=0), axis=2).sum(axis=0)
     done = all(a is not None for a in arrival) and n > 0
     return {
         "success": bool(done and log.plan and log.plan["grid_success"]),

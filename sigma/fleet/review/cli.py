@@ -6,8 +6,12 @@ robots at once (hand-off runs) and that every recorded footprint stayed inside t
 robot held; the spacing rule's checks (footprints apart, the plan's order at every cell,
 followers' stopping distance); a per-robot table, a plot of the trajectories over the map, and
 a video re-rendered from the recorded poses (no re-simulation). A truncated log (a killed run)
-is read as far as it goes, and the review says what it recovered. Exit 0 where every check
-held, 1 where one broke, 2 where the log could not be reviewed.
+is read as far as it goes, and the review says what it recovered; a log past the reader's
+limits (`sigma.fleet.runlog.reader`: a decompression bomb, or a log bigger than the review takes
+by default, `--max-log-mb`) is read up to the limit. Exit 0 where the log is whole and every
+check held, 1 where a check broke, 2 where the log could not be reviewed (or an output could
+not be written), 3 where the log is incomplete or damaged and every check held on what it
+holds.
 """
 
 from __future__ import annotations
@@ -15,12 +19,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 from pathlib import Path
 
-from sigma.paths import check_output_file
+from sigma.paths import check_output_file, write_output, writes_fail_not_kill
 
-from ..runlog.reader import RunLog, read_log
+from ..runlog.reader import MAX_LOG_BYTES, RunLog, read_log
 from .checks import (
     exclusivity_violations,
     footprint_margin,
@@ -31,6 +36,9 @@ from .checks import (
 )
 from .plot import plot, rerender
 
+INCOMPLETE = 3
+"""The exit status of a review of an incomplete or damaged log whose checks all held."""
+
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sigma.fleet.review", description=__doc__,
@@ -39,17 +47,63 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plot", type=Path, help="PNG of the trajectories over the map")
     p.add_argument("--video", type=Path, help="MP4 re-rendered from the log")
     p.add_argument("--json", type=Path, help="write the recomputed summary as JSON")
+    p.add_argument("--max-log-mb", type=float, default=MAX_LOG_BYTES / 2**20,
+                   help=f"read at most this many MB of the log, uncompressed (default "
+                        f"{MAX_LOG_BYTES // 2**20}; a bigger log is reviewed up to there)")
     args = p.parse_args(argv)
+    writes_fail_not_kill()
     try:
         for option, out in (("--plot", args.plot), ("--video", args.video), ("--json", args.json)):
             check_output_file(out, option)
-        log = _open(args.log)
-        summary = summarize_log(log)
-        spacing = _rule(log, args.log)
+        if not (math.isfinite(args.max_log_mb) and args.max_log_mb > 0):
+            raise ValueError(f"--max-log-mb {args.max_log_mb}: must be a positive number")
+        log = _open(args.log, int(args.max_log_mb * 2**20))
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"{args.log}: {summary['robots']} robots, planner {summary['planner']}, "
+    try:
+        summary, broken = _review(log, args.log)
+    except (ValueError, KeyError, IndexError, TypeError) as exc:
+        # what the reader's checks of the content let through: said, never a traceback
+        what = str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
+        print(f"error: {args.log}: the review cannot use this log ({what})", file=sys.stderr)
+        return 2
+    try:
+        if args.plot:
+            plot(log, args.plot)
+            print(f"wrote {args.plot}")
+        if args.video:
+            frames = rerender(log, args.video)
+            print(f"wrote {args.video} ({frames} frames)")
+        if args.json:
+            write_output(args.json, json.dumps(summary, indent=2), "--json")
+    except (ValueError, RuntimeError) as exc:
+        print(f"error: {args.log}: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: cannot write {exc.filename or 'an output'} ({exc.strerror})",
+              file=sys.stderr)
+        return 2
+    if not log.complete or log.warnings:
+        covered = f"{log.states[-1][0]:.2f} s" if log.states else "no poses"
+        print(f"error: {args.log}: the log is "
+              + (f"incomplete ({log.problem})" if not log.complete else "damaged")
+              + (f"; {len(log.warnings)} warning{'s' * (len(log.warnings) != 1)} above"
+                 if log.warnings else "")
+              + f": the checks cover only what it holds (poses up to {covered})",
+              file=sys.stderr)
+    if broken:
+        return 1
+    return INCOMPLETE if not log.complete or log.warnings else 0
+
+
+def _review(log: RunLog, path: Path) -> tuple[dict, int]:
+    """The summary recomputed and every check printed; the summary and the checks broken.
+    ValueError (and what slipped past the reader's checks) where the log's content does not
+    allow it."""
+    summary = summarize_log(log)
+    spacing = spacing_rule(log)
+    print(f"{path}: {summary['robots']} robots, planner {summary['planner']}, "
           f"{summary['sim_s']:.1f} sim s, {summary['messages']} messages")
     print(f"success {summary['success']}, makespan {summary['makespan_steps']} steps / "
           + (f"{summary['makespan_s']:.2f} s" if summary["makespan_s"] is not None
@@ -61,44 +115,29 @@ def main(argv: list[str] | None = None) -> int:
     print(" robot  arrival (s)  distance (m)")
     for i, (a, d) in enumerate(zip(summary["arrival_s"], summary["distance_m"], strict=True)):
         print(f" {i:5d}  {'-' if a is None else f'{a:10.2f}':>11}  {d:12.2f}")
-    try:
-        if args.plot:
-            plot(log, args.plot)
-            print(f"wrote {args.plot}")
-        if args.video:
-            frames = rerender(log, args.video)
-            print(f"wrote {args.video} ({frames} frames)")
-    except ValueError as exc:
-        print(f"error: {args.log}: {exc}", file=sys.stderr)
-        return 2
-    if args.json:
-        args.json.write_text(json.dumps(summary, indent=2))
-    return 0 if not broken else 1
+    summary["log_problem"] = log.problem or None
+    summary["log_warnings"] = log.warnings
+    return summary, broken
 
 
-def _open(path: Path) -> RunLog:
-    """The log, with a plan in it; says on stdout where it is incomplete. ValueError and
-    FileNotFoundError name what is wrong."""
+def _open(path: Path, max_bytes: int = MAX_LOG_BYTES) -> RunLog:
+    """The log, with a plan in it; says on stdout where it is incomplete, and what it
+    skipped. ValueError and FileNotFoundError name what is wrong."""
     try:
-        log = read_log(path)
+        log = read_log(path, max_bytes=max_bytes)
     except OSError as exc:
         if isinstance(exc, FileNotFoundError):
             raise
         raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
     if log.plan is None:
-        raise ValueError(f"{path}: no plan in the log ({log.messages} messages read"
+        raise ValueError(f"{path}: no usable plan in the log ({log.messages} messages read"
                          + (f"; {log.problem}" if log.problem else "") + ")")
     if not log.complete:
         print(f"warning: {path} is incomplete ({log.problem}); recovered {log.messages} "
               f"messages up to t = {log.states[-1][0] if log.states else 0:.2f} s")
+    for warning in log.warnings:
+        print(f"warning: {path}: {warning}")
     return log
-
-
-def _rule(log: RunLog, path: Path):
-    try:
-        return spacing_rule(log)
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
 
 
 def _exclusivity(log: RunLog, summary: dict, spacing) -> int:
