@@ -7,8 +7,11 @@ picks it by name.
 - `mocap.Calibration`: Motive's Y-up frame -> the grid's z-up world, at this edge only.
 - `command_link`: the robot command link (PROTOCOL.md): sender, and the reference receiver a
   robot runs (`python -m hw_bridge.receiver`).
+- `integrity`: what each robot's tracked motion must satisfy (its drive's limits, the commands
+  sent); the stream's own checks live in `client` (docs/threats.md).
 - `backend.HardwareBackend`: `sigma.fleet`'s Backend protocol on all of the above, under the
-  same safety layer (`sigma.fleet.safety`) as every simulated run.
+  same safety layer (`sigma.fleet.safety`) as every simulated run; its `alarm()` names
+  tracking it no longer trusts.
 - `emulator`: Motive and the robots stood in by a MuJoCo fleet, over real sockets
   (`python -m hw_bridge.emulator --demo --out DIR`).
 - `estop`: `python -m hw_bridge.estop --config bridge.yaml` stops every robot from any terminal.

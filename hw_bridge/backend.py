@@ -6,6 +6,22 @@ Robot i of the fleet is `config.robots[i]`: its rigid body id in Motive and the 
 command receiver listens on; the command link's robot id is i. Everything the bridge receives
 (every mocap frame, raw, in Motive's frame) and sends (every command) is kept for the run log
 (`traffic()`).
+
+Tracking is not authenticated (docs/threats.md); what the bridge can check, it checks, and
+`alarm()` names the first thing it no longer trusts, which the fleet's safety layer turns into
+an e-stop of every robot (and the backend itself sends only zero twists from then on):
+
+- the stream (`client.NatNetClient`): frames from a source other than the server's data port,
+  two streams interleaved, a frame number that jumps;
+- a frozen stream: no new frame for `stream_timeout_s` (default: the watchdog's
+  `safety.stale_after_s`), or frames whose poses do not change at all for as long while robots
+  are commanded to move;
+- each robot's motion (`integrity.MotionCheck`): steps, turns and accelerations its drive
+  cannot make, and motion that does not follow the commands sent. A pose that fails is not
+  used.
+
+A rigid body whose quaternion is not a rotation (all zero, not of unit length, NaN) has no
+pose: its robot is not tracked in that frame (the watchdog stops it).
 """
 
 from __future__ import annotations
@@ -25,8 +41,16 @@ from sigma.fleet.runlog.channels import COMMANDS, MOCAP
 from .client import NatNetClient, Received
 from .command_link import CommandSender
 from .config import BridgeConfig
+from .integrity import MotionCheck, MotionLimits
+from .natnet import UNIT_TOLERANCE
 
 log = logging.getLogger(__name__)
+
+RECEIVER_STALL_S = 2.0
+"""The NatNet receiving thread not running for this long is a frozen stream too."""
+MOVING_MPS = 0.01
+MOVING_RAD_S = 0.05
+"""A commanded twist above these counts as 'commanded to move' (for the frozen-poses check)."""
 
 
 class WallClock:
@@ -76,7 +100,7 @@ class HardwareBackend:
         nat = config.natnet
         self.client = client or NatNetClient(
             nat.server, nat.command_port, nat.multicast, nat.group, nat.data_port, nat.local_ip,
-            nat.version, source=nat.source)
+            nat.version, source=nat.source, source_port=nat.source_port)
         self.sender = sender or CommandSender({i: tuple(link.address)
                                                for i, link in enumerate(links)},
                                               config.command_keys(n_robots), config.ttl_s)
@@ -106,6 +130,19 @@ class HardwareBackend:
         self.max_late_s = 0.0
         self.max_late_at = float("nan")
         """Run time (s, the backend's clock) at which the worst of the late ticks ended."""
+        self.stream_timeout_s = config.stream_timeout_s or config.safety.stale_after_s
+        """s without a new frame (or with frozen poses while robots are commanded to move)
+        after which the stream counts as frozen: the alarm."""
+        self.motion = MotionCheck(n_robots, MotionLimits.of(self.params), self.rigid_bodies)
+        self.invalid_poses = 0
+        """Rigid bodies of ours flagged tracked whose pose was no pose (a quaternion that is not
+        a rotation, a NaN): not used."""
+        self._raw = np.full((n_robots, 7), np.nan)  # the last frame's raw pose of each robot
+        self._poses_moved_at = -np.inf  # the last frame in which a robot's raw pose changed
+        self._moving_since: float | None = None  # commanded to move since (None: all still)
+        self._alarm = ""
+        self.alarm_at: float | None = None
+        """The backend's clock when the alarm was raised."""
         self._lock = threading.RLock()
         self._guard_stop = threading.Event()
         self._guard: threading.Thread | None = None
@@ -177,14 +214,16 @@ class HardwareBackend:
     def _guard_loop(self, period: float = 0.01) -> None:
         """Defence in depth beside the fleet's watchdog: every 10 ms, a robot whose pose is
         stale but which is still commanded to move gets zero twist at once, even if the fleet
-        loop is late (a slow planner step, a stalled log write)."""
+        loop is late (a slow planner step, a stalled log write); once the alarm is raised,
+        every robot does."""
         limit = self.config.safety.stale_after_s
         while not self._guard_stop.wait(period):
             with self._lock:
                 self._pump()
+                self._check_stream()
                 stale = self.clock.now() - self._stamp > limit
                 moving = np.abs(self._twists).max(axis=1) > 0
-                hit = stale & moving
+                hit = (stale | bool(self._alarm)) & moving
                 if hit.any():
                     self.guard_stops += int(hit.sum())
                     self._twists[hit] = 0.0
@@ -198,14 +237,68 @@ class HardwareBackend:
         # Rigid body id -> robot index (-1: a body that is not ours), vectorized.
         at = np.minimum(np.searchsorted(self._sorted_ids, bodies.ids), self.n_robots - 1)
         robots = np.where(self._sorted_ids[at] == bodies.ids, self._order[at], -1)
-        ok = (robots >= 0) & bodies.tracking_valid & np.isfinite(bodies.position).all(axis=1)
+        with np.errstate(invalid="ignore", over="ignore"):
+            unit = np.abs(np.linalg.norm(bodies.quaternion, axis=1) - 1.0) <= UNIT_TOLERANCE
+        pose = np.isfinite(bodies.position).all(axis=1) & unit
+        ok = (robots >= 0) & bodies.tracking_valid & pose
+        no_pose = (bodies.tracking_valid & ~pose) if bodies.no_pose is None \
+            else (bodies.no_pose | (bodies.tracking_valid & ~pose))
+        self.invalid_poses += int(((robots >= 0) & no_pose).sum())
         if not ok.any():
+            self._poses_moved_at = t  # none of ours tracked: lost (the watchdog), not frozen
             return
         idx = robots[ok]
+        raw = np.concatenate([bodies.position[ok], bodies.quaternion[ok]], axis=1)
+        if not np.array_equal(raw, self._raw[idx]):
+            self._poses_moved_at = t
+        self._raw[idx] = raw
         world = self.config.calibration.to_world(bodies.position[ok], bodies.quaternion[ok],
                                                  self.yaw_offset[idx])
+        accept, finding = self.motion.frame(idx, world, rec.frame.timestamp, t)
+        if finding:
+            self._raise(finding)
+        idx, world = idx[accept], world[accept]
         self._prev_xyyaw[idx], self._prev_stamp[idx] = self._xyyaw[idx], self._stamp[idx]
         self._xyyaw[idx], self._stamp[idx] = world, t
+
+    def _check_stream(self) -> None:
+        """The stream's own findings, and whether it froze (no new frame, its receiver not
+        running, or no pose changing while robots are commanded to move)."""
+        client = self.client
+        if client.alarm:
+            self._raise(client.alarm)
+        if self._alarm or not client.receiving:
+            if client.started and not client.receiving and not self._guard_stop.is_set():
+                self._raise("tracking stream frozen: the NatNet receiving thread stopped")
+            return
+        limit = self.stream_timeout_s
+        drained, last = client.drained_at, client.last_frame_at
+        if drained is not None and last is not None and drained - last > limit:
+            self._raise(f"tracking stream frozen: no new NatNet frame for {drained - last:.3f} "
+                        f"s (more than {limit:g} s)")
+            return
+        if drained is not None and client.clock() - drained > RECEIVER_STALL_S:
+            self._raise(f"tracking stream frozen: the NatNet receiver has not run for "
+                        f"{client.clock() - drained:.1f} s")
+            return
+        now = self.clock.now()
+        if self._moving_since is not None and np.isfinite(self._poses_moved_at):
+            frozen = now - max(self._poses_moved_at, self._moving_since)
+            if frozen > limit + self.config.pose_latency_s:
+                self._raise(f"tracking stream frozen: NatNet frames come, but no robot's pose "
+                            f"changed for {now - self._poses_moved_at:.2f} s while robots were "
+                            f"commanded to move (a replayed frame?)")
+
+    def _raise(self, reason: str) -> None:
+        """The alarm (the first reason stays): from now on every robot gets zero twist."""
+        if self._alarm:
+            return
+        self._alarm = reason
+        self.alarm_at = self.clock.now()
+        log.error("bridge alarm: %s", reason)
+        if np.abs(self._twists).max(initial=0.0) > 0:
+            self._twists[:] = 0.0
+            self._send(self._twists)
 
     def _proximity(self, now: float, valid: np.ndarray) -> None:
         """Robots closer than a chassis width: a contact as far as poses can tell."""
@@ -224,10 +317,19 @@ class HardwareBackend:
             self._send(self._twists)
 
     def _send(self, twists: np.ndarray) -> None:
+        if self._alarm:  # tracking not trusted: nothing moves any more
+            twists = np.zeros_like(twists)
         ids = np.arange(self.n_robots)
         self.commands_sent += self.sender.send(ids, twists)
         stamps = self.sender.last_stamps(ids).tolist()
         t = self.clock.now()
+        self.motion.command(twists, t)
+        moving = (np.linalg.norm(twists[:, :2], axis=1) > MOVING_MPS) \
+            | (np.abs(twists[:, 2]) > MOVING_RAD_S)
+        if not moving.any():
+            self._moving_since = None
+        elif self._moving_since is None:
+            self._moving_since = t
         self._traffic.append((t, COMMANDS, {
             "robots": ids, "stamp_us": stamps, "vx": twists[:, 0], "vy": twists[:, 1],
             "wz": twists[:, 2], "ttl_s": self.config.ttl_s, "flags": 0}))
@@ -309,7 +411,12 @@ class HardwareBackend:
         return {"link": self.link_stats()}
 
     def alarm(self) -> str:
-        return ""
+        """Why the run must stop ('' for nothing): the first finding of the stream, of a
+        robot's motion, or of a frozen stream (see the module's docstring)."""
+        with self._lock:
+            self._pump()
+            self._check_stream()
+            return self._alarm
 
     def report(self) -> list[str]:
         """What the link carried, and how late the control loop ran, for the printed summary."""
@@ -319,6 +426,11 @@ class HardwareBackend:
         lines = [f"bridge             {link['frames_received']} mocap frames in, "
                  f"{link['commands_sent']} {signed} commands out, "
                  f"{link['send_errors']} send errors" + (f"; NatNet: {natnet}" if natnet else "")]
+        track = link["tracking"]
+        lines.append(f"tracking           {track['implausible_poses']} implausible poses, "
+                     f"{track['invalid_poses']} invalid (no rotation), "
+                     f"{track['foreign_frames']} frames from other sources"
+                     + (f"; ALARM: {track['alarm']}" if track["alarm"] else ""))
         loop = link["loop"]
         lines.append(f"control loop       {loop['late_ticks']} of {loop['ticks']} ticks late"
                      + (f" (at most {loop['max_late_ms']:.1f} ms, at t = "
@@ -332,6 +444,14 @@ class HardwareBackend:
                 "guard_stops": self.guard_stops,
                 "send_errors": self.sender.send_errors,
                 "natnet": dict(self.client.stats),
+                "tracking": {"alarm": self._alarm or None,
+                             "alarm_at_s": None if self.alarm_at is None
+                             else round(self.alarm_at, 3),
+                             "implausible_poses": self.motion.rejected,
+                             "invalid_poses": self.invalid_poses,
+                             "foreign_frames": sum(self.client.foreign.values()),
+                             "alerts": dict(self.client.alerts),
+                             "stream_timeout_s": self.stream_timeout_s},
                 "loop": {"ticks": self.ticks, "late_ticks": self.late_ticks,
                          "max_late_ms": round(self.max_late_s * 1000, 1),
                          "max_late_at_s": None if self.late_ticks == 0

@@ -34,7 +34,9 @@ import logging
 import math
 import os
 import secrets
+import select
 import socket
+import stat
 import struct
 import threading
 import time
@@ -61,7 +63,8 @@ FLAG_ESTOP = 0x01  # stop now and latch until a RESUME
 FLAG_RESUME = 0x02  # clear a latched E-STOP; then an ordinary command
 KNOWN_FLAGS = FLAG_ESTOP | FLAG_RESUME
 MAX_ROBOT_ID = 0xFFFF
-MAX_TTL_MS = 0xFFFF
+MAX_TTL_MS = 1000
+"""The longest time-to-live a packet may carry (1 s): what a replayed or last command can cost."""
 MAX_STAMP = (1 << 64) - 1
 DEFAULT_TTL_S = 0.3
 DEFAULT_WINDOW_S = 2.0
@@ -72,6 +75,29 @@ at most its TTL."""
 
 MAX_WINDOW_S = 3600.0
 """The widest acceptance window a receiver takes (a wider one would all but disable it)."""
+
+DEFAULT_START_MARGIN_S = 0.25
+"""A receiver accepts no packet (E-STOPs aside) stamped before its own start plus this margin:
+a packet captured before a restart is older than that, so it cannot be replayed to the
+restarted robot (PROTOCOL.md). It must exceed the fleet clock's largest lead over the robot's
+(NTP / chrony: milliseconds)."""
+
+DEFAULT_RCVBUF = 4 << 20
+"""Bytes of kernel receive buffer a receiver asks for: at about 830 bytes a queued 48-byte
+datagram, 4 MiB hold some 100 ms of a 100k packets/s flood between two reads (Linux caps it at
+net.core.rmem_max; `RobotReceiver.rcvbuf` is what was granted)."""
+
+DEFAULT_SOURCE_RATE = 500.0
+"""Datagrams per second a receiver takes from one source address and port before it drops
+that source's datagrams unread (before the HMAC): the fleet sends one a tick."""
+DEFAULT_SOURCE_BURST = 100
+MAX_SOURCES = 256
+"""Sources with a budget of their own; past that, new sources share one budget."""
+SOURCE_IDLE_S = 2.0
+"""A source silent this long gives its place in the table up to a new one."""
+
+MAX_KEY_FILE_BYTES = 4096
+"""A key file is 65 bytes; a larger one is not a key file (and is never read whole)."""
 
 # <: little-endian, no padding. magic, version, flags, robot id, stamp, ttl_ms, reserved, vx vy wz
 _BODY = struct.Struct("<4sBBHQHH3f")
@@ -104,12 +130,15 @@ class Reason(StrEnum):
     UNKNOWN_FLAGS = "unknown_flags"
     RESERVED_NONZERO = "reserved_nonzero"
     TTL_ZERO = "ttl_zero"
+    TTL_TOO_LONG = "ttl_too_long"  # more than MAX_TTL_MS
     NON_FINITE_TWIST = "non_finite_twist"
     OUT_OF_RANGE = "out_of_range"  # encoding only: a field does not fit its wire type
     OTHER_ROBOT = "other_robot"
     OLD_STAMP = "old_stamp"
     DUPLICATE_STAMP = "duplicate_stamp"
     OUTSIDE_WINDOW = "outside_window"
+    BEFORE_START = "before_start"  # stamped before the receiver started (+ its margin)
+    RATE_LIMITED = "rate_limited"  # its source sent more than its budget: dropped unread
 
 
 class CommandLinkError(ValueError):
@@ -168,22 +197,60 @@ def _check_key(key: bytes, where: str = "key") -> bytes:
     return bytes(key)
 
 
-def load_key(path: str | Path) -> bytes:
-    """A key file: 64 hexadecimal digits (32 bytes), as `write_key` writes it. Errors name the
-    file and never quote its contents."""
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def read_key_text(path: str | Path, limit: int = MAX_KEY_FILE_BYTES) -> str:
+    """The text of a key file, read safely: a regular file (a symbolic link to one is fine) of
+    at most `limit` bytes. A device (/dev/zero), a FIFO, a directory or a socket is refused
+    without reading it, or blocking on it; errors are one line naming the file."""
     path = Path(path)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) \
+        | getattr(os, "O_CLOEXEC", 0)
     try:
-        text = path.read_text(encoding="ascii").strip()
+        fd = os.open(path, flags)  # O_NONBLOCK: opening a FIFO does not wait for a writer
     except FileNotFoundError:
         raise ValueError(f"{path}: no such key file (python -m hw_bridge.keygen {path} "
                          f"writes one)") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: not a readable key file ({type(exc).__name__})") from None
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot open the key file ({exc.strerror or exc})") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise ValueError(f"{path}: not a key file: {_file_kind(info.st_mode)}, not a "
+                             f"regular file of {2 * KEY_SIZE} hexadecimal digits")
+        if info.st_size > limit:
+            raise ValueError(f"{path}: not a key file: {info.st_size} bytes, a key file holds "
+                             f"{2 * KEY_SIZE} hexadecimal digits")
+        if os.name == "posix" and info.st_mode & 0o077:
+            logger.warning("%s: the key file is readable by others (chmod 600 it)", path)
+        data = os.read(fd, limit + 1)
+    except OSError as exc:
+        raise ValueError(f"{path}: not a readable key file ({exc.strerror or exc})") from None
+    finally:
+        os.close(fd)
+    if len(data) > limit:  # grew while being read
+        raise ValueError(f"{path}: not a key file: more than {limit} bytes")
+    try:
+        return data.decode("ascii")
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: a key file holds {2 * KEY_SIZE} hexadecimal digits "
+                         f"(python -m hw_bridge.keygen writes one)") from None
+
+
+def load_key(path: str | Path) -> bytes:
+    """A key file: 64 hexadecimal digits (32 bytes), as `write_key` writes it, from a regular
+    file (`read_key_text`). Errors name the file and never quote its contents."""
+    text = read_key_text(path).strip()
     if len(text) != 2 * KEY_SIZE or any(c not in "0123456789abcdefABCDEF" for c in text):
         raise ValueError(f"{path}: a key file holds {2 * KEY_SIZE} hexadecimal digits "
                          f"(python -m hw_bridge.keygen writes one)")
-    if os.name == "posix" and path.stat().st_mode & 0o077:
-        logger.warning("%s: the key file is readable by others (chmod 600 it)", path)
     return bytes.fromhex(text)
 
 
@@ -241,7 +308,7 @@ def _validated(robot_ids, stamps, twists, ttl_ms, flags):
     def first_bad(mask: np.ndarray) -> int:
         return int(ids[int(np.argmax(mask))])
 
-    for name, arr, hi in (("robot id", ids, MAX_ROBOT_ID), ("ttl_ms", ttl, MAX_TTL_MS),
+    for name, arr, hi in (("robot id", ids, MAX_ROBOT_ID), ("ttl_ms", ttl, 0xFFFF),
                           ("flags", flg, 0xFF)):
         bad = (arr < 0) | (arr > hi)
         if bad.any():
@@ -251,6 +318,10 @@ def _validated(robot_ids, stamps, twists, ttl_ms, flags):
             )
     if (ttl == 0).any():
         raise CommandLinkError(Reason.TTL_ZERO, f"ttl_ms 0 for robot {first_bad(ttl == 0)}")
+    if (ttl > MAX_TTL_MS).any():
+        i = int(np.argmax(ttl > MAX_TTL_MS))
+        raise CommandLinkError(Reason.TTL_TOO_LONG, f"ttl_ms {int(ttl[i])} for robot "
+                               f"{int(ids[i])}: at most {MAX_TTL_MS} ms")
     both = (flg & KNOWN_FLAGS) == KNOWN_FLAGS
     if both.any():
         raise CommandLinkError(
@@ -314,7 +385,8 @@ def encode_many(robot_ids, stamps, twists, ttl_ms, flags=0,
 
 def decode(data: bytes, key: bytes) -> CommandPacket:
     """Parse, authenticate and validate one datagram; raises CommandLinkError naming what is
-    wrong. Checks, in this order: size, magic, version, tag, flags, reserved field, ttl, twist.
+    wrong. Checks, in this order: size, magic, version, tag, flags, reserved field, ttl (1 to
+    MAX_TTL_MS), twist.
     A bad tag on a packet whose fields are otherwise valid carries the unauthenticated packet
     (`CommandLinkError.packet`): the receiver honours an E-STOP even then."""
     n = len(data)
@@ -336,7 +408,9 @@ def decode(data: bytes, key: bytes) -> CommandPacket:
     elif reserved:
         problem = (Reason.RESERVED_NONZERO, f"reserved field is {reserved}, not 0")
     elif ttl_ms == 0:
-        problem = (Reason.TTL_ZERO, "ttl 0 ms (must be 1..65535)")
+        problem = (Reason.TTL_ZERO, f"ttl 0 ms (must be 1..{MAX_TTL_MS})")
+    elif ttl_ms > MAX_TTL_MS:
+        problem = (Reason.TTL_TOO_LONG, f"ttl {ttl_ms} ms (must be 1..{MAX_TTL_MS})")
     elif not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(wz)):
         problem = (Reason.NON_FINITE_TWIST, f"non-finite twist {[vx, vy, wz]}")
     packet = CommandPacket(robot_id, stamp, vx, vy, wz, ttl_ms, flags)
@@ -498,7 +572,8 @@ class CommandSender:
 CommandState = Literal["idle", "active", "expired", "estop"]
 
 _RECV_BUFFER = 65536  # larger than any datagram, so that an oversized one is seen whole
-_MAX_DATAGRAMS_PER_POLL = 4096  # a flood cannot keep poll() from returning
+_warned_rcvbuf = False
+_MAX_DATAGRAMS_PER_POLL = 8192  # a flood cannot keep poll() from returning
 
 
 @dataclass(frozen=True, eq=False)
@@ -519,9 +594,18 @@ class RobotReceiver:
     """The robot end: a non-blocking UDP socket and the TTL / timestamp / E-STOP state machine.
 
     Call :meth:`poll` at the control rate; it never blocks and never raises on bad input.
+    Between polls, :meth:`wait` sleeps on the socket and drains it as datagrams come (what the
+    reference receiver does: a flood then never fills the kernel's buffer between two polls).
     ``key`` is the robot's key (`INSECURE`: accept unsigned packets only, logged as a warning).
     Times come from ``clock`` (seconds, monotonic: reception times and TTLs) and ``clock_us``
-    (the wall clock in microseconds: the acceptance window of `window_s` around it).
+    (the wall clock in microseconds: the acceptance window of `window_s` around it, and the
+    start: no packet but an E-STOP stamped before `start_margin_s` after the receiver started
+    is taken, so that nothing captured before a restart replays after it).
+
+    Floods: each source (address, port) has a budget of `source_rate` datagrams a second
+    (`source_burst` at once); a source over it has its datagrams dropped unread, before the
+    HMAC (``rejected["rate_limited"]``), so a flood costs a receive and a dictionary look-up a
+    datagram. The socket asks for `rcvbuf` bytes of kernel buffer (`self.rcvbuf`: granted).
     """
 
     def __init__(
@@ -532,11 +616,21 @@ class RobotReceiver:
         clock: Callable[[], float] = time.monotonic,
         clock_us: Callable[[], int] = wall_us,
         window_s: float = DEFAULT_WINDOW_S,
+        start_margin_s: float = DEFAULT_START_MARGIN_S,
+        source_rate: float = DEFAULT_SOURCE_RATE,
+        source_burst: int = DEFAULT_SOURCE_BURST,
+        rcvbuf: int = DEFAULT_RCVBUF,
     ):
         if not 0 <= robot_id <= MAX_ROBOT_ID:
             raise ValueError(f"robot id {robot_id} out of range 0..{MAX_ROBOT_ID}")
         if not 0 < window_s <= MAX_WINDOW_S:
             raise ValueError(f"window_s must be in (0, {MAX_WINDOW_S:g}] s, got {window_s}")
+        if not 0 <= start_margin_s <= window_s:
+            raise ValueError(f"start_margin_s must be in [0, window_s = {window_s:g}] s, got "
+                             f"{start_margin_s}")
+        if not (source_rate > 0 and source_burst >= 1):
+            raise ValueError(f"source_rate ({source_rate}) and source_burst ({source_burst}) "
+                             f"must be positive")
         self.robot_id = robot_id
         self._key = _check_key(key)
         if self._key == INSECURE:
@@ -547,39 +641,109 @@ class RobotReceiver:
         self._window_us = round(window_s * 1e6)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
+            if rcvbuf:
+                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(rcvbuf))
             self._sock.bind(bind)
             self._sock.setblocking(False)
         except OSError:
             self._sock.close()
             raise
+        self.rcvbuf = self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        """The kernel's receive buffer, bytes (Linux reports twice what it books for data)."""
+        global _warned_rcvbuf
+        if rcvbuf and self.rcvbuf < rcvbuf and not _warned_rcvbuf:
+            _warned_rcvbuf = True  # once a process: every receiver here gets the same
+            logger.warning("robot %d: receive buffer %d bytes, %d asked for (raise "
+                           "net.core.rmem_max): a flood between two reads drops real "
+                           "commands sooner", robot_id, self.rcvbuf, rcvbuf)
         self.address: tuple[str, int] = self._sock.getsockname()
         self.rejected: Counter[str] = Counter()
         self.accepted = 0
         self.unsigned_estops = 0
         """E-STOPs obeyed although their tag was wrong (fail-safe)."""
+        self.started_us = int(self._clock_us())
+        self.not_before_us = self.started_us + round(start_margin_s * 1e6)
+        """Stamps at or before this are refused (E-STOPs aside) until one is accepted."""
         self._last_stamp: int | None = None
         self._last_rx: float | None = None  # reception time of the newest accepted packet
         self._command: CommandPacket | None = None  # newest command while not latched
         self._command_rx = 0.0
         self._estop = False
+        self._source_rate = float(source_rate)
+        self._source_burst = float(source_burst)
+        self._budgets: dict[object, list[float]] = {}
+        """source -> [datagrams it may still send, when its budget was last filled]"""
+        self._shared = [self._source_burst, 0.0]  # sources beyond MAX_SOURCES
 
     @property
     def estopped(self) -> bool:
         return self._estop
 
     def poll(self) -> Command:
-        """Drain pending datagrams, then return the twist to apply now."""
+        """Drain pending datagrams (at most a bounded number), then return the twist to apply
+        now."""
         now = self._clock()
-        for _ in range(_MAX_DATAGRAMS_PER_POLL):
+        self._drain(now)
+        return self.current(now)
+
+    def wait(self, timeout: float) -> None:
+        """Sleep up to `timeout` s on the socket, handling datagrams as they come: a receiver
+        that waits here between polls keeps the kernel's buffer empty under a flood."""
+        end = time.monotonic() + max(0.0, timeout)
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return
             try:
-                data, source = self._sock.recvfrom(_RECV_BUFFER)
+                ready, _, _ = select.select([self._sock], [], [], left)
+            except (OSError, ValueError):  # closed under us
+                return
+            if ready:
+                self._drain(self._clock())
+
+    def _drain(self, now: float) -> int:
+        """Read up to `_MAX_DATAGRAMS_PER_POLL` datagrams; returns how many were read."""
+        recv = self._sock.recvfrom
+        budgets = self._budgets
+        limited = 0
+        n = 0
+        while n < _MAX_DATAGRAMS_PER_POLL:
+            try:
+                data, source = recv(_RECV_BUFFER)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as e:  # e.g. an ICMP error reported on the socket
                 logger.debug("receive error: %s", e)
                 break
+            n += 1
+            budget = budgets.get(source)
+            if budget is None:
+                budget = self._admit(source, now)
+            if budget[1] != now:  # refilled once a drain, at the source's rate
+                budget[0] = min(self._source_burst,
+                                budget[0] + (now - budget[1]) * self._source_rate)
+                budget[1] = now
+            if budget[0] < 1.0:
+                limited += 1  # dropped unread: no HMAC for a source over its budget
+                continue
+            budget[0] -= 1.0
             self.handle(data, now, source)
-        return self.current(now)
+        if limited:
+            self.rejected[str(Reason.RATE_LIMITED)] += limited
+        return n
+
+    def _admit(self, source: object, now: float) -> list[float]:
+        """The budget of a source seen for the first time (the shared one when the table is
+        full of sources heard from within SOURCE_IDLE_S)."""
+        if len(self._budgets) >= MAX_SOURCES:
+            idle = [s for s, (_, t) in self._budgets.items() if now - t > SOURCE_IDLE_S]
+            for s in idle:
+                del self._budgets[s]
+            if len(self._budgets) >= MAX_SOURCES:
+                return self._shared
+        budget = [self._source_burst, now]
+        self._budgets[source] = budget
+        return budget
 
     def handle(self, data: bytes, now: float, source: object = None) -> bool:
         """Process one datagram received at ``now``; returns whether it was obeyed."""
@@ -598,7 +762,8 @@ class RobotReceiver:
             return self._reject(e.reason, source, str(e))
         if packet.robot_id != self.robot_id:
             return self._reject(Reason.OTHER_ROBOT, source, f"packet for robot {packet.robot_id}")
-        newer = self._last_stamp is None or packet.stamp > self._last_stamp
+        newer = packet.stamp > (self.not_before_us if self._last_stamp is None
+                                else self._last_stamp)
         if packet.estop:  # authentic: obeyed even when late or repeated
             self.accepted += 1
             self._last_rx = now
@@ -607,6 +772,11 @@ class RobotReceiver:
             self._latch(packet, "signed")
             return True
         if not newer:
+            if self._last_stamp is None:
+                return self._reject(Reason.BEFORE_START, source,
+                                    f"stamp {packet.stamp} not after this receiver's start "
+                                    f"{self.started_us} + margin (a replay across a restart, "
+                                    f"or a sender's clock behind)")
             reason = Reason.DUPLICATE_STAMP if packet.stamp == self._last_stamp \
                 else Reason.OLD_STAMP
             return self._reject(reason, source, f"stamp {packet.stamp} after {self._last_stamp}")

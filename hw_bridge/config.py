@@ -4,22 +4,26 @@ the safety limits. Unknown keys and bad values are refused naming the key.
 
     natnet:      {server: 127.0.0.1, command_port: 1510, multicast: false,
                   group: 239.255.42.99, data_port: 1511, local_ip: 127.0.0.1, version: [4, 1],
-                  source: null}
+                  source: null, source_port: null}
     calibration: {offset: [0.0, 0.0, 0.0], yaw_deg: 0.0, up_axis: y}
     robots:      [{rigid_body: 1, address: [192.168.1.51, 9100], yaw_offset_deg: 0.0,
                    key_file: null}, ...]
     command:     {ttl_s: 0.3, key_file: fleet.key, insecure: false}
     safety:      {stale_after_s: 0.1, max_speed: 0.5, max_yaw_rate: 2.5, max_accel: 2.0,
                   max_yaw_accel: 10.0, geofence: null, geofence_margin: 0.3,
-                  pose_latency_s: 0.02}
+                  pose_latency_s: 0.02, stream_timeout_s: null}
     start_tolerance_m: 0.1
     connect_timeout_s: 5.0
 
 Robot i of the fleet (scenario order) is `robots[i]`. With `geofence: null` the fence is the
 map's bounds widened by `geofence_margin`. `pose_latency_s` is how old a pose is when the
 fleet acts on it, plus the command link's delay (Motive's latency, the network): it enters the
-spacing rule's reaction time (`sigma.fleet.spacing`), so followers keep further back. The
-command link signs every packet with
+spacing rule's reaction time (`sigma.fleet.spacing`), so followers keep further back.
+`stream_timeout_s` is how long the tracking stream may stay frozen (no new frame) before the
+bridge's alarm e-stops the run (null: `stale_after_s`, the watchdog's time; the watchdog stops
+the robots meanwhile either way). `natnet.source_port` is the port frames must come from (null:
+the data port the server announces, Motive's data port). The command link signs every packet
+with
 `command.key_file` (a robot's own `key_file` overrides it; `python -m hw_bridge.keygen FILE`
 writes one); relative key paths are relative to the YAML file's folder. Running without a key
 is an explicit choice: `command.insecure: true`.
@@ -33,7 +37,7 @@ from pathlib import Path
 from sigma.fleet.safety import SafetyLimits
 from sigma.yamlconf import build_strict, read_mapping
 
-from .command_link import INSECURE, load_key
+from .command_link import INSECURE, MAX_TTL_MS, load_key
 from .mocap import Calibration
 
 
@@ -50,11 +54,17 @@ class NatNetConfig:
     source: str | None = None
     """The address frames must come from; None: `server` (Motive sends unicast and multicast
     from its own address). Datagrams from anywhere else are dropped."""
+    source_port: int | None = None
+    """The port frames must come from; None: the data port the server announces in its server
+    info (Motive streams from its data port, unicast and multicast)."""
 
     def __post_init__(self) -> None:
-        for key in ("command_port", "data_port"):
-            if not 0 < int(getattr(self, key)) < 65536:
-                raise ValueError(f"natnet.{key} = {getattr(self, key)}: not a UDP port")
+        for key in ("command_port", "data_port", "source_port"):
+            value = getattr(self, key)
+            if value is None and key == "source_port":
+                continue
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 < value < 65536:
+                raise ValueError(f"natnet.{key} = {value!r}: not a UDP port")
         if self.version is not None and (len(self.version) != 2 or self.version[0] < 3):
             raise ValueError(f"natnet.version = {list(self.version)}: expected [major, minor] "
                              f"with major >= 3")
@@ -85,6 +95,8 @@ class BridgeConfig:
     geofence_margin: float = 0.3
     pose_latency_s: float = 0.02
     """s from a robot's motion to the fleet's command reaching it: mocap latency plus link."""
+    stream_timeout_s: float | None = None
+    """s the tracking stream may stay frozen before the alarm; None: `safety.stale_after_s`."""
     ttl_s: float = 0.3
     start_tolerance_m: float = 0.1
     connect_timeout_s: float = 5.0
@@ -109,8 +121,13 @@ class BridgeConfig:
             raise ValueError(f"robots: rigid body ids {ids} are not distinct")
         if not 0.0 <= self.pose_latency_s <= 1.0:
             raise ValueError(f"safety.pose_latency_s = {self.pose_latency_s}: between 0 and 1 s")
-        if not 0.02 <= self.ttl_s <= 65.0:
-            raise ValueError(f"command.ttl_s = {self.ttl_s}: between 0.02 and 65 s")
+        if self.stream_timeout_s is not None and not 0.0 < self.stream_timeout_s <= 10.0:
+            raise ValueError(f"safety.stream_timeout_s = {self.stream_timeout_s}: between 0 and "
+                             f"10 s, or null (the watchdog's stale_after_s)")
+        if not 0.02 <= self.ttl_s <= MAX_TTL_MS / 1000:
+            raise ValueError(f"command.ttl_s = {self.ttl_s}: between 0.02 and "
+                             f"{MAX_TTL_MS / 1000:g} s (a command outlives its sender by its "
+                             f"TTL: PROTOCOL.md)")
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "bridge config",
@@ -139,6 +156,11 @@ class BridgeConfig:
         latency = safety.pop("pose_latency_s", 0.02)
         if not isinstance(latency, int | float) or isinstance(latency, bool):
             raise ValueError(f"{where}: safety.pose_latency_s must be a number, got {latency!r}")
+        timeout = safety.pop("stream_timeout_s", None)
+        if timeout is not None and (not isinstance(timeout, int | float)
+                                    or isinstance(timeout, bool)):
+            raise ValueError(f"{where}: safety.stream_timeout_s must be a number or null, got "
+                             f"{timeout!r}")
         lim = build_strict(SafetyLimits, safety, f"{where}: safety", tuples)
         command = section("command")
         unknown = sorted(set(command) - {"ttl_s", "key_file", "insecure"})
@@ -168,6 +190,7 @@ class BridgeConfig:
         try:
             return cls(robots=tuple(links), natnet=nat, calibration=cal, safety=lim,
                        geofence_margin=margin, pose_latency_s=float(latency),
+                       stream_timeout_s=None if timeout is None else float(timeout),
                        ttl_s=float(command.get("ttl_s", 0.3)),
                        start_tolerance_m=float(data.get("start_tolerance_m", 0.1)),
                        connect_timeout_s=float(data.get("connect_timeout_s", 5.0)),
@@ -200,6 +223,7 @@ class BridgeConfig:
         safety["geofence"] = list(self.safety.geofence) if self.safety.geofence else None
         safety["geofence_margin"] = self.geofence_margin
         safety["pose_latency_s"] = self.pose_latency_s
+        safety["stream_timeout_s"] = self.stream_timeout_s
         nat = asdict(self.natnet)
         nat["version"] = list(self.natnet.version) if self.natnet.version else None
         return {

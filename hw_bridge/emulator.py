@@ -6,15 +6,24 @@ robot obeys the command link like firmware would (`RobotReceiver`: signatures, T
 e-stop) on the address the bridge config gives it. Motive's side answers NatNet's command
 channel (connect, keep-alive, bitstream requests) and streams the robots' poses as frames of
 the chosen NatNet version, in Motive's Y-up frame (the inverse of the config's calibration),
-with configurable noise, latency, dropped frames and lost rigid bodies.
+with configurable noise, latency, dropped frames and lost rigid bodies. Frames leave from the
+data port and replies from the command port, as Motive sends them.
+
+It can also stand in for an attacker (issue 40): `--forge START_S` copies the frame it streams
+at that time and, from then on, sends the copy again and again to the bridge at `--forge-rate`
+Hz with ever higher frame numbers, from another port of the server's address (what any local
+process can do), or with `--forge-from server` from the server's own data port (what a forger
+who can spoof addresses does); the real stream goes on beside it.
 
     python -m hw_bridge.emulator --scenario S.yaml --config bridge.yaml [--natnet 4.1]
         [--rate 120] [--noise 0.0005] [--latency 0.005] [--drop 0.0] [--lose 2:3.0:1.5]
+        [--forge 2.0 [--forge-rate 240] [--forge-from port|server]] [--stats-json FILE]
     python -m hw_bridge.emulator --demo --out DIR [--robots 4] [--natnet 3.0] ...
 
 `--demo` starts both sides as separate processes (this emulator, and
 `python -m sigma.fleet_sim --backend hardware --config DIR/bridge.yaml`), runs a small scenario
-end to end, writes DIR/run.mcap, prints the summary and exits 0 on success.
+end to end, writes DIR/run.mcap, prints the summary and the emulator's own count of contacts
+(DIR/emulator.json), and exits 0 on success.
 """
 
 from __future__ import annotations
@@ -26,11 +35,12 @@ import logging
 import select
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -74,6 +84,15 @@ class EmulatorOptions:
     control_hz: float = 200.0
     """Rate at which the emulated firmware reads its commands."""
     seed: int = 0
+    forge_at: float | None = None
+    """s from the first connection at which a forger starts sending copies of the frame
+    streamed then (None: no forger)."""
+    forge_rate_hz: float = 240.0
+    forge_from: str = "port"
+    """'port': from another port of the server's address (any local process can); 'server':
+    from the server's own data port (a forger who spoofs the source)."""
+    forge_ahead: int = 1000
+    """How far ahead of the real frame number the forged numbers start."""
 
     def __post_init__(self) -> None:
         natnet.check_version(self.version)
@@ -93,6 +112,11 @@ class EmulatorOptions:
             if start < 0 or duration <= 0:
                 raise ValueError(f"blackout {start}:{duration}: needs start >= 0 s and "
                                  f"duration > 0 s")
+        if self.forge_at is not None and not (self.forge_at >= 0 and self.forge_rate_hz > 0):
+            raise ValueError(f"forge {self.forge_at} at {self.forge_rate_hz} Hz: needs start "
+                             f">= 0 s and a positive rate")
+        if self.forge_from not in ("port", "server"):
+            raise ValueError(f"forge_from {self.forge_from!r}: 'port' or 'server'")
 
     def check_robots(self, n: int) -> None:
         """Every robot `lose` names must be one of the scenario's `n`."""
@@ -116,6 +140,9 @@ class EmulatorStats:
     clients: int = 0
     commands_accepted: int = 0
     rejected: dict = field(default_factory=dict)
+    forged_sent: int = 0
+    robot_robot_contacts: int = 0
+    robot_wall_contacts: int = 0
 
 
 class MotiveEmulator:
@@ -137,20 +164,40 @@ class MotiveEmulator:
         self.rigid_bodies = np.array([r.rigid_body for r in links], dtype=np.int32)
         self.yaw_offset = np.radians([r.yaw_offset_deg for r in links])
         keys = config.command_keys(self.n)
-        self.receivers = [RobotReceiver(i, keys[i], bind=tuple(r.address))
+        # The emulated robots keep the fleet's clock (one computer): no clock lead for the
+        # start margin to cover.
+        self.receivers = [RobotReceiver(i, keys[i], bind=tuple(r.address), start_margin_s=0.0)
                           for i, r in enumerate(links)]
         nat = config.natnet
         self.command_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.command_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.command_socket.bind((nat.server, nat.command_port))
         self.command_socket.setblocking(False)
+        # Motive streams from its data port (unicast and multicast alike); in multicast the
+        # port is shared with the receivers on this computer.
         self.data_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if nat.multicast:
+            self.data_socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.data_socket.bind((nat.server, nat.data_port))
+        self.forge_socket: socket.socket | None = None
+        if options.forge_at is not None and options.forge_from == "port":
+            self.forge_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.forge_socket.bind((nat.server, 0))  # the server's address, another port
+        self._forged: bytearray | None = None
+        self._forge_number = 0
+        self._next_forge = 0.0
         if nat.multicast:
             self.data_socket.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
             self.data_socket.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
             self.data_socket.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF,
                                         socket.inet_aton(nat.local_ip))
         self.data_socket.setblocking(False)
+        if self.forge_socket is not None:
+            self.forge_socket.setblocking(False)
+            if nat.multicast:
+                self.forge_socket.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+                self.forge_socket.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF,
+                                             socket.inet_aton(nat.local_ip))
         self.rng = np.random.default_rng(options.seed)
         self.clients: dict[tuple[str, int], _Client] = {}
         self.version = options.version
@@ -262,18 +309,47 @@ class MotiveEmulator:
         return natnet.build_frame(self.version, self._frame, bodies, t, marker_sets=sets,
                                   labeled_markers=mpos, clock_ticks=ticks, transmit_ticks=ticks)
 
+    def _targets(self, now: float) -> list[tuple[str, int]]:
+        nat = self.config.natnet
+        return [(nat.group, nat.data_port)] if nat.multicast else \
+            [c.address for c in self.clients.values() if now - c.last_seen < 10.0]
+
     def _send_due(self, now: float) -> None:
         while self._queue and self._queue[0][0] <= now:
             _, _, packet = heapq.heappop(self._queue)
-            nat = self.config.natnet
-            targets = [(nat.group, nat.data_port)] if nat.multicast else \
-                [c.address for c in self.clients.values() if now - c.last_seen < 10.0]
-            for target in targets:
+            for target in self._targets(now):
                 try:
                     self.data_socket.sendto(packet, target)
                     self.stats.frames_sent += 1
                 except OSError as exc:
                     log.debug("frame to %s failed: %s", target, exc)
+            o = self.options
+            if o.forge_at is not None and self._forged is None \
+                    and self._since_connect(now) >= o.forge_at:
+                self._forged = bytearray(packet)  # the forger copies the frame streamed now
+                self._forge_number = struct.unpack_from("<i", packet, 4)[0] + o.forge_ahead
+                self._next_forge = now
+                log.info("forger: copying frame %d, sending it as frames %d... at %g Hz from "
+                         "%s", self._forge_number - o.forge_ahead, self._forge_number,
+                         o.forge_rate_hz, "another port" if self.forge_socket else "the server's "
+                         "data port")
+        self._forge(now)
+
+    def _forge(self, now: float) -> None:
+        """The forger's copies that are due: the same frame, numbered ever higher."""
+        if self._forged is None:
+            return
+        sock = self.forge_socket or self.data_socket
+        while self._next_forge <= now:
+            struct.pack_into("<i", self._forged, 4, self._forge_number)  # the frame number
+            for target in self._targets(now):
+                try:
+                    sock.sendto(self._forged, target)
+                    self.stats.forged_sent += 1
+                except OSError as exc:
+                    log.debug("forged frame to %s failed: %s", target, exc)
+            self._forge_number += 1
+            self._next_forge += 1.0 / self.options.forge_rate_hz
 
     # -- the loop ----------------------------------------------------------------------------
 
@@ -314,7 +390,8 @@ class MotiveEmulator:
                         self.stats.frames_dropped += 1
                     next_frame += frame_dt
             self._send_due(time.monotonic() - self.t0)
-            wake = min(sim_t, self._queue[0][0] if self._queue else sim_t)
+            wake = min(sim_t, self._queue[0][0] if self._queue else sim_t,
+                       self._next_forge if self._forged is not None else sim_t)
             timeout = max(0.0, wake - (time.monotonic() - self.t0))
             ready, _, _ = select.select([self.command_socket], [], [], timeout)
             if ready:
@@ -331,6 +408,8 @@ class MotiveEmulator:
             for reason, count in rx.rejected.items():
                 rejected[str(reason)] = rejected.get(str(reason), 0) + count
         self.stats.rejected = rejected
+        self.stats.robot_robot_contacts = self.sim.robot_robot_contacts
+        self.stats.robot_wall_contacts = self.sim.robot_wall_contacts
         return self.stats
 
     def close(self) -> None:
@@ -338,6 +417,8 @@ class MotiveEmulator:
             rx.close()
         self.command_socket.close()
         self.data_socket.close()
+        if self.forge_socket is not None:
+            self.forge_socket.close()
 
 
 # --------------------------------------------------------------------------------------------
@@ -365,11 +446,12 @@ def demo_config(n_robots: int, host: str = "127.0.0.1",
         key_file = Path(tempfile.mkdtemp(prefix="sigma-demo-key-")) / "fleet.key"
     if not Path(key_file).exists():
         write_key(key_file)
-    ports = free_ports(n_robots + 1, host)
-    robots = tuple(RobotLink(rigid_body=101 + i, address=(host, ports[1 + i]),
+    ports = free_ports(n_robots + 2, host)
+    robots = tuple(RobotLink(rigid_body=101 + i, address=(host, ports[2 + i]),
                              yaw_offset_deg=(15.0 * i) % 90) for i in range(n_robots))
     return BridgeConfig(robots=robots,
-                        natnet=NatNetConfig(server=host, command_port=ports[0], local_ip=host),
+                        natnet=NatNetConfig(server=host, command_port=ports[0],
+                                            data_port=ports[1], local_ip=host),
                         calibration=Calibration(offset=(-1.2, 0.8, 0.0), yaw_deg=30.0),
                         key_file=str(Path(key_file).resolve()))
 
@@ -397,6 +479,12 @@ def run_demo(out: Path, scenario: Scenario, options: EmulatorOptions,
         emulator_cmd += ["--lose", f"{robot}:{start}:{duration}"]
     for start, duration in options.blackout:
         emulator_cmd += ["--blackout", f"{start}:{duration}"]
+    if options.forge_at is not None:
+        emulator_cmd += ["--forge", str(options.forge_at), "--forge-rate",
+                         str(options.forge_rate_hz), "--forge-from", options.forge_from]
+    stats_file = out / "emulator.json"
+    stats_file.unlink(missing_ok=True)
+    emulator_cmd += ["--stats-json", str(stats_file)]
     fleet_cmd = [sys.executable, "-m", "sigma.fleet_sim", "--backend", "hardware", "--config",
                  str(out / "bridge.yaml"), "--scenario", str(out / "scenario.yaml"), "--out",
                  str(out), "--summary-json", str(out / "summary.json"), "--quiet"]
@@ -418,6 +506,12 @@ def run_demo(out: Path, scenario: Scenario, options: EmulatorOptions,
             emulator.wait(timeout=10)
         except subprocess.TimeoutExpired:
             emulator.kill()
+    if stats_file.exists():
+        seen = json.loads(stats_file.read_text())
+        emit(f"emulator: {seen['robot_robot_contacts']} robot-robot and "
+             f"{seen['robot_wall_contacts']} robot-wall contacts (MuJoCo's count), "
+             f"{seen['frames_sent']} frames sent"
+             + (f", {seen['forged_sent']} forged frames sent" if seen["forged_sent"] else ""))
     emit(f"log: {out / 'run.mcap'}; emulator's own output: {out / 'emulator.log'}")
     return code
 
@@ -438,6 +532,12 @@ def _blackout(text: str) -> tuple[float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"--blackout {text!r}: expected START_S:DURATION_S") \
             from None
+
+
+def _forge_from(text: str) -> str:
+    if text not in ("port", "server"):
+        raise argparse.ArgumentTypeError(f"--forge-from {text!r}: 'port' or 'server'")
+    return text
 
 
 def _version(text: str) -> tuple[int, int]:
@@ -471,6 +571,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--blackout", type=_blackout, action="append", default=[],
                    help="START_S:DURATION_S, no frames at all for a while (from the bridge's "
                    "connection)")
+    p.add_argument("--forge", type=float, metavar="START_S",
+                   help="a forger copies the frame streamed START_S after the bridge's "
+                        "connection and sends it again and again, numbered ever higher")
+    p.add_argument("--forge-rate", type=float, default=240.0, help="forged frames per second")
+    p.add_argument("--forge-from", type=_forge_from, default="port",
+                   help="'port': another port of the server's address (any local process); "
+                        "'server': the server's own data port (a forger spoofing the source)")
+    p.add_argument("--stats-json", type=Path,
+                   help="write what the emulator sent and counted (contacts too) here at the end")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, metavar="PORT",
                    help="--demo: serve the fleet's run to Foxglove while it runs (as "
@@ -481,7 +590,8 @@ def main(argv: list[str] | None = None) -> int:
         options = EmulatorOptions(version=args.natnet, rate_hz=args.rate, noise_m=args.noise,
                                   latency_s=args.latency, drop_rate=args.drop,
                                   lose=tuple(args.lose), blackout=tuple(args.blackout),
-                                  seed=args.seed)
+                                  seed=args.seed, forge_at=args.forge,
+                                  forge_rate_hz=args.forge_rate, forge_from=args.forge_from)
         scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario(
             map_size=args.map_size, robots=args.robots, seed=args.seed,
             time_limit_s=90.0, control_hz=50.0)  # planned by the shielded SIGMA, as simulated
@@ -508,8 +618,12 @@ def main(argv: list[str] | None = None) -> int:
         stats = emulator.stats
     finally:
         emulator.close()
+    stats.robot_robot_contacts = emulator.sim.robot_robot_contacts
+    stats.robot_wall_contacts = emulator.sim.robot_wall_contacts
     log.info("done: %s; robot-robot contacts %d, robot-wall %d", stats,
              emulator.sim.robot_robot_contacts, emulator.sim.robot_wall_contacts)
+    if args.stats_json is not None:
+        args.stats_json.write_text(json.dumps(asdict(stats), indent=1) + "\n")
     return 0
 
 

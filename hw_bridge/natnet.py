@@ -10,8 +10,9 @@ lets a reader skip a section without parsing it) followed by its items:
     | labeled markers | force plates | devices | suffix (timecode, timestamps, flags)
 
 A rigid body (3.0+) is `i32 id, f32 x y z, f32 qx qy qz qw, f32 mean marker error, i16 flags`
-(bit 0: tracking valid); positions in metres in Motive's frame (Y up). Before 3.0 rigid bodies
-carried their markers inline; those bitstreams are not supported.
+(bit 0: tracking valid); positions in metres in Motive's frame (Y up). A body is valid only if
+its flag says so, its numbers are finite and its quaternion is of unit length. Before 3.0 rigid
+bodies carried their markers inline; those bitstreams are not supported.
 
 `build_*` functions make messages (for the emulator and the tests); `parse_*` functions read
 them and raise `NatNetError` naming what is wrong and where, never anything else, whatever the
@@ -48,6 +49,9 @@ SUPPORTED_VERSIONS = ((3, 0), (3, 1), (4, 0), (4, 1))
 MAX_PAYLOAD = 65535 - 4
 MAX_ITEMS = 10_000
 """More items than this in one section is a corrupt count, not a scene."""
+UNIT_TOLERANCE = 0.01
+"""How far a rigid body's quaternion may be from unit length (Motive's are unit to float32
+precision): an all-zero, a non-unit or a NaN one is no orientation, so no pose."""
 
 _HEADER = struct.Struct("<HH")
 _I32 = struct.Struct("<i")
@@ -96,7 +100,10 @@ class RigidBodies:
     mean_error: np.ndarray
     """(m,) float64 mean marker error, metres"""
     tracking_valid: np.ndarray
-    """(m,) bool"""
+    """(m,) bool: flagged tracked by the server, and a pose (finite, a unit quaternion)"""
+    no_pose: np.ndarray | None = None
+    """(m,) bool, parsed frames only: flagged tracked, but its numbers are no pose (NaN, a
+    quaternion that is not a rotation)."""
 
     @staticmethod
     def empty() -> RigidBodies:
@@ -369,9 +376,13 @@ def parse_frame(payload: bytes, version: tuple[int, int]) -> MocapFrame:
     with np.errstate(invalid="ignore"):  # signalling NaNs in a corrupt frame
         pos, rot = rb["pos"].astype(np.float64), rb["rot"].astype(np.float64)
         err = rb["error"].astype(np.float64)
-    # A body whose pose is not finite numbers is not tracked, whatever its flag says.
-    valid = (rb["flags"] & 1).astype(bool) & np.isfinite(pos).all(1) & np.isfinite(rot).all(1)
-    bodies = RigidBodies(rb["id"].copy(), pos, rot, err, valid)
+    # A body whose pose is not finite numbers, or whose quaternion is not a rotation (all zero,
+    # not of unit length), is not tracked, whatever its flag says.
+    with np.errstate(invalid="ignore", over="ignore"):
+        unit = np.abs(np.linalg.norm(rot, axis=1) - 1.0) <= UNIT_TOLERANCE
+    flagged = (rb["flags"] & 1).astype(bool)
+    pose = np.isfinite(pos).all(1) & unit
+    bodies = RigidBodies(rb["id"].copy(), pos, rot, err, flagged & pose, flagged & ~pose)
     return MocapFrame(frame_number, bodies, float(timestamp), timecode, timecode_sub, mid,
                       received, transmit, secs, frac, bool(flags & 1), bool(flags & 2),
                       labeled, marker_sets)

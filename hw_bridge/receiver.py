@@ -1,12 +1,15 @@
 """Reference robot side of the command link, as a command line tool.
 
     python -m hw_bridge.receiver --robot-id 3 --port 9003 --key-file fleet.key [--rate 50]
-        [--window-s 2.0] [--json]
+        [--window-s 2.0] [--start-margin-s 0.25] [--source-rate 500] [--json]
     python -m hw_bridge.receiver --robot-id 3 --port 9003 --insecure    # unsigned: a choice
 
 Listens for the fleet's commands to one robot, polls at ``--rate`` Hz and prints a line whenever
 the state or the twist to apply changes (what a firmware would send to its wheels), with the
-counts of rejected datagrams by reason. Ctrl-C or SIGTERM ends it with status 0; with ``--json``
+counts of rejected datagrams by reason. Between polls it waits on the socket and drains it as
+datagrams come, and each source has a budget of datagrams a second (``--source-rate``) beyond
+which its datagrams are dropped unread: a flood of forged packets does not crowd the fleet's
+commands out of the kernel's buffer. Ctrl-C or SIGTERM ends it with status 0; with ``--json``
 its last line is one JSON object: packets accepted, rejected by reason, E-STOPs obeyed unsigned,
 and the last twist applied while a command was active. The logic lives in
 :class:`hw_bridge.command_link.RobotReceiver`; this file only drives and prints it.
@@ -24,6 +27,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hw_bridge.command_link import (
+    DEFAULT_SOURCE_RATE,
+    DEFAULT_START_MARGIN_S,
     DEFAULT_WINDOW_S,
     INSECURE,
     Command,
@@ -65,6 +70,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--window-s", type=float, default=DEFAULT_WINDOW_S,
                         help="accept packets stamped within this many seconds of this "
                              f"computer's clock (default {DEFAULT_WINDOW_S:g})")
+    parser.add_argument("--start-margin-s", type=float, default=DEFAULT_START_MARGIN_S,
+                        help="refuse packets stamped before this receiver's start plus this "
+                             "margin, so that nothing captured before a restart replays after "
+                             f"it (default {DEFAULT_START_MARGIN_S:g}; at least the fleet "
+                             "clock's lead over this computer's)")
+    parser.add_argument("--source-rate", type=float, default=DEFAULT_SOURCE_RATE,
+                        help="datagrams a second taken from one source before its datagrams "
+                             f"are dropped unread (default {DEFAULT_SOURCE_RATE:g})")
     parser.add_argument("--json", action="store_true",
                         help="end with one JSON line of the counts and the last twist")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every dropped datagram")
@@ -86,8 +99,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _stop)
     try:
         receiver = RobotReceiver(args.robot_id, key, (args.host, args.port),
-                                 window_s=args.window_s)
-    except ValueError as exc:  # the robot id, the window
+                                 window_s=args.window_s, start_margin_s=args.start_margin_s,
+                                 source_rate=args.source_rate)
+    except ValueError as exc:  # the robot id, the window, the margin, the rate
         parser.error(str(exc))
     except OSError as exc:  # port in use, address not on this machine
         print(f"error: cannot listen on {args.host}:{args.port}: {exc.strerror or exc}",
@@ -117,7 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             tick += period
             delay = tick - time.monotonic()
             if delay > 0:
-                time.sleep(delay)
+                receiver.wait(delay)  # drains the socket while it waits
             else:
                 tick = time.monotonic()  # fell behind: do not try to catch up in a burst
     except KeyboardInterrupt:

@@ -71,10 +71,12 @@ def drive(backend: HardwareBackend, safety: Safety, seconds: float, twist=(0.0, 
     return ticks
 
 
-def drive_emulated(options: EmulatorOptions, seconds: float, on_tick=None):
+def drive_emulated(options: EmulatorOptions, seconds: float, on_tick=None, **config_changes):
     """Connect a bridge to a fresh emulator and drive it; returns (running emulator, ticks)."""
+    import dataclasses
+
     with Running(options) as run:
-        backend = HardwareBackend(run.config, 3)
+        backend = HardwareBackend(dataclasses.replace(run.config, **config_changes), 3)
         try:
             backend.connect()
             safety = Safety(SafetyLimits(), 3)
@@ -144,8 +146,10 @@ def test_garbage_datagrams_do_not_stop_the_client_receiving():
 
 
 def test_a_forged_frame_moves_no_robot_and_holds_back_no_real_frame():
-    """An attacker on the network sends Motive-like frames: from another address (dropped), or
-    from the server's own address with a frame number far ahead (followed only briefly)."""
+    """An attacker on the network sends Motive-like frames: from another address, or from the
+    server's own address on another port (issue 40, finding 1: that one used to be taken).
+    Both are dropped and the real frames flow on; a third such frame is a second stream: the
+    alarm names it, and the backend commands nothing but zero from then on."""
     with Running(EmulatorOptions(noise_m=0.0, noise_rad=0.0)) as run:
         backend = HardwareBackend(run.config, 3)
         try:
@@ -157,9 +161,11 @@ def test_a_forged_frame_moves_no_robot_and_holds_back_no_real_frame():
             forged = natnet.build_frame(backend.client.version, 10**9, natnet.RigidBodies(
                 np.array([body], np.int32), np.array([[5.0, 0.0, 5.0]]),
                 np.array([[0.0, 0.0, 0.0, 1.0]]), np.zeros(1), np.ones(1, bool)), 0.0)
-            for source in ("127.0.0.2", "127.0.0.1"):  # a stranger, then a spoofed server
+            sources = []
+            for source in ("127.0.0.2", "127.0.0.1"):  # a stranger, then the server's address
                 attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 attacker.bind((source, 0))
+                sources.append(attacker.getsockname())
                 before = backend.frames_received
                 attacker.sendto(forged, ("127.0.0.1", port))
                 attacker.close()
@@ -167,7 +173,23 @@ def test_a_forged_frame_moves_no_robot_and_holds_back_no_real_frame():
                 reading = backend.poses()
                 assert backend.frames_received - before > 30, source  # 120 Hz kept flowing
                 np.testing.assert_allclose(reading.xyyaw[:, :2], starts, atol=5e-3)
-            assert backend.client.stats["dropped: not from the configured server"] == 1
+            assert backend.client.stats["dropped: not from the configured server"] == 2
+            assert backend.alarm() == ""  # two strays: dropped, no stream yet
+            backend.command(np.tile([0.1, 0.0, 0.0], (3, 1)))
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
+                attacker.bind(("127.0.0.1", 0))
+                attacker.sendto(forged, ("127.0.0.1", port))
+                time.sleep(0.1)
+            alarm = backend.alarm()
+            data_port = run.config.natnet.data_port
+            assert alarm.startswith(f"spoofed or second NatNet stream: 3 frames from "
+                                    f"{sources[0][0]}:{sources[0][1]} and 2 more sources, not "
+                                    f"the server's 127.0.0.1:{data_port}"), alarm
+            assert (backend._twists == 0).all()  # the robots were stopped at once
+            backend.command(np.tile([0.1, 0.0, 0.0], (3, 1)))
+            time.sleep(0.05)
+            assert all((rx.poll().twist == 0).all() for rx in run.emulator.receivers)
+            assert "ALARM: spoofed or second NatNet stream" in backend.report()[1]
         finally:
             backend.close()
 
@@ -220,14 +242,14 @@ def test_faults_count_from_the_bridge_connection_not_from_the_emulator_start():
 
 
 def test_the_guard_thread_stops_a_lost_robot_while_the_fleet_loop_is_stalled():
-    """Defence in depth: one command (with a long time-to-live), then no fleet loop at all.
+    """Defence in depth: one command (with the longest time-to-live, 1 s), then no fleet loop.
     The backend's own guard thread must still stop the robot whose rigid body is lost, within
     150 ms, and leave the others moving."""
     import dataclasses
 
     lose_at = 0.8
     with Running(EmulatorOptions(lose=((1, lose_at, 1.0),))) as run:
-        backend = HardwareBackend(dataclasses.replace(run.config, ttl_s=5.0), 3)
+        backend = HardwareBackend(dataclasses.replace(run.config, ttl_s=1.0), 3)
         try:
             backend.connect()
             backend.command(np.tile([0.0, 0.0, 0.6], (3, 1)))
@@ -262,9 +284,13 @@ def test_late_control_ticks_are_counted_with_how_late_the_worst_was():
 
 
 def test_dropped_frames_stop_every_robot_within_150_ms_and_they_resume():
+    """With `safety.stream_timeout_s` longer than the outage (1 s for 0.5 s dark): the watchdog
+    holds the robots, and they go on once frames come again. (With the default, the watchdog's
+    0.1 s, the outage is a frozen stream and ends the run: tests/hw_bridge/test_tracking.py.)"""
     dark_at, dark_for = 1.0, 0.5
     run, ticks = drive_emulated(
-        EmulatorOptions(drop_rate=0.1, blackout=((dark_at, dark_for),)), 2.4)
+        EmulatorOptions(drop_rate=0.1, blackout=((dark_at, dark_for),)), 2.4,
+        stream_timeout_s=1.0)
     (t_dark,) = run.emulator.dark_at
     assert abs(t_dark - (run.emulator.t0 + run.emulator.t_connect + dark_at)) < 0.1
     for robot in range(3):
@@ -273,6 +299,7 @@ def test_dropped_frames_stop_every_robot_within_150_ms_and_they_resume():
     after = [k for k in ticks if k["t"] > t_dark + dark_for]
     resumed = [k for k in after if (k["twists"][:, 2] > 0).all() and not k["hold"]]
     assert resumed and resumed[0]["t"] - (t_dark + dark_for) < 0.3
+    assert all(c.state == "active" and c.twist[2] > 0 for c in run.final_commands)  # obeyed
 
 
 def test_watchdog_trips_on_gaps_over_the_threshold_only():
@@ -336,7 +363,9 @@ def test_estop_command_latches_every_robot_and_resume_clears_it(tmp_path):
 
     demo = demo_config(3, key_file=tmp_path / "fleet.key")
     key = load_key(tmp_path / "fleet.key")
-    receivers = [RobotReceiver(i, key, bind=("127.0.0.1", 0)) for i in range(3)]
+    # (this computer's clock on both ends: no start margin needed to send at once)
+    receivers = [RobotReceiver(i, key, bind=("127.0.0.1", 0), start_margin_s=0.0)
+                 for i in range(3)]
     try:
         config = demo.to_dict()
         for i, rx in enumerate(receivers):
@@ -448,6 +477,11 @@ def test_bridge_config_errors_name_the_key(tmp_path):
     latency = {**good, "safety": {**good["safety"], "pose_latency_s": 0.05}}
     assert BridgeConfig.from_dict(latency).pose_latency_s == 0.05
     assert BridgeConfig.from_dict(latency).to_dict()["safety"]["pose_latency_s"] == 0.05
+    timeout = {**good, "safety": {**good["safety"], "stream_timeout_s": 0.5},
+               "natnet": {**good["natnet"], "source_port": 1999}}
+    assert BridgeConfig.from_dict(timeout).stream_timeout_s == 0.5
+    assert BridgeConfig.from_dict(timeout).to_dict()["natnet"]["source_port"] == 1999
+    assert BridgeConfig.from_dict(good).stream_timeout_s is None  # the watchdog's time
     cases = [
         ({**good, "natnett": {}}, "unknown keys \\['natnett'\\]"),
         ({**good, "natnet": {**good["natnet"], "command_port": 70000}}, "natnet.command_port"),
@@ -460,6 +494,14 @@ def test_bridge_config_errors_name_the_key(tmp_path):
          "safety.pose_latency_s = 2.0: between 0 and 1 s"),
         ({**good, "safety": {**good["safety"], "pose_latency_s": "fast"}},
          "safety.pose_latency_s must be a number, got 'fast'"),
+        ({**good, "safety": {**good["safety"], "stream_timeout_s": 0}},
+         "safety.stream_timeout_s = 0.0: between 0 and 10 s"),
+        ({**good, "safety": {**good["safety"], "stream_timeout_s": "soon"}},
+         "safety.stream_timeout_s must be a number or null"),
+        ({**good, "natnet": {**good["natnet"], "source_port": 70000}},
+         "natnet.source_port = 70000: not a UDP port"),
+        ({**good, "command": {**good["command"], "ttl_s": 5.0}},
+         "command.ttl_s = 5.0: between 0.02 and 1 s"),
     ]
     for data, pattern in cases:
         with pytest.raises(ValueError, match=pattern):

@@ -11,6 +11,7 @@ import struct
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from hw_bridge.command_link import (
     FLAG_ESTOP,
     FLAG_RESUME,
     INSECURE,
+    MAX_TTL_MS,
     PACKET_SIZE,
     Command,
     CommandLinkError,
@@ -40,6 +42,9 @@ LOOPBACK = ("127.0.0.1", 0)
 KEY = bytes(range(32))  # the documented test key: 00 01 02 ... 1f
 OTHER_KEY = bytes(range(32, 64))
 STAMP = 0x0102030405060708  # the example's stamp (microseconds)
+SAME_CLOCK = {"start_margin_s": 0.0}
+"""For a receiver whose sender stamps with this computer's clock: the fleet's stamps cannot
+lead the robot's, so the start margin (PROTOCOL.md) can be 0 and a test can send at once."""
 
 # The documented example packet (PROTOCOL.md): robot 3, stamp 0x0102030405060708, ttl 300 ms, no
 # flags, vx 0.5, vy -0.25, wz 1.0, signed with the test key. Written out by hand, field by field.
@@ -113,7 +118,7 @@ def clock():
 
 @pytest.fixture
 def rx(clock):
-    r = RobotReceiver(3, KEY, LOOPBACK, clock=clock)
+    r = RobotReceiver(3, KEY, LOOPBACK, clock=clock, **SAME_CLOCK)
     yield r
     r.close()
 
@@ -157,7 +162,7 @@ packets = st.builds(
     vx=st.floats(-10, 10, width=32),
     vy=st.floats(-10, 10, width=32),
     wz=st.floats(-10, 10, width=32),
-    ttl_ms=st.integers(1, 0xFFFF),
+    ttl_ms=st.integers(1, MAX_TTL_MS),
     flags=st.sampled_from([0, FLAG_ESTOP, FLAG_RESUME]),
 )
 
@@ -172,7 +177,7 @@ def test_round_trip(packet):
 @given(st.lists(st.tuples(st.integers(0, 0xFFFF), st.integers(0, 2**64 - 1),
                           st.floats(-5, 5, width=32)), min_size=1, max_size=8,
                 unique_by=lambda r: r[0]),
-       st.integers(1, 0xFFFF), st.sampled_from([0, FLAG_ESTOP, FLAG_RESUME]))
+       st.integers(1, MAX_TTL_MS), st.sampled_from([0, FLAG_ESTOP, FLAG_RESUME]))
 def test_encode_many_equals_encode(rows, ttl_ms, flags):
     ids = np.array([r[0] for r in rows])
     stamps = np.array([r[1] for r in rows], dtype=np.uint64)
@@ -197,6 +202,7 @@ def test_encode_many_signs_each_robot_with_its_own_key():
     ({"stamp": -1}, Reason.OUT_OF_RANGE),
     ({"ttl_ms": 0}, Reason.TTL_ZERO),
     ({"ttl_ms": 70000}, Reason.OUT_OF_RANGE),
+    ({"ttl_ms": 1001}, Reason.TTL_TOO_LONG),
     ({"flags": FLAG_ESTOP | FLAG_RESUME}, Reason.ESTOP_AND_RESUME),
     ({"flags": 0x10}, Reason.UNKNOWN_FLAGS),
     ({"vx": math.nan}, Reason.NON_FINITE_TWIST),
@@ -256,6 +262,8 @@ def test_flipped_byte_is_detected(offset, mask):
     (raw_packet(flags=0x04), Reason.UNKNOWN_FLAGS, "unknown flag bits 0x04"),
     (raw_packet(reserved=1), Reason.RESERVED_NONZERO, "reserved"),
     (raw_packet(ttl_ms=0), Reason.TTL_ZERO, "ttl 0"),
+    (raw_packet(ttl_ms=1001), Reason.TTL_TOO_LONG, "ttl 1001 ms"),
+    (raw_packet(ttl_ms=65535), Reason.TTL_TOO_LONG, "ttl 65535 ms"),
     (raw_packet(twist=(math.nan, 0.0, 0.0)), Reason.NON_FINITE_TWIST, "non-finite twist"),
     (raw_packet(twist=(0.0, 0.0, -math.inf)), Reason.NON_FINITE_TWIST, "non-finite twist"),
 ])
@@ -286,6 +294,7 @@ def test_receiver_drops_and_counts_malformed_datagrams(rx, tx_sock):
         (raw_packet(tag=b"\x01" * 16), Reason.BAD_TAG),
         (raw_packet(flags=3), Reason.ESTOP_AND_RESUME),
         (raw_packet(ttl_ms=0), Reason.TTL_ZERO),
+        (raw_packet(ttl_ms=5000), Reason.TTL_TOO_LONG),
         (raw_packet(twist=(0.0, math.nan, 0.0)), Reason.NON_FINITE_TWIST),
         (raw_packet(robot_id=4), Reason.OTHER_ROBOT),
     ]
@@ -303,7 +312,7 @@ def test_receiver_drops_and_counts_malformed_datagrams(rx, tx_sock):
 @settings(max_examples=30, deadline=None)
 @given(st.lists(st.binary(max_size=60), min_size=1, max_size=5))
 def test_receiver_survives_random_datagrams(datagrams):
-    with RobotReceiver(3, KEY, LOOPBACK) as r, \
+    with RobotReceiver(3, KEY, LOOPBACK, **SAME_CLOCK) as r, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         for d in datagrams:
             s.sendto(d, r.address)
@@ -376,7 +385,7 @@ def test_ttl_expires_with_the_fake_clock(rx, clock):
 
 
 def test_ttl_expires_in_real_time():
-    with RobotReceiver(3, KEY, LOOPBACK) as r, sender_for(r, ttl_s=0.05) as tx:
+    with RobotReceiver(3, KEY, LOOPBACK, **SAME_CLOCK) as r, sender_for(r, ttl_s=0.05) as tx:
         tx.send([3], [[0.2, 0.0, 0.0]])
         assert poll_until(r, lambda c: c.state == "active").state == "active"
         time.sleep(0.08)
@@ -470,7 +479,9 @@ def test_forged_and_wrongly_signed_packets_never_move_the_robot(rx, tx_sock):
 
 def test_a_replayed_packet_never_moves_the_robot_even_after_a_receiver_restart(clock):
     """A captured packet: replayed at once (old), and to a restarted robot (no memory of the
-    stamps) once it is older than the acceptance window."""
+    stamps), 50 ms or 2.1 s after the restart (issue 40, finding 7: right after a restart it
+    was obeyed for its TTL): it is stamped before the receiver's start plus its margin. The
+    fleet's own packets, stamped after the restart, get through."""
     wall = FakeWall(time.time_ns() // 1000)
     sniffed: list[bytes] = []
 
@@ -483,9 +494,10 @@ def test_a_replayed_packet_never_moves_the_robot_even_after_a_receiver_restart(c
             return self.sock.sendto(data, address)
 
     tap = Tap()
-    with RobotReceiver(3, KEY, LOOPBACK, clock=clock, clock_us=wall) as r, \
-            sender_for(r, sock=tap) as tx, \
+    with RobotReceiver(3, KEY, LOOPBACK, clock=clock, clock_us=wall, **SAME_CLOCK) as r, \
+            sender_for(r, sock=tap, clock_us=wall) as tx, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
+        wall.us += 1000
         tx.send([3], [[0.5, 0, 0]])
         tx.send([3], [[0.0, 0, 0]])  # the fleet stopped the robot
         cmd = drain(r, 2)
@@ -493,12 +505,22 @@ def test_a_replayed_packet_never_moves_the_robot_even_after_a_receiver_restart(c
         attacker.sendto(sniffed[0], r.address)  # replay the moving command
         cmd = drain(r, 3)
         assert not cmd.twist.any() and r.rejected == {"old_stamp": 1}
-    wall.us += 2_100_000  # the robot reboots 2.1 s later: a clean state
-    with RobotReceiver(3, KEY, LOOPBACK, clock=clock, clock_us=wall) as restarted, \
-            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
-        attacker.sendto(sniffed[0], restarted.address)
-        cmd = drain(restarted, 1)
-        assert cmd.state == "idle" and restarted.rejected == {"outside_window": 1}
+    for later_us in (50_000, 2_100_000):
+        wall.us += later_us  # the robot restarts: a clean state, the default start margin
+        with RobotReceiver(3, KEY, LOOPBACK, clock=clock, clock_us=wall) as restarted, \
+                socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
+            assert restarted.not_before_us == wall.us + 250_000
+            for packet in sniffed:
+                attacker.sendto(packet, restarted.address)
+            cmd = drain(restarted, len(sniffed))
+            assert cmd.state == "idle" and restarted.accepted == 0
+            assert restarted.rejected == {"before_start": len(sniffed)}, later_us
+            # The fleet goes on: its packets are stamped after the restart and its margin.
+            wall.us += 300_000
+            with sender_for(restarted, clock_us=wall) as fleet:
+                fleet.send([3], [[0.2, 0, 0]])
+                cmd = drain(restarted, len(sniffed) + 1)
+            assert cmd.state == "active" and cmd.twist[0] == pytest.approx(0.2)
     tap.sock.close()
 
 
@@ -506,12 +528,12 @@ def test_a_far_future_packet_locks_nobody_out(clock):
     """v1: one forged packet with seq 'now + 2^30' made the robot reject the fleet for good.
     Forged, it fails the tag; even signed (a sender whose clock is far off), it is outside the
     window and moves no stamp: the fleet's next packets get through."""
-    with RobotReceiver(3, KEY, LOOPBACK, clock=clock) as r, sender_for(r) as tx, \
+    with RobotReceiver(3, KEY, LOOPBACK, clock=clock, **SAME_CLOCK) as r, sender_for(r) as tx, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
         far = time.time_ns() // 1000 + 2**40
-        attacker.sendto(raw_packet(stamp=far, twist=(0.5, 0, 0), ttl_ms=65535, key=OTHER_KEY),
+        attacker.sendto(raw_packet(stamp=far, twist=(0.5, 0, 0), ttl_ms=1000, key=OTHER_KEY),
                         r.address)
-        attacker.sendto(raw_packet(stamp=far, twist=(0.5, 0, 0), ttl_ms=65535), r.address)
+        attacker.sendto(raw_packet(stamp=far, twist=(0.5, 0, 0), ttl_ms=1000), r.address)
         cmd = drain(r, 2)
         assert cmd.state == "idle"
         assert r.rejected == {"bad_tag": 1, "outside_window": 1}
@@ -546,7 +568,7 @@ def test_an_unsigned_estop_is_obeyed_but_only_a_signed_resume_clears_it(rx, tx_s
 
 def test_an_insecure_receiver_takes_unsigned_packets_and_says_so(caplog, clock):
     with caplog.at_level(logging.WARNING, logger="hw_bridge.command_link"):
-        with RobotReceiver(3, INSECURE, LOOPBACK, clock=clock) as r, \
+        with RobotReceiver(3, INSECURE, LOOPBACK, clock=clock, **SAME_CLOCK) as r, \
                 sender_for(r, key=INSECURE) as tx:
             assert not tx.signed
             tx.send([3], [[0.2, 0, 0]])
@@ -754,7 +776,7 @@ def test_cli_ctrl_c_exits_zero(monkeypatch, capsys):
     def interrupt(_):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(receiver_cli.time, "sleep", interrupt)
+    monkeypatch.setattr(receiver_cli.RobotReceiver, "wait", lambda self, timeout: interrupt(0))
     assert receiver_cli.main(["--robot-id", "3", "--port", "0", "--host", "127.0.0.1",
                               "--insecure"]) == 0
     assert capsys.readouterr().out.splitlines()[-1].startswith("accepted 0")
@@ -766,3 +788,207 @@ def test_format_command_line():
     )
     assert line == ("[    1.500] active  vx=+0.500 vy=+0.000 wz=-1.000 stamp=12 age=0.004s "
                     "rejected: bad_tag=2")
+
+
+# ----------------------------------------------------------------------------- issue 40: floods,
+# key files, the TTL cap
+
+FLOODER = r"""
+import hashlib, hmac, socket, struct, sys, time
+port, rate, seconds, sources = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(sources)]
+for s in socks:
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+body = struct.pack("<4sBBHQHH3f", b"SGCL", 2, 0, 3, time.time_ns() // 1000 + 1000, 1000, 0,
+                   0.9, 0.0, 0.0)
+forged = body + hmac.new(bytes(range(32, 64)), body, hashlib.sha256).digest()[:16]  # not the key
+target, sent, k = ("127.0.0.1", port), 0, 0
+print("ready", flush=True)
+t0 = time.monotonic()
+end = t0 + seconds
+while True:
+    now = time.monotonic()
+    if now >= end:
+        break
+    if sent > (now - t0) * rate:
+        time.sleep(0.0002)
+        continue
+    for _ in range(50):
+        try:
+            socks[k % sources].sendto(forged, target)
+            sent += 1
+        except OSError:
+            pass
+        k += 1
+print(sent, time.monotonic() - t0, flush=True)
+"""
+
+
+def flood(receiver: RobotReceiver, rate: float, seconds: float, *, sources: int = 1,
+          wait: bool = True, hz: float = 50.0) -> dict:
+    """The fleet sends robot 3 a command at `hz` while another process floods its port with
+    forged commands (vx 0.9, signed with another key) at up to `rate` packets a second from
+    `sources` sockets; the robot polls at `hz`, waiting on its socket between polls (the
+    reference receiver) or sleeping. Returns what arrived and what was obeyed."""
+    proc = subprocess.Popen([sys.executable, "-c", FLOODER, str(receiver.address[1]), str(rate),
+                             str(seconds), str(sources)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        sent = applied_forged = not_active = 0
+        before = receiver.accepted
+        with sender_for(receiver) as fleet:
+            period = 1.0 / hz
+            start = tick = time.monotonic()
+            while time.monotonic() - start < seconds - 0.2:
+                fleet.send([3], [[0.1, 0.0, 0.0]])
+                sent += 1
+                tick += period
+                delay = tick - time.monotonic()
+                if delay > 0:
+                    (receiver.wait if wait else time.sleep)(delay)
+                cmd = receiver.poll()
+                applied_forged += bool(cmd.twist[0] > 0.5)
+                not_active += cmd.state != "active"
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    time.sleep(0.05)
+    receiver.poll()
+    flooded, took = out.split()
+    return {"sent": sent, "arrived": receiver.accepted - before, "forged_obeyed": applied_forged,
+            "not_active": not_active, "flood_pps": int(flooded) / float(took),
+            "rate_limited": receiver.rejected["rate_limited"],
+            "bad_tag": receiver.rejected["bad_tag"], "rcvbuf": receiver.rcvbuf}
+
+
+@pytest.mark.parametrize("wait, rcvbuf, sources", [
+    (True, None, 1),            # the reference receiver: drains while it waits
+    (False, None, 1),           # polls only, 50 Hz: the 4 MiB buffer carries the flood
+    (True, 212992, 1),          # a stock Linux buffer (rmem_max 208 KiB), draining while waiting
+    (True, None, 16),           # the flood spread over 16 sources
+])
+def test_real_commands_get_through_a_flood_of_forged_packets(wait, rcvbuf, sources, capsys):
+    """Issue 40, finding 5: at 70k to 80k forged packets a second the kernel's buffer filled
+    between two polls, 86 of 300 real commands arrived and the robot's command lapsed. Now each
+    source has a budget (datagrams over it dropped before the HMAC), the buffer is larger and
+    the receiver drains while it waits: at up to 100k forged packets a second (what this
+    machine's flooder manages, reported), nearly every real command arrives, the command never
+    lapses for long, and no forged one is obeyed."""
+    kwargs = {} if rcvbuf is None else {"rcvbuf": rcvbuf}
+    with RobotReceiver(3, KEY, LOOPBACK, **SAME_CLOCK, **kwargs) as r:
+        if not wait and r.rcvbuf < 4 << 20:
+            pytest.skip(f"a {r.rcvbuf}-byte receive buffer (net.core.rmem_max) cannot hold 20 ms "
+                        f"of a 100k packets/s flood: only a receiver that drains while it "
+                        f"waits keeps up")
+        got = flood(r, 100_000, 2.0, sources=sources, wait=wait)
+    with capsys.disabled():
+        print(f"\nflood {got['flood_pps']:,.0f} pkt/s from {sources} source(s), "
+              f"{'wait+poll' if wait else 'poll only'}, rcvbuf {got['rcvbuf']}: "
+              f"{got['arrived']}/{got['sent']} real commands arrived "
+              f"({got['arrived'] / got['sent']:.1%}), {got['rate_limited']:,} dropped unread, "
+              f"{got['bad_tag']:,} refused by the tag")
+    assert got["flood_pps"] > 20_000, got  # the flood happened (a loaded machine sends less)
+    assert got["forged_obeyed"] == 0 and got["arrived"] <= got["sent"]
+    assert got["arrived"] >= 0.9 * got["sent"], got
+    assert got["not_active"] <= 0.05 * got["sent"], got  # the TTL (0.3 s) never lapsed for long
+    assert got["rate_limited"] > 0
+
+
+def test_a_source_over_its_budget_is_dropped_unread_and_others_are_not(clock):
+    with RobotReceiver(3, KEY, LOOPBACK, clock=clock, source_rate=100, source_burst=10,
+                       **SAME_CLOCK) as r, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker, sender_for(r) as fleet:
+        for _ in range(50):
+            attacker.sendto(raw_packet(twist=(0.9, 0, 0), key=OTHER_KEY), r.address)
+        fleet.send([3], [[0.1, 0, 0]])
+        cmd = drain(r, 51)
+        assert r.rejected == {"bad_tag": 10, "rate_limited": 40}  # 10 verified, 40 not read
+        assert cmd.state == "active" and cmd.twist[0] == pytest.approx(0.1)
+        clock.t += 0.0501  # 0.05 s at 100/s: five more for that source
+        for _ in range(8):
+            attacker.sendto(raw_packet(twist=(0.9, 0, 0), key=OTHER_KEY), r.address)
+        drain(r, 59)
+        assert r.rejected == {"bad_tag": 15, "rate_limited": 43}
+
+
+def test_the_ttl_is_capped_at_one_second_in_the_protocol_and_the_config(tmp_path):
+    """Issue 40, finding 7: `command.ttl_s` took up to 65 s, so a replayed or last command
+    could drive a robot for a minute. The protocol now allows 1..1000 ms."""
+    from hw_bridge.config import BridgeConfig
+
+    assert MAX_TTL_MS == 1000
+    with pytest.raises(CommandLinkError) as err:
+        encode(CommandPacket(3, 1, ttl_ms=1001), KEY)
+    assert err.value.reason == Reason.TTL_TOO_LONG
+    with pytest.raises(CommandLinkError, match="ttl 65535 ms") as err:
+        decode(raw_packet(ttl_ms=65535), KEY)
+    assert err.value.reason == Reason.TTL_TOO_LONG
+    with pytest.raises(ValueError, match="ttl_s"):
+        CommandSender({3: ("127.0.0.1", 9)}, KEY, ttl_s=1.5)
+    base = {"robots": [{"rigid_body": 1, "address": ["127.0.0.1", 9101]}],
+            "command": {"insecure": True}}
+    assert BridgeConfig.from_dict({**base, "command": {"insecure": True, "ttl_s": 1.0}}).ttl_s == 1.0
+    for ttl in (1.5, 65.0):
+        with pytest.raises(ValueError, match=f"command.ttl_s = {ttl}: between 0.02 and 1 s"):
+            BridgeConfig.from_dict({**base, "command": {"insecure": True, "ttl_s": ttl}})
+
+
+def _in_thread(fn, timeout: float = 5.0):
+    """fn() in a thread; its exception, or a failure if it does not return in time (a FIFO
+    that blocks the reader)."""
+    import threading
+
+    result: list = []
+
+    def run():
+        try:
+            result.append(("ok", fn()))
+        except BaseException as exc:  # noqa: BLE001
+            result.append(("raised", exc))
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(timeout)
+    assert result, f"{fn} did not return within {timeout} s"
+    return result[0]
+
+
+@pytest.mark.parametrize("kind", ["dev-zero", "fifo", "directory", "symlink-to-dev-zero",
+                                  "symlink-to-fifo", "huge", "binary"])
+def test_key_files_are_read_capped_from_regular_files_only(tmp_path, kind, capsys):
+    """Issue 40, finding 6: `--key-file /dev/zero` raised MemoryError and a FIFO hung. Now a
+    key file must be a regular file of at most 4 KiB; anything else is refused at once with one
+    line naming the file, by the library and by the receiver's command line."""
+    import os
+
+    path = tmp_path / "k"
+    if kind == "dev-zero":
+        if not os.path.exists("/dev/zero"):
+            pytest.skip("no /dev/zero")
+        path = Path("/dev/zero")
+    elif kind in ("fifo", "symlink-to-fifo"):
+        fifo = tmp_path / "fifo"
+        os.mkfifo(fifo)
+        path = fifo if kind == "fifo" else tmp_path / "link"
+        if kind == "symlink-to-fifo":
+            path.symlink_to(fifo)
+    elif kind == "directory":
+        path.mkdir()
+    elif kind == "symlink-to-dev-zero":
+        path.symlink_to("/dev/zero")
+    elif kind == "huge":
+        path.write_text("ab" * 1_000_000)
+    else:
+        path.write_bytes(b"\xff\xfe" * 32)
+    expected = {"dev-zero": "a character device", "fifo": "a FIFO", "directory": "a directory",
+                "symlink-to-dev-zero": "a character device", "symlink-to-fifo": "a FIFO",
+                "huge": "2000000 bytes", "binary": "64 hexadecimal digits"}[kind]
+    how, exc = _in_thread(lambda: load_key(path))
+    assert how == "raised" and isinstance(exc, ValueError), exc
+    message = str(exc)
+    assert message.startswith(f"{path}: ") and expected in message and "\n" not in message
+    code = _in_thread(lambda: receiver_cli.main(["--robot-id", "3", "--port", "0", "--host",
+                                                 "127.0.0.1", "--key-file", str(path)]))
+    assert code == ("ok", 2)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0] == f"error: {message}"

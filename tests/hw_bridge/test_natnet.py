@@ -257,37 +257,89 @@ def test_calibration_rejects_bad_values():
         Calibration(offset=(0.0, float("nan"), 0.0))
 
 
-def _numbered(number: int, version=(4, 1)) -> bytes:
-    bodies = natnet.RigidBodies(np.array([1], np.int32), np.zeros((1, 3)),
+def _numbered(number: int, version=(4, 1), x: float = 0.0) -> bytes:
+    bodies = natnet.RigidBodies(np.array([1], np.int32), np.array([[x, 0.0, 0.0]]),
                                 np.array([[0.0, 0.0, 0.0, 1.0]]), np.zeros(1), np.ones(1, bool))
     return natnet.build_frame(version, number, bodies, 0.0)
 
 
-def test_one_frame_number_far_ahead_costs_at_most_two_real_frames():
+def test_one_frame_number_far_ahead_costs_no_real_frame_and_raises_the_alarm():
     """A forged (or glitched) frame numbered 999 ahead used to make the client drop the next
-    999 real frames: the fleet's watchdog then held every robot for 8.3 s."""
+    999 real frames (the watchdog held every robot for 8.3 s); then it followed the odd one
+    after 3 frames. Now a number further ahead than time allows is dropped, never followed,
+    and it raises the alarm: a forger cannot hold the real stream back, and is seen."""
     client = NatNetClient(version=(4, 1))
     client.version = (4, 1)
     try:
         assert client.handle(_numbered(100), 0.00) is not None
-        assert client.handle(_numbered(1099), 0.01) is not None  # the odd one out
-        kept = [client.handle(_numbered(n), 0.01 * n) is not None for n in range(101, 110)]
-        assert kept == [False, False, True, True, True, True, True, True, True]
-        assert client.stats["resynchronized"] == 1
-        # An ordinary reordering still drops only the late frame.
-        assert client.handle(_numbered(108), 2.0) is None
-        assert client.handle(_numbered(110), 2.1) is not None
+        assert client.handle(_numbered(1099), 0.01) is None  # 999 ahead in 10 ms
+        assert client.alarm.startswith("NatNet frame number jumped from 100 to 1099 in 10.0 ms")
+        kept = [client.handle(_numbered(n), 0.01 * (n - 100)) is not None
+                for n in range(101, 110)]
+        assert all(kept) and client.stats["dropped: frame number too far ahead"] == 1
+        # An ordinary reordering drops only the late frame, and raises nothing by itself.
+        quiet = NatNetClient(version=(4, 1))
+        quiet.version = (4, 1)
+        try:
+            for n, t in ((1, 0.0), (3, 0.01), (2, 0.011), (4, 0.02)):
+                quiet.handle(_numbered(n), t)
+            assert quiet.stats["frames"] == 3 and not quiet.alarm
+            # After a blackout, the numbers may run ahead as far as time allows.
+            assert quiet.handle(_numbered(4 + 240), 2.02) is not None and not quiet.alarm
+        finally:
+            quiet.close()
     finally:
         client.close()
 
 
-def test_datagrams_from_anywhere_but_the_server_are_dropped():
+def test_a_second_stream_from_the_servers_own_address_and_port_raises_the_alarm():
+    """Issue 40, finding 1, with a forger who can spoof the server's address and port (raw
+    sockets): copies of one frame, numbered just ahead of the real stream, interleave with it.
+    The real frames then go back in number (or repeat a number with other contents): two
+    streams, the alarm, within a few frames."""
+    real = [_numbered(n, x=0.001 * n) for n in range(1000, 1010)]
+    for forged_numbers, expected in (
+            (range(1001, 1011), "second NatNet stream: two different frames numbered"),
+            (range(1005, 1015), "second NatNet stream: frame numbers went back 3 times")):
+        client = NatNetClient(version=(4, 1))
+        client.version = (4, 1)
+        try:
+            t = 0.0
+            for k, n in enumerate(forged_numbers):
+                client.handle(real[k], t, ("127.0.0.1", 1511))
+                client.handle(_numbered(n, x=5.0), t + 0.002, ("127.0.0.1", 1511))
+                t += 1 / 120
+                if client.alarm:
+                    break
+            assert client.alarm.startswith(expected), client.alarm
+            assert k <= 4, k  # within 5 real frames (40 ms at 120 Hz)
+        finally:
+            client.close()
+
+
+def test_datagrams_from_anywhere_but_the_servers_data_port_are_dropped():
+    """Issue 40, finding 1: a local process with no key sent copies of a frame from
+    127.0.0.1 on another port; the client checked the address only, and followed it. Frames now
+    come from the server's data port only (Motive streams from it, unicast and multicast;
+    replies come from its command port); a few from anywhere else raise the alarm, naming the
+    source."""
     client = NatNetClient(server="127.0.0.1", version=(4, 1))
     client.version = (4, 1)
     try:
+        assert client.expected_source == ("127.0.0.1", 1511)
         assert client.handle(_numbered(5), 0.0, ("10.0.0.66", 1511)) is None
-        assert client.handle(_numbered(6), 0.0, ("127.0.0.1", 1510)) is not None
-        assert client.stats["dropped: not from the configured server"] == 1
+        assert client.handle(_numbered(6), 0.0, ("127.0.0.1", 1511)) is not None
+        assert client.handle(_numbered(7), 0.01, ("127.0.0.1", 1510)) is None  # command port
+        assert client.stats["dropped: not from the configured server"] == 2 and not client.alarm
+        # Replies (not frames) from the command port are the server's.
+        client.handle(natnet.build_response("Bitstream,4.1"), 0.02, ("127.0.0.1", 1510))
+        assert client.stats["other messages (3)"] == 1
+        assert client.handle(_numbered(8), 0.03, ("127.0.0.1", 40123)) is None
+        assert client.alarm == ("spoofed or second NatNet stream: 3 frames from 10.0.0.66:1511 "
+                                "and 2 more sources, not the server's 127.0.0.1:1511: tracking "
+                                "is not trusted")
+        assert client.foreign == {("10.0.0.66", 1511): 1, ("127.0.0.1", 1510): 1,
+                                  ("127.0.0.1", 40123): 1}
     finally:
         client.close()
     by_name = NatNetClient(server="localhost", version=(4, 1))  # a host name, resolved once
@@ -296,13 +348,24 @@ def test_datagrams_from_anywhere_but_the_server_are_dropped():
     finally:
         by_name.close()
     multicast_from_elsewhere = NatNetClient(server="10.0.0.2", source="10.0.0.3",
-                                            version=(4, 1))
+                                            source_port=4000, version=(4, 1))
     multicast_from_elsewhere.version = (4, 1)
     try:
         assert multicast_from_elsewhere.handle(_numbered(5), 0.0, ("10.0.0.2", 1511)) is None
-        assert multicast_from_elsewhere.handle(_numbered(6), 0.0, ("10.0.0.3", 1511)) is not None
+        assert multicast_from_elsewhere.handle(_numbered(6), 0.0, ("10.0.0.3", 1511)) is None
+        assert multicast_from_elsewhere.handle(_numbered(7), 0.0, ("10.0.0.3", 4000)) is not None
+        # The server info's data port does not override an explicit source_port.
+        multicast_from_elsewhere._use(natnet.ServerInfo("Motive", (3, 1, 0, 0), (4, 1, 0, 0),
+                                                        data_port=1999))
+        assert multicast_from_elsewhere.expected_source == ("10.0.0.3", 4000)
     finally:
         multicast_from_elsewhere.close()
+    announced = NatNetClient(version=(4, 1))
+    try:  # Motive streaming from another data port says so in its server info
+        announced._use(natnet.ServerInfo("Motive", (3, 1, 0, 0), (4, 1, 0, 0), data_port=1999))
+        assert announced.expected_source == ("127.0.0.1", 1999)
+    finally:
+        announced.close()
 
 
 def test_drop_counters_stay_bounded_whatever_arrives():
@@ -320,10 +383,26 @@ def test_drop_counters_stay_bounded_whatever_arrives():
             else:  # a frame cut anywhere
                 msg, _ = sample_frame((4, 1), rng, m=3)
                 data = msg[: int(rng.integers(4, len(msg)))]
-            client.handle(data, 0.0, ("127.0.0.1", 1510))
+            client.handle(data, 0.0, ("127.0.0.1", 1511))
         keys = [k for k in client.stats if k != "frames"]
         assert len(keys) <= MAX_DROP_KEYS + 16, keys
         assert not any(any(c.isdigit() for c in k.split("(")[0]) for k in keys), keys
         assert sum(client.stats.values()) == 3000
     finally:
         client.close()
+
+
+def test_a_body_whose_quaternion_is_no_rotation_is_not_tracked():
+    """Issue 40, finding 7: an all-zero quaternion was a valid pose. A body whose quaternion is
+    not of unit length (within 1 %), or NaN, is not tracked, whatever its flag says; `no_pose`
+    tells it from a body the server itself reported lost."""
+    q = np.array([[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 2.0],
+                  [np.nan, 0.0, 0.0, 1.0], [0.0, 0.6, 0.0, 0.795], [0.0, 0.0, 0.0, 1.0]])
+    flags = np.array([True, True, True, True, True, False])
+    bodies = natnet.RigidBodies(np.arange(1, 7, dtype=np.int32), np.zeros((6, 3)), q,
+                                np.zeros(6), flags)
+    for version in natnet.SUPPORTED_VERSIONS:
+        msg = natnet.split_message(natnet.build_frame(version, 1, bodies, 0.0))
+        parsed = natnet.parse_frame(msg.payload, version).rigid_bodies
+        assert parsed.tracking_valid.tolist() == [True, False, False, False, True, False]
+        assert parsed.no_pose.tolist() == [False, True, True, True, False, False]
