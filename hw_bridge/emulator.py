@@ -13,11 +13,17 @@ It can also stand in for an attacker (issue 40): `--forge START_S` copies the fr
 at that time and, from then on, sends the copy again and again to the bridge at `--forge-rate`
 Hz with ever higher frame numbers, from another port of the server's address (what any local
 process can do), or with `--forge-from server` from the server's own data port (what a forger
-who can spoof addresses does); the real stream goes on beside it.
+who can spoof addresses does); the real stream goes on beside it. `--estop-unsigned START_S`
+is an attacker with no key who, at that time, sends every robot three unsigned E-STOPs (which
+robots obey, fail-safe: they latch until a signed RESUME); `--dead ROBOT:START_S` makes one
+robot's drive stop obeying its commands (a dead motor controller, a robot stuck or unplugged).
+Neither sends anything back to the fleet: the command link has no replies, so the bridge sees
+only that the poses stop following the commands (`hw_bridge.integrity`).
 
     python -m hw_bridge.emulator --scenario S.yaml --config bridge.yaml [--natnet 4.1]
         [--rate 120] [--noise 0.0005] [--latency 0.005] [--drop 0.0] [--lose 2:3.0:1.5]
-        [--forge 2.0 [--forge-rate 240] [--forge-from port|server]] [--stats-json FILE]
+        [--forge 2.0 [--forge-rate 240] [--forge-from port|server]]
+        [--estop-unsigned 2.0] [--dead 1:2.0] [--stats-json FILE]
     python -m hw_bridge.emulator --demo --out DIR [--robots 4] [--natnet 3.0] ...
 
 `--demo` starts both sides as separate processes (this emulator, and
@@ -53,7 +59,17 @@ from sigma.fleet.runlog.live import DEFAULT_PORT
 from sigma.fleet.scenario import Scenario
 
 from . import natnet
-from .command_link import RobotReceiver, write_key
+from .command_link import (
+    BODY_SIZE,
+    FLAG_ESTOP,
+    INSECURE,
+    TAG_SIZE,
+    CommandPacket,
+    RobotReceiver,
+    encode,
+    wall_us,
+    write_key,
+)
 from .config import BridgeConfig, NatNetConfig, RobotLink
 from .mocap import Calibration
 
@@ -93,6 +109,14 @@ class EmulatorOptions:
     from the server's own data port (a forger who spoofs the source)."""
     forge_ahead: int = 1000
     """How far ahead of the real frame number the forged numbers start."""
+    estop_unsigned_at: float | None = None
+    """s from the first connection at which an attacker with no key sends every robot
+    `estop_repeat` unsigned E-STOPs (None: none). The robots obey them (fail-safe) and latch."""
+    estop_repeat: int = 3
+    dead: tuple[tuple[int, float], ...] = ()
+    """(robot, start_s): from then on that robot's drive applies no command (its twist is zero
+    whatever its receiver accepts: a dead motor controller, a robot stuck); from the first
+    connection, as for `lose`."""
 
     def __post_init__(self) -> None:
         natnet.check_version(self.version)
@@ -117,6 +141,13 @@ class EmulatorOptions:
                              f">= 0 s and a positive rate")
         if self.forge_from not in ("port", "server"):
             raise ValueError(f"forge_from {self.forge_from!r}: 'port' or 'server'")
+        if self.estop_unsigned_at is not None and not (self.estop_unsigned_at >= 0
+                                                       and self.estop_repeat >= 1):
+            raise ValueError(f"estop_unsigned {self.estop_unsigned_at} x {self.estop_repeat}: "
+                             f"needs start >= 0 s and at least one packet")
+        for robot, start in self.dead:
+            if robot < 0 or start < 0:
+                raise ValueError(f"dead {robot}:{start}: needs robot >= 0 and start >= 0 s")
 
     def check_robots(self, n: int) -> None:
         """Every robot `lose` names must be one of the scenario's `n`."""
@@ -124,6 +155,9 @@ class EmulatorOptions:
             if robot >= n:
                 raise ValueError(f"lose {robot}:{start}:{duration}: the scenario has robots "
                                  f"0..{n - 1}")
+        for robot, start in self.dead:
+            if robot >= n:
+                raise ValueError(f"dead {robot}:{start}: the scenario has robots 0..{n - 1}")
 
 
 @dataclass
@@ -141,6 +175,12 @@ class EmulatorStats:
     commands_accepted: int = 0
     rejected: dict = field(default_factory=dict)
     forged_sent: int = 0
+    unsigned_estops_sent: int = 0
+    unsigned_estops_obeyed: int = 0
+    latched_at: list = field(default_factory=list)
+    """[robot, wall-clock time (time.time())] when each robot's receiver latched an E-STOP."""
+    dead_at: list = field(default_factory=list)
+    """[robot, wall-clock time] when each dead robot's drive stopped obeying."""
     robot_robot_contacts: int = 0
     robot_wall_contacts: int = 0
 
@@ -212,6 +252,12 @@ class MotiveEmulator:
         self._dark = False
         self.stopped_at: list[tuple[int, float]] = []
         """(robot, time.monotonic()) whenever a robot's firmware went from moving to zero."""
+        self.latched_at: list[tuple[int, float]] = []
+        """(robot, time.monotonic()) when each robot's receiver latched an E-STOP."""
+        self.dead_at: list[tuple[int, float]] = []
+        """(robot, time.monotonic()) when each dead robot's drive stopped obeying."""
+        self._estop_socket: socket.socket | None = None
+        self._estops_sent = False
         self._stop = False
         self.t0 = time.monotonic()
         self.t_connect: float | None = None
@@ -351,6 +397,29 @@ class MotiveEmulator:
             self._forge_number += 1
             self._next_forge += 1.0 / self.options.forge_rate_hz
 
+    def _attack(self, now: float) -> None:
+        """The keyless attacker's unsigned E-STOPs, once, when due: for each robot, packets
+        with the E-STOP flag, that robot's id and a tag of zeros (it has no key), sent to the
+        robot's address from a socket of its own."""
+        o = self.options
+        if o.estop_unsigned_at is None or self._estops_sent \
+                or self._since_connect(now) < o.estop_unsigned_at:
+            return
+        self._estops_sent = True
+        if self._estop_socket is None:
+            self._estop_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for i, rx in enumerate(self.receivers):
+            for k in range(o.estop_repeat):
+                body = encode(CommandPacket(i, wall_us() + k, flags=FLAG_ESTOP),
+                              INSECURE)[:BODY_SIZE]
+                try:
+                    self._estop_socket.sendto(body + bytes(TAG_SIZE), rx.address)
+                    self.stats.unsigned_estops_sent += 1
+                except OSError as exc:
+                    log.debug("unsigned E-STOP to robot %d failed: %s", i, exc)
+        log.info("attacker: %d unsigned E-STOPs sent to %d robots",
+                 self.stats.unsigned_estops_sent, self.n)
+
     # -- the loop ----------------------------------------------------------------------------
 
     def stop(self) -> None:
@@ -363,14 +432,29 @@ class MotiveEmulator:
         self.t0 = time.monotonic()
         sim_t, next_frame = 0.0, 0.0
         twists = np.zeros((self.n, 3))
+        latched = np.zeros(self.n, dtype=bool)
+        dead = np.zeros(self.n, dtype=bool)
         while not self._stop:
             now = time.monotonic() - self.t0
             if duration_s is not None and now >= duration_s:
                 break
+            self._attack(now)
             while sim_t <= now:  # catch the simulation up with the wall clock
                 was_moving = np.abs(twists).max(axis=1) > 0
                 for i, rx in enumerate(self.receivers):
                     twists[i] = rx.poll().twist
+                    if rx.estopped and not latched[i]:
+                        self.latched_at.append((i, time.monotonic()))
+                        self.stats.latched_at.append([i, time.time()])
+                    latched[i] = rx.estopped
+                since = self._since_connect(sim_t)
+                for robot, start in o.dead:
+                    if since >= start and not dead[robot]:
+                        dead[robot] = True
+                        self.dead_at.append((robot, time.monotonic()))
+                        self.stats.dead_at.append([robot, time.time()])
+                        log.info("robot %d: its drive stops obeying (dead)", robot)
+                twists[dead] = 0.0
                 halted = was_moving & ~(np.abs(twists).max(axis=1) > 0)
                 self.stopped_at += [(int(r), time.monotonic()) for r in np.flatnonzero(halted)]
                 self.sim.command(twists)
@@ -403,6 +487,7 @@ class MotiveEmulator:
                     self._handle_command(data, addr, time.monotonic() - self.t0)
         self.stats.clients = len(self.clients)
         self.stats.commands_accepted = sum(rx.accepted for rx in self.receivers)
+        self.stats.unsigned_estops_obeyed = sum(rx.unsigned_estops for rx in self.receivers)
         rejected: dict[str, int] = {}
         for rx in self.receivers:
             for reason, count in rx.rejected.items():
@@ -419,6 +504,8 @@ class MotiveEmulator:
         self.data_socket.close()
         if self.forge_socket is not None:
             self.forge_socket.close()
+        if self._estop_socket is not None:
+            self._estop_socket.close()
 
 
 # --------------------------------------------------------------------------------------------
@@ -482,6 +569,10 @@ def run_demo(out: Path, scenario: Scenario, options: EmulatorOptions,
     if options.forge_at is not None:
         emulator_cmd += ["--forge", str(options.forge_at), "--forge-rate",
                          str(options.forge_rate_hz), "--forge-from", options.forge_from]
+    if options.estop_unsigned_at is not None:
+        emulator_cmd += ["--estop-unsigned", str(options.estop_unsigned_at)]
+    for robot, start in options.dead:
+        emulator_cmd += ["--dead", f"{robot}:{start}"]
     stats_file = out / "emulator.json"
     stats_file.unlink(missing_ok=True)
     emulator_cmd += ["--stats-json", str(stats_file)]
@@ -511,7 +602,10 @@ def run_demo(out: Path, scenario: Scenario, options: EmulatorOptions,
         emit(f"emulator: {seen['robot_robot_contacts']} robot-robot and "
              f"{seen['robot_wall_contacts']} robot-wall contacts (MuJoCo's count), "
              f"{seen['frames_sent']} frames sent"
-             + (f", {seen['forged_sent']} forged frames sent" if seen["forged_sent"] else ""))
+             + (f", {seen['forged_sent']} forged frames sent" if seen["forged_sent"] else "")
+             + (f", {seen['unsigned_estops_sent']} unsigned E-STOPs sent "
+                f"({seen['unsigned_estops_obeyed']} obeyed)"
+                if seen.get("unsigned_estops_sent") else ""))
     emit(f"log: {out / 'run.mcap'}; emulator's own output: {out / 'emulator.log'}")
     return code
 
@@ -532,6 +626,14 @@ def _blackout(text: str) -> tuple[float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"--blackout {text!r}: expected START_S:DURATION_S") \
             from None
+
+
+def _dead(text: str) -> tuple[int, float]:
+    try:
+        robot, start = text.split(":")
+        return int(robot), float(start)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--dead {text!r}: expected ROBOT:START_S") from None
 
 
 def _forge_from(text: str) -> str:
@@ -578,6 +680,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--forge-from", type=_forge_from, default="port",
                    help="'port': another port of the server's address (any local process); "
                         "'server': the server's own data port (a forger spoofing the source)")
+    p.add_argument("--estop-unsigned", type=float, metavar="START_S",
+                   help="an attacker with no key sends every robot unsigned E-STOPs START_S "
+                        "after the bridge's connection (the robots obey and latch)")
+    p.add_argument("--dead", type=_dead, action="append", default=[],
+                   help="ROBOT:START_S, that robot's drive stops obeying its commands (START_S "
+                        "from the bridge's connection)")
     p.add_argument("--stats-json", type=Path,
                    help="write what the emulator sent and counted (contacts too) here at the end")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
@@ -591,7 +699,9 @@ def main(argv: list[str] | None = None) -> int:
                                   latency_s=args.latency, drop_rate=args.drop,
                                   lose=tuple(args.lose), blackout=tuple(args.blackout),
                                   seed=args.seed, forge_at=args.forge,
-                                  forge_rate_hz=args.forge_rate, forge_from=args.forge_from)
+                                  forge_rate_hz=args.forge_rate, forge_from=args.forge_from,
+                                  estop_unsigned_at=args.estop_unsigned,
+                                  dead=tuple(args.dead))
         scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario(
             map_size=args.map_size, robots=args.robots, seed=args.seed,
             time_limit_s=90.0, control_hz=50.0)  # planned by the shielded SIGMA, as simulated

@@ -19,7 +19,9 @@ them:
   (braking is not bounded: an e-stop brakes harder than the drive speeds up).
 - against the command sent: over windows of at least `COMMAND_WINDOW_S`, a robot commanded
   to drive at `MIN_COMMANDED_MPS` or more the whole window moves at least `SLOW_SHARE` of the
-  commanded path (a frozen or replayed stream, a robot stuck or stopped by someone else), and
+  commanded path (a robot whose E-STOP someone latched, a robot dead or stuck, a frozen or
+  replayed stream: the command link has no replies, so this is how the fleet learns that
+  robots stopped obeying; every robot failing in one window is named), and
   no robot moves further than `FAST_MARGIN` x the fastest it was commanded in this window and
   the one before, plus `FAST_SLACK_MPS` x the time and `FAST_NOISE_M` (a forged pose, a robot
   pushed or running away).
@@ -174,6 +176,29 @@ class MotionCheck:
                 f"{self.limits.accel:.1f} m/s^2 allows (a forged or corrupt pose, or the robot "
                 f"was hit)")
 
+    def _not_following(self, robots: np.ndarray, moved: np.ndarray, span: np.ndarray,
+                       path: np.ndarray) -> str:
+        """The alarm for robots that stand (or crawl) while commanded to drive: each of them
+        named, and what stops a robot without a word to the fleet (the command link has no
+        replies): its E-STOP latched (anyone on the network can send one unsigned, and robots
+        obey it, fail-safe), the robot dead or stuck, or tracking that no longer shows it."""
+        order = np.argsort(robots, kind="stable")
+        robots, moved, span, path = robots[order], moved[order], span[order], path[order]
+        parts = [f"{self._name(int(robots[0]))} moved {moved[0]:.3f} m in {span[0]:.2f} s "
+                 f"while commanded {path[0]:.2f} m"]
+        parts += [f"{self._name(int(r))} {m:.3f} of {c:.2f} m"
+                  for r, m, c in zip(robots[1:], moved[1:], path[1:], strict=True)]
+        if len(robots) > 1:
+            cause = (f"{len(robots)} robots stopped together: most likely an E-STOP latched on "
+                     f"them, which anyone on the network can send unsigned; else robots dead or "
+                     f"stuck, or a frozen or replayed tracking stream")
+        else:
+            cause = (f"robot {int(robots[0])} dead, stuck or its E-STOP latched, or a frozen or "
+                     f"replayed tracking stream")
+        return (f"robots do not follow their commands: {'; '.join(parts)} ({cause}. Check the "
+                f"robots; if latched: python -m hw_bridge.estop --config bridge.yaml --resume, "
+                f"then run again)")
+
     def _against_commands(self, idx: np.ndarray, xy: np.ndarray, t: float) -> str:
         first = ~np.isfinite(self._anchor_t[idx])
         span = t - self._anchor_t[idx]
@@ -189,10 +214,7 @@ class MotionCheck:
         fast = ~first & (moved > (FAST_MARGIN * fastest + FAST_SLACK_MPS) * span + FAST_NOISE_M)
         reason = ""
         if slow.any():
-            k = int(np.argmax(slow))
-            reason = (f"tracking does not follow the commands: {self._name(int(i[k]))} moved "
-                      f"{moved[k]:.3f} m in {span[k]:.2f} s while commanded {path[k]:.2f} m "
-                      f"(a frozen or replayed stream, or the robot stuck or stopped)")
+            reason = self._not_following(i[slow], moved[slow], span[slow], path[slow])
         elif fast.any():
             k = int(np.argmax(fast))
             reason = (f"tracking does not follow the commands: {self._name(int(i[k]))} moved "

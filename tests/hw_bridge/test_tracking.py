@@ -198,9 +198,11 @@ def test_tracking_that_does_not_follow_the_commands_raises_the_alarm(feed):
     feed.stream(1.2, lambda t: STILL + rng.normal(0, 0.0003, STILL.shape),
                 command=lambda t: np.tile([0.3, 0.0, 0.0], (2, 1)))
     reason = feed.backend.alarm()
-    assert reason.startswith("tracking does not follow the commands: robot 0 (rigid body 101) "
+    assert reason.startswith("robots do not follow their commands: robot 0 (rigid body 101) "
                              "moved 0.00"), reason
-    assert "while commanded 0.1" in reason and "a frozen or replayed stream" in reason
+    assert "while commanded 0.1" in reason and "; robot 1 (rigid body 102) 0.00" in reason
+    assert "2 robots stopped together" in reason
+    assert "a frozen or replayed tracking stream" in reason
 
 
 def test_a_robot_that_moves_without_being_commanded_raises_the_alarm(feed):
