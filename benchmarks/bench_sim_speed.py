@@ -68,8 +68,10 @@ def child(robots: int, size: int, record: bool, out: str, clock: str = "wall") -
     backend_mod.mujoco = _Proxy(mujoco, mj_step=mj_step)
     advance = backend_mod.MujocoBackend.advance
     backend_mod.MujocoBackend.advance = timed("step", advance)
-    loop = run_mod._loop
-    run_mod._loop = timed("loop", loop)
+    if hasattr(run_mod, "_loop"):
+        run_mod._loop = timed("loop", run_mod._loop)
+    else:  # code before the tick had stages: its ticks are the loop
+        run_mod._tick = timed("loop", run_mod._tick)
     t0 = now()
     scenario = Scenario(map_size=size, robots=robots, seed=0, planner="lacam")
     summary = run_mod.run_fleet(scenario, out, emit=lambda line: None, progress=False,
