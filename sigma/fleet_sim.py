@@ -47,51 +47,76 @@ def _stop_like_ctrl_c() -> None:
                 signal.signal(getattr(signal, name), interrupt)
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: every flag with its help and its default (the scenario's defaults,
+    `Scenario()`; a flag not given leaves the `--scenario` file's value)."""
+    d = Scenario()
     p = argparse.ArgumentParser(prog="python -m sigma.fleet_sim", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", type=Path, help="YAML scenario file")
-    p.add_argument("--map", help="room | random | a MovingAI .map | a test-set or .scen file")
-    p.add_argument("--map-size", type=int)
-    p.add_argument("--index", type=int, dest="instance_index", help="instance of a test set")
-    p.add_argument("--seed", type=int)
-    p.add_argument("--robots", type=int)
-    p.add_argument("--planner", choices=PLANNERS)
-    p.add_argument("--checkpoint", help="policy checkpoint for --planner sigma/dhc")
+    p.add_argument("--scenario", type=Path,
+                   help="YAML of sigma.fleet.Scenario keys; the flags below override it "
+                        "(default: the embedded scenario)")
+    p.add_argument("--map", help=f"room | random | a MovingAI .map | a test-set or .scen file "
+                                 f"(default {d.map})")
+    p.add_argument("--map-size", type=int, metavar="CELLS",
+                   help=f"side of a generated room or random map, in cells (default "
+                        f"{d.map_size})")
+    p.add_argument("--index", type=int, dest="instance_index", metavar="I",
+                   help=f"instance of a test set or .scen file (default {d.instance_index})")
+    p.add_argument("--seed", type=int,
+                   help=f"seed of the generated map, starts and goals (default {d.seed})")
+    p.add_argument("--robots", type=int, metavar="N",
+                   help=f"number of robots (default {d.robots})")
+    p.add_argument("--planner", choices=PLANNERS, help=f"grid planner (default {d.planner})")
+    p.add_argument("--checkpoint",
+                   help="policy checkpoint for --planner sigma/dhc (default: the shipped one)")
     p.add_argument("--shield", choices=SHIELDS,
-                   help="sigma/dhc's collision shield: pibt (default: PIBT with the policy's "
-                        "preferences, never a conflict) or none (the greedy policy alone)")
+                   help="sigma/dhc's collision shield: pibt (PIBT with the policy's "
+                        "preferences, never a conflict) or none (the greedy policy alone) "
+                        f"(default {d.shield})")
     p.add_argument("--fallback", choices=("lacam", "none"),
                    help="when SIGMA/DHC do not solve the instance on the grid: execute LaCAM's "
-                        "plan (default) or the learned rollout as it is")
-    p.add_argument("--fidelity", choices=FIDELITIES)
+                        f"plan or the learned rollout as it is (default {d.fallback})")
+    p.add_argument("--fidelity", choices=FIDELITIES,
+                   help=f"robot model in MuJoCo (default {d.fidelity})")
     p.add_argument("--tracking", choices=TRACKINGS,
-                   help="envelope (default: robots drive as fast as they can while able to "
-                        "stop inside their granted cells) or centre (the stop-and-go tracker "
-                        "before it, for comparisons)")
+                   help="envelope (robots drive as fast as they can while able to stop inside "
+                        "their granted cells) or centre (the stop-and-go tracker before it, "
+                        f"for comparisons) (default {d.tracking})")
     p.add_argument("--handoff", choices=HANDOFFS,
-                   help="follow (default: a robot follows the one ahead on its line at its "
-                        "stopping distance) or cell (whole-cell hand-offs only, the rule "
-                        "before it, for comparisons)")
-    p.add_argument("--time-limit", type=float, dest="time_limit_s",
+                   help="follow (a robot follows the one ahead on its line at its stopping "
+                        "distance) or cell (whole-cell hand-offs only, the rule before it, for "
+                        f"comparisons) (default {d.handoff})")
+    p.add_argument("--time-limit", type=float, dest="time_limit_s", metavar="S",
                    help="simulated seconds (default: follows the plan, a margin over the "
                         "least time any execution that keeps cells exclusive needs)")
     p.add_argument("--out", type=Path, help="output folder (default runs/<timestamp>)")
-    p.add_argument("--video", action="store_true", default=None, help="also write video.mp4")
-    p.add_argument("--summary-json", type=Path, help="write the summary as one JSON object")
+    p.add_argument("--video", action="store_true", default=None,
+                   help=f"also write video.mp4 (default {'on' if d.video else 'off'})")
+    p.add_argument("--summary-json", type=Path, metavar="FILE",
+                   help="write the summary as one JSON object (default: none)")
     p.add_argument("--backend", choices=BACKENDS, default="mujoco",
-                   help="simulated robots (default) or real ones through the hardware bridge")
-    p.add_argument("--config", type=Path, help="bridge.yaml for --backend hardware")
+                   help="simulated robots or real ones through the hardware bridge "
+                        "(default %(default)s)")
+    p.add_argument("--config", type=Path,
+                   help="bridge.yaml for --backend hardware (default: none)")
     p.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, metavar="PORT",
                    help=f"serve the run to Foxglove while it runs (WebSocket, port "
-                        f"{DEFAULT_PORT} if none given; 0 picks a free one)")
+                        f"{DEFAULT_PORT} if none given; 0 picks a free one) (default: off)")
     p.add_argument("--live-host", default="127.0.0.1",
-                   help="address --live binds to (default localhost; the protocol has no "
+                   help="address --live binds to (default %(default)s; the protocol has no "
                         "authentication, so open it only on a trusted network)")
     p.add_argument("--pace", type=float,
                    help="simulated seconds per wall second (default: 1 with --live, as fast "
                         "as it goes otherwise)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress display (default: a bar on a terminal, a line every "
+                        "10 s otherwise)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
     args = p.parse_args(argv)
     _stop_like_ctrl_c()
     writes_fail_not_kill()  # past `ulimit -f`: a write error, said; not a silent SIGXFSZ

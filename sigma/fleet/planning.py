@@ -125,6 +125,8 @@ def _load_policy(scenario: Scenario):
     name = scenario.planner
     used = Path(scenario.checkpoint) if scenario.checkpoint else shipped_checkpoint(name)
     if not used.is_file():
+        if scenario.checkpoint:
+            raise CheckpointError(f"no such checkpoint file: {used} (--checkpoint)")
         raise CheckpointError(f"no shipped {name} checkpoint at {used}")
     policy = SigmaPolicy.load(used)
     if policy.config.variant != name:

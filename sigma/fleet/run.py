@@ -18,6 +18,7 @@ import gc
 import importlib.metadata
 import json
 import platform
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -161,30 +162,79 @@ def run_fleet(scenario: Scenario, out_dir: str | Path, emit: Callable[[str], Non
 
 def _loop(run: _Run, progress: bool, pace: float | None) -> bool:
     """Tick until the run is over; True where Ctrl-C ended it. Every robot gets zero twist at
-    the end, whatever ended it."""
-    bar = tqdm(total=run.time_limit, unit="sim s", disable=not progress,
-               bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}<{remaining}]")
+    the end, whatever ended it. `progress`: `_Progress`'s display."""
+    shown = _Progress(run) if progress else None
     # What setup built (the policy, torch, the scene) stays: out of the collector's sight, so
     # that a full collection in the loop scans only the loop's own objects. Measured on the
     # bridge's demo: a full collection took 200 to 260 ms, a control tick 0.3 s late.
     gc.collect()
     gc.freeze()
+    t_start = time.perf_counter()
+    ended = "done"
     try:
-        t_start = time.perf_counter()
         while _tick(run):
-            bar.update(run.dt)
-            if pace:
-                ahead = run.backend.clock.now() / pace - (time.perf_counter() - t_start)
-                if ahead > 0:
-                    time.sleep(ahead)
+            if pace or shown:
+                wall = time.perf_counter()
+                if pace:
+                    ahead = run.backend.clock.now() / pace - (wall - t_start)
+                    if ahead > 0:
+                        time.sleep(ahead)
+                if shown and wall >= shown.next_at:
+                    shown.show(run.backend.clock.now(), wall - t_start)
         return False
     except KeyboardInterrupt:
+        ended = "interrupted"
         run.emit("interrupted: stopping the robots and closing the log")
         return True
     finally:
-        bar.close()
+        if shown:
+            with contextlib.suppress(Exception):  # a display never hides how the run ended
+                shown.show(run.backend.clock.now(), time.perf_counter() - t_start, final=ended)
+            shown.close()
         gc.unfreeze()
         run.backend.stop()
+
+
+class _Progress:
+    """Progress against the plan's expected end, the execution bound (the least time any
+    execution needs; a run takes 1.1 to 1.3 times it), never the time limit: on a terminal a
+    bar to the bound that says so once a run is past it, with the robots arrived; elsewhere (a
+    log, a pipe) a plain line every 10 s of wall time and one at the end. Refreshed a few
+    times a second at most, not every tick."""
+
+    def __init__(self, run: _Run) -> None:
+        self.run = run
+        self.bound = run.execution_bound if run.execution_bound > 0 else run.time_limit
+        tty = sys.stderr is not None and sys.stderr.isatty()
+        self.every = 0.25 if tty else 10.0  # wall seconds between updates of the display
+        self.bar = tqdm(total=round(self.bound, 1), unit="sim s", leave=True,
+                        bar_format="{bar}| {percentage:3.0f}%{postfix}") if tty else None
+        self.next_at = time.perf_counter() + (0.0 if tty else self.every)
+
+    def show(self, t: float, wall: float, final: str = "") -> None:
+        bound, n = self.bound, self.run.inst.n_agents
+        arrived = int(self.run.executor.arrived.sum())
+        rate = t / wall if wall > 0 else 0.0
+        rtf = f"{rate:.1f}x real time" if rate > 0 else "real time n/a"
+        if t <= bound:
+            where = f"{t:.1f}/{bound:.1f} sim s of the expected end"
+            eta = f", ETA {max((bound - t) / rate, 1):.0f} s" if rate > 0 and not final else ""
+        else:
+            where = f"{t:.1f} sim s, {t - bound:.1f} s past the expected end ({bound:.1f} s)"
+            eta = ""
+        self.next_at = time.perf_counter() + self.every
+        if self.bar is not None:
+            self.bar.n = round(min(t, bound), 1)
+            self.bar.set_postfix_str(f"{where}, robots arrived {arrived}/{n}, {rtf}{eta}",
+                                     refresh=True)
+            return
+        head = f"progress: {final}, " if final else "progress: "
+        print(f"{head}{where}, robots arrived {arrived}/{n}, {rtf}{eta}"
+              + (f", {wall:.1f} s wall" if final else ""), file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 # -- setting a run up ---------------------------------------------------------------------

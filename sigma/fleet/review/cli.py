@@ -1,4 +1,6 @@
-"""`python -m sigma.fleet.review RUN.mcap [--plot OUT.png] [--video OUT.mp4] [--json OUT]`
+"""`python -m sigma.fleet.review RUN [--plot OUT.png] [--video OUT.mp4] [--json OUT]`
+
+RUN is a run's log (run.mcap) or its folder (`runs/latest` reviews `runs/latest/run.mcap`).
 
 Reviews a run from its log alone (protobuf logs, and the JSON logs written before December
 2026): the summary recomputed from the recorded events; that no cell was ever held by two
@@ -20,7 +22,9 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import sys
+import time
 from pathlib import Path
 
 from sigma.paths import check_output_file, write_output, writes_fail_not_kill
@@ -43,10 +47,14 @@ INCOMPLETE = 3
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sigma.fleet.review", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("log", type=Path)
-    p.add_argument("--plot", type=Path, help="PNG of the trajectories over the map")
-    p.add_argument("--video", type=Path, help="MP4 re-rendered from the log")
-    p.add_argument("--json", type=Path, help="write the recomputed summary as JSON")
+    p.add_argument("log", type=Path,
+                   help="a run's log (run.mcap), or a run folder holding one (runs/latest)")
+    p.add_argument("--plot", type=Path, metavar="OUT.png",
+                   help="PNG of the trajectories over the map (default: none)")
+    p.add_argument("--video", type=Path, metavar="OUT.mp4",
+                   help="MP4 re-rendered from the log (default: none)")
+    p.add_argument("--json", type=Path, metavar="OUT",
+                   help="write the recomputed summary as JSON (default: none)")
     p.add_argument("--max-log-mb", type=float, default=MAX_LOG_BYTES / 2**20,
                    help=f"read at most this many MB of the log, uncompressed (default "
                         f"{MAX_LOG_BYTES // 2**20}; a bigger log is reviewed up to there)")
@@ -57,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
             check_output_file(out, option)
         if not (math.isfinite(args.max_log_mb) and args.max_log_mb > 0):
             raise ValueError(f"--max-log-mb {args.max_log_mb}: must be a positive number")
+        args.log = _log_path(args.log)
         log = _open(args.log, int(args.max_log_mb * 2**20))
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -70,19 +79,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         if args.plot:
-            plot(log, args.plot)
+            _written(args.plot, "--plot", lambda: plot(log, args.plot))
             print(f"wrote {args.plot}")
         if args.video:
-            frames = rerender(log, args.video)
+            frames = _written(args.video, "--video", lambda: rerender(log, args.video))
             print(f"wrote {args.video} ({frames} frames)")
         if args.json:
             write_output(args.json, json.dumps(summary, indent=2), "--json")
     except (ValueError, RuntimeError) as exc:
-        print(f"error: {args.log}: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"error: cannot write {exc.filename or 'an output'} ({exc.strerror})",
-              file=sys.stderr)
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     if not log.complete or log.warnings:
         covered = f"{log.states[-1][0]:.2f} s" if log.states else "no poses"
@@ -118,6 +123,69 @@ def _review(log: RunLog, path: Path) -> tuple[dict, int]:
     summary["log_problem"] = log.problem or None
     summary["log_warnings"] = log.warnings
     return summary, broken
+
+
+def _log_path(path: Path) -> Path:
+    """The log `path` names: itself, or the run.mcap of a run folder; ValueError where a
+    folder holds none."""
+    if path.is_dir():
+        log = path / "run.mcap"
+        if not log.is_file():
+            raise ValueError(f"{path}: a folder with no run.mcap in it (give a run folder, "
+                             f"e.g. runs/latest, or the log file)")
+        return log
+    return path
+
+
+def _stat(path: Path) -> tuple | None:
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_ino, st.st_mtime_ns, st.st_size
+
+
+def _probe(path: Path, option: str) -> None:
+    """ValueError naming `option` where `path` cannot be opened for writing (before a writer
+    that would say it less clearly: OpenCV not at all, ffmpeg in lines of its own); the file
+    is left as it was (one the probe created is removed)."""
+    existed = path.exists()
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o666)
+    except OSError as exc:
+        raise ValueError(f"{option} {path}: cannot write it ({exc.strerror})") from None
+    os.close(fd)
+    if not existed:
+        path.unlink(missing_ok=True)
+
+
+def _written(path: Path, option: str, write):
+    """`write()`'s result, where it wrote `path`; ValueError in one line naming `option` and
+    the file where it failed or wrote nothing (OpenCV's imwrite says so only in its result;
+    the video encoder's ffmpeg ends, and the pipe to it breaks)."""
+    before, start_ns = _stat(path), time.time_ns()
+    _probe(path, option)
+    try:
+        result = write()
+    except ValueError as exc:  # what the log lacks for this output
+        raise ValueError(f"{option} {path}: {exc}") from None
+    except OSError as exc:  # BrokenPipeError: ffmpeg could not open the file and ended
+        reason = exc.strerror or str(exc).strip().splitlines()[-1:] or [type(exc).__name__]
+        raise ValueError(f"{option} {path}: cannot write it ("
+                         f"{reason if isinstance(reason, str) else reason[0]})") from None
+    except RuntimeError as exc:
+        raise ValueError(f"{option} {path}: cannot write it ({exc})") from None
+    after = _stat(path)
+    if after is not None and not path.is_file():  # a device, a pipe: nothing to compare
+        return result
+    # unchanged: a file that was there and was not rewritten (a file written in the last
+    # seconds may keep its time stamp on a coarse file system: taken as rewritten)
+    stale = after == before and after is not None and after[1] < start_ns - 2_000_000_000
+    if after is None or stale or after[2] == 0:
+        reason = "nothing was written" if os.access(path.parent, os.W_OK) or after \
+            else "the folder is not writable"
+        raise ValueError(f"{option} {path}: cannot write it ({reason})")
+    return result
 
 
 def _open(path: Path, max_bytes: int = MAX_LOG_BYTES) -> RunLog:
