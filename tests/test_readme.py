@@ -24,9 +24,10 @@ def test_readme_has_the_main_job_and_the_test_command_near_the_top():
     assert run_commands()[0] == "python -m sigma.fleet_sim"
     test_block = re.search(r"^## Test\n.*?```bash\n(.*?)```", text, re.S | re.M).group(1)
     assert test_block.strip() == 'python -m pytest -m "not slow"'
-    ci = (ROOT / ".ci" / "run").read_text().rstrip().splitlines()
-    # Exactly the README's command, then the slow tests.
-    assert ci[-2:] == ['python -m pytest -m "not slow"', "python -m pytest -m slow"]
+    ci = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
+    # Exactly the README's command, then the slow tests (then the wheel's own checks).
+    fast = ci.index('python -m pytest -m "not slow"')
+    assert ci[fast + 1] == "python -m pytest -m slow"
 
 
 @pytest.mark.slow

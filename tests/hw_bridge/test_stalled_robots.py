@@ -38,7 +38,13 @@ def fleet_run(tmp_path, capsys, options: EmulatorOptions):
     out.mkdir()
     handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP)}
     with Running(options, scenario=SCENARIO) as run:
-        (out / "bridge.yaml").write_text(yaml.safe_dump(run.config.to_dict(), sort_keys=False))
+        config = run.config.to_dict()
+        # The emulator serves from a thread of this process, beside the fleet's loop: on a busy
+        # machine it can fall silent for a few tenths of a second, which the default stream
+        # timeout (the watchdog's 0.1 s) rightly calls a frozen stream (tests/hw_bridge/
+        # test_tracking.py). Here the robots that stop obeying are under test, not the stream.
+        config["safety"]["stream_timeout_s"] = 1.0
+        (out / "bridge.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
         (out / "scenario.yaml").write_text(yaml.safe_dump(
             json.loads(json.dumps(SCENARIO.to_dict())), sort_keys=False))
         capsys.readouterr()
