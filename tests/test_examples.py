@@ -45,6 +45,7 @@ def test_the_scenario_example_runs_as_written(tmp_path):
     assert summary["robot_robot_contacts"] == 0
 
 
+@pytest.mark.slow
 def test_the_bridge_example_drives_the_emulated_lab_as_written(tmp_path):
     keygen_cmd, emulator_cmd, fleet_cmd = commands_in(EXAMPLES / "bridge.yaml")
     assert keygen_cmd[1:] == ["-m", "hw_bridge.keygen", "examples/lab.key"]

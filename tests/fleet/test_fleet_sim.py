@@ -163,6 +163,7 @@ def test_review_refuses_a_spacing_record_it_cannot_read(tmp_path):
             spacing_rule(read_log(path))
 
 
+@pytest.mark.slow
 def test_review_video_without_mujoco_gl_on_a_machine_without_a_display(default_run, tmp_path):
     out, _ = default_run
     proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(out / "run.mcap"),
@@ -443,6 +444,7 @@ def _no_display_env(**extra):
     return {**env, **extra}
 
 
+@pytest.mark.slow
 def test_video_without_mujoco_gl_on_a_machine_without_a_display_picks_egl_or_osmesa(tmp_path):
     """The README's video command, pasted as written on a server: no MUJOCO_GL set."""
     proc = subprocess.run([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--robots", "2",
@@ -476,6 +478,7 @@ def test_a_run_without_out_goes_to_a_timestamped_folder_and_runs_latest(tmp_path
     assert (tmp_path / printed).resolve() == (latest / "run.mcap").resolve()
 
 
+@pytest.mark.slow
 def test_a_killed_run_leaves_a_log_readable_up_to_its_last_second(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--out",
                              str(tmp_path), "--fidelity", "rollers", "--robots", "8",

@@ -536,6 +536,7 @@ def test_connect_to_nothing_times_out_with_a_clear_message():
         backend.close()
 
 
+@pytest.mark.slow
 def test_demo_runs_both_sides_as_processes_survives_a_lost_body_and_logs_like_a_simulated_run(
         tmp_path):
     out = tmp_path / "demo"

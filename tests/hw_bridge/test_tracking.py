@@ -378,6 +378,7 @@ def _demo(tmp_path, *flags: str) -> tuple[subprocess.CompletedProcess, dict, dic
     return proc, summary, emulator
 
 
+@pytest.mark.slow
 def test_the_forged_tracking_run_ends_with_no_contact_and_an_alert_naming_the_spoofed_stream(
         tmp_path):
     """Issue 40's "must show": the fleet against the emulator, as separate processes, while a
@@ -404,6 +405,7 @@ def test_the_forged_tracking_run_ends_with_no_contact_and_an_alert_naming_the_sp
     assert f"E-STOP: {reason}" in texts
 
 
+@pytest.mark.slow
 def test_a_frozen_stream_ends_the_run_with_the_reason_in_the_summary(tmp_path):
     """Issue 40, finding 2, end to end: the stream stops 2 s after the bridge connects (and
     stays dark); the run ends at once with the frozen stream as its e-stop, not at the time

@@ -331,6 +331,7 @@ def test_cli_variant_overrides_the_recipe_and_resume_keeps_it(tmp_path):
     assert SigmaPolicy.load(tmp_path / "r" / "policy.pt").meta["updates"] == 3
 
 
+@pytest.mark.slow
 def test_local_processes_train_end_to_end(tmp_path):
     (tmp_path / "c.yaml").write_text("\n".join(f"{k}: {v}" for k, v in {
         **SMOKE, "learning_starts": 200, "total_updates": 6, "checkpoint_every": 3,
@@ -344,6 +345,7 @@ def test_local_processes_train_end_to_end(tmp_path):
     assert policy.meta["updates"] == 6
 
 
+@pytest.mark.slow
 def test_ray_backend_trains_end_to_end(tmp_path):
     pytest.importorskip("ray", reason="the ray extra is not installed")
     from sigma.train.runner import train_ray
