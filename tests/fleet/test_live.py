@@ -83,3 +83,20 @@ def test_a_bad_or_busy_port_is_a_clear_error():
             LiveView(first.port)
     finally:
         first.close()
+
+
+def test_the_live_listener_answers_every_callback_the_server_makes():
+    """The SDK calls each of its listener callbacks; one missing was a "Callback failed" line
+    on every unsubscription (issue 41)."""
+    import inspect
+    import threading
+
+    from foxglove.websocket import ServerListener
+
+    from sigma.fleet.runlog.live import _Listener
+
+    listener = _Listener(threading.Event())
+    for name, _ in inspect.getmembers(ServerListener, inspect.isfunction):
+        if name.startswith("on_"):
+            assert callable(getattr(listener, name)), name
+    listener.on_unsubscribe(None, None)  # a no-op, not an AttributeError

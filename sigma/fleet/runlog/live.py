@@ -14,7 +14,7 @@ import threading
 
 import foxglove
 from foxglove import Channel
-from foxglove.websocket import ChannelView, Client
+from foxglove.websocket import ChannelView, Client, ServerListener
 
 from .channels import LIVE_TOPICS, make_channel
 
@@ -22,8 +22,10 @@ DEFAULT_PORT = 8765
 """`--live`'s port when none is given: the Foxglove WebSocket default."""
 
 
-class _Listener:
-    """The server's callbacks (its threads): a subscription raises the flag."""
+class _Listener(ServerListener):
+    """The server's callbacks (its threads): a subscription raises the flag; the others are
+    the SDK's no-ops (a listener without them made the server log "Callback failed" on every
+    unsubscription)."""
 
     def __init__(self, flag: threading.Event) -> None:
         self._flag = flag
