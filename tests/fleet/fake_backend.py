@@ -15,27 +15,15 @@ told what, and when.
 from __future__ import annotations
 
 import threading
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from robots.mecanum import kinematics
 from robots.mecanum.params import RobotParams
-from sigma.fleet.backend import SIMULATED, Contact, DriveTuning, PoseReading
+from sigma.fleet.backend import SIMULATED, Contact, DriveTuning, PoseReading, SimClock
 from sigma.fleet.safety import SafetyLimits
 from sigma.grid.frames import cell_to_world
-
-
-class FakeClock:
-    """Simulated seconds, moved by `FakeBackend.advance` alone."""
-
-    def __init__(self) -> None:
-        self.t = 0.0
-        self.epoch_ns = time.time_ns()
-
-    def now(self) -> float:
-        return self.t
 
 
 @dataclass(frozen=True)
@@ -98,7 +86,7 @@ class FakeBackend:
         self.script = script or Script()
         self.params = params or RobotParams.load()
         self.fidelity = fidelity
-        self.clock = FakeClock()
+        self.clock = SimClock()  # simulated seconds, moved by `advance` alone
         self.safety_limits = safety_limits or SafetyLimits()
         self.geofence_margin = geofence_margin
         self.pose_latency_s = 0.0
