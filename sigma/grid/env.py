@@ -7,6 +7,7 @@ a validated `Instance`; it never builds maps or samples agents itself.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -166,22 +167,48 @@ class GridEnv:
         heuristic_padded[:, :, r : r + h, r : r + w] = heuristic
         obstacles_padded = np.ones((h + 2 * r, w + 2 * r), dtype=bool)
         obstacles_padded[r : r + h, r : r + w] = instance.map == 1
+        heuristic_padded.flags.writeable = obstacles_padded.flags.writeable = False
+        self._heuristic_padded, self._obstacles_padded = heuristic_padded, obstacles_padded
         self._agents_padded = np.zeros((h + 2 * r, w + 2 * r), dtype=bool)
-        # Window views: [row, col] of a view is the field of view centred on map cell (row, col).
-        self._heuristic_fov = sliding_window_view(heuristic_padded, (k, k), axis=(2, 3))
-        self._obstacle_fov = sliding_window_view(obstacles_padded, (k, k))
-        self._agent_fov = sliding_window_view(self._agents_padded, (k, k))
         self._agent_ids = np.arange(n)
         # Each agent's rank in PIBT's order (0 first) at its cell, n where no agent stands.
         self._rank_padded = np.full((h + 2 * r, w + 2 * r), n, dtype=np.int64)
-        self._rank_fov = sliding_window_view(self._rank_padded, (k, k))
         self._stuck_padded = np.zeros((h + 2 * r, w + 2 * r), dtype=bool)
-        self._stuck_fov = sliding_window_view(self._stuck_padded, (k, k))
         # The best (lowest) rank of the agents claiming each cell, n where none does.
         self._claim_padded = np.full((h + 2 * r, w + 2 * r), n, dtype=np.int64)
-        self._claim_fov = sliding_window_view(self._claim_padded, (k, k))
+        self._make_views()
         self._obs = np.empty((n, self.obs_channels, k, k), dtype=bool)
         self.reset()
+
+    _VIEWS = ("_heuristic_fov", "_obstacle_fov", "_agent_fov", "_rank_fov", "_stuck_fov",
+              "_claim_fov")
+
+    def _make_views(self) -> None:
+        """The window views: [row, col] of a view is the field of view centred on map cell
+        (row, col) of its padded grid. Views, not copies: `observe` writes the agents (ranks,
+        stuck marks, claims) into the padded grids and reads them through these."""
+        k = 2 * self.obs_radius + 1
+        self._heuristic_fov = sliding_window_view(self._heuristic_padded, (k, k), axis=(2, 3))
+        self._obstacle_fov = sliding_window_view(self._obstacles_padded, (k, k))
+        self._agent_fov = sliding_window_view(self._agents_padded, (k, k))
+        self._rank_fov = sliding_window_view(self._rank_padded, (k, k))
+        self._stuck_fov = sliding_window_view(self._stuck_padded, (k, k))
+        self._claim_fov = sliding_window_view(self._claim_padded, (k, k))
+
+    def __deepcopy__(self, memo: dict) -> GridEnv:
+        """An independent env in the same state. numpy's deepcopy turns a view into a copy of
+        what it shows, which would cut the window views off their padded grids (a copy that
+        observes no agents); so the views are made anew on the copied grids. The heuristic and
+        obstacle grids never change after construction (read-only) and are shared."""
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        shared = {"_heuristic_padded", "_obstacles_padded", "instance"}
+        for name, value in self.__dict__.items():
+            if name in self._VIEWS:
+                continue
+            setattr(new, name, value if name in shared else copy.deepcopy(value, memo))
+        new._make_views()
+        return new
 
     @property
     def n_agents(self) -> int:

@@ -1,6 +1,8 @@
 """GridEnv: observations against a naive per-agent construction, trajectories against the
 reference rules, and the DHC driving interface."""
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -360,6 +362,30 @@ def test_claim_channel_matches_a_naive_construction(options):
         (obs, pos), _, done, _ = env.step(actions)
         plain.step(actions)
     assert seen > 500
+
+
+def test_a_deep_copy_observes_and_steps_as_the_original_does():
+    # numpy's deepcopy makes a view into a copy of what it shows; an env copied that way kept
+    # stale windows and saw no agents (the delta data of issue 43 was written from such copies).
+    inst = sample_instance(room_map(20, seed=3), 30, seed=3)
+    env = GridEnv(inst, priority_channel=True, stuck_steps=2, claim_channel=True)
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        env.step(rng.integers(0, 5, inst.n_agents))
+    twin = copy.deepcopy(env)
+    for t in range(20):
+        (obs, pos), twin_obs = env.observe(), twin.observe()
+        np.testing.assert_array_equal(twin_obs[0], obs, err_msg=f"step {t}")
+        np.testing.assert_array_equal(obs[:, :6], naive_observation(inst, pos, env.obs_radius))
+        np.testing.assert_array_equal(twin.priorities, env.priorities)
+        actions = rng.integers(0, 5, inst.n_agents)
+        env.step(actions)
+        twin.step(actions)
+    assert obs[:, 0].any()
+    # Independent: stepping the copy leaves the original where it was.
+    before = env.positions
+    twin.step(rng.integers(1, 5, inst.n_agents))
+    np.testing.assert_array_equal(env.positions, before)
 
 
 def test_claim_channel_tells_a_blocker_coming_through_from_one_going_elsewhere():

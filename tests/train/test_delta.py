@@ -4,7 +4,7 @@ loses most, in the same shards the offline learner reads."""
 import numpy as np
 import pytest
 
-from sigma.grid import room_map, sample_instance
+from sigma.grid import GridEnv, Instance, room_map, sample_instance
 from sigma.train.config import TrainConfig
 from sigma.train.delta import DeltaStats, load_policy, main, run, worst_window
 from sigma.train.solutions import RECIPE, list_shards, read_shard, solve
@@ -31,6 +31,12 @@ def test_the_worst_window_is_the_experts_moves_from_the_policys_own_state():
     for t in range(1, ep.steps + 1):
         cells = {tuple(p) for p in ep.pos[t]}
         assert len(cells) == ep.n_agents
+    # Every view is the one its positions give (agents, obstacles, heuristics): the env copied
+    # at the checkpoint observes its agents (a copy cut off from its padded grids saw none).
+    for t in range(ep.steps + 1):
+        fresh = GridEnv(Instance(inst.map, ep.pos[t].astype(np.int64), inst.goals))
+        np.testing.assert_array_equal(ep.obs[t, :, :6], fresh.observe()[0], err_msg=f"step {t}")
+    assert ep.obs[:, :, 0].any()
     # The window starts where the policy stood at a checkpoint, not at the instance's start.
     assert stats.losses[0] >= -4
     # A threshold above any loss: nothing recorded.
