@@ -205,10 +205,10 @@ class Executor:
         # followed (else -1), and its entry and exit directions in that cell.
         follows_it = self.earlier_kind[:self.DEPTH] > 0
         # (contiguous: `leaders` gathers from them every tick)
-        self._lead_robot = np.ascontiguousarray(np.where(
+        self.lead_robot = np.ascontiguousarray(np.where(
             follows_it, self.earlier_robot[:self.DEPTH], -1).transpose(1, 2, 0))
-        self._lead_visit = np.ascontiguousarray(self.earlier_visit[:self.DEPTH].transpose(1, 2, 0))
-        self._lead_kind = np.ascontiguousarray(self.earlier_kind[:self.DEPTH].transpose(1, 2, 0))
+        self.lead_visit = np.ascontiguousarray(self.earlier_visit[:self.DEPTH].transpose(1, 2, 0))
+        self.lead_kind = np.ascontiguousarray(self.earlier_kind[:self.DEPTH].transpose(1, 2, 0))
         k_max = adg.cells.shape[1]
         entry = np.zeros_like(adg.cells)
         entry[:, 1:] = adg.cells[:, 1:] - adg.cells[:, :-1]
@@ -216,8 +216,8 @@ class Executor:
         """(n, K, 2) world direction in which each visit's cell is entered."""
         er = np.maximum(self.earlier_robot[:self.DEPTH], 0).transpose(1, 2, 0)
         ev = np.maximum(self.earlier_visit[:self.DEPTH], 0).transpose(1, 2, 0)
-        self._lead_entry = self.entry_dirs[er, ev]  # (n, K, DEPTH, 2)
-        self._lead_exit = self.entry_dirs[er, np.minimum(ev + 1, k_max - 1)]
+        self.lead_entry = self.entry_dirs[er, ev]  # (n, K, DEPTH, 2)
+        self.lead_exit = self.entry_dirs[er, np.minimum(ev + 1, k_max - 1)]
         self._k_max = k_max
         self.height = height
         self.cell_size = cell_size
@@ -321,8 +321,8 @@ class Executor:
         kc = np.minimum(k, K - 1)
         # Gathers by flat row (robot * K + visit): a fraction of a 2-D fancy index's cost.
         at = (self._rows[:, None] * K + kc).ravel()  # (n * HELD,)
-        pr = self._lead_robot.reshape(n * K, D)[at]  # (n * HELD, DEPTH)
-        pv = self._lead_visit.reshape(n * K, D)[at]
+        pr = self.lead_robot.reshape(n * K, D)[at]  # (n * HELD, DEPTH)
+        pv = self.lead_visit.reshape(n * K, D)[at]
         held = (k <= self.allowed[:, None]).ravel()[:, None]
         active = held & (pr >= 0) & (self.released[np.maximum(pr, 0)] <= pv)
         flat = np.flatnonzero(active)
@@ -332,9 +332,9 @@ class Executor:
         lead = pr.ravel()[flat]
         fv = f * K + v
         fvj = fv * D + j
-        return Leaders(f, lead, self._lead_kind.reshape(-1)[fvj], v,
+        return Leaders(f, lead, self.lead_kind.reshape(-1)[fvj], v,
                        self.entry_dirs.reshape(-1, 2)[fv],
-                       self._lead_exit.reshape(-1, 2)[fvj], self._lead_entry.reshape(-1, 2)[fvj])
+                       self.lead_exit.reshape(-1, 2)[fvj], self.lead_entry.reshape(-1, 2)[fvj])
 
     def held_cells(self) -> list[list[tuple[int, int]]]:
         """Per robot, the (row, col) cells it holds now."""

@@ -35,9 +35,10 @@ import numpy as np
 
 from robots.mecanum.params import Controller
 
+from ._kernels import leader_gaps
 from ._vec import at, dot2, norm2
 from .executor import Executor
-from .spacing import FOLLOW_STRAIGHT, FOLLOW_TURN, SpacingRule
+from .spacing import SpacingRule
 
 
 @dataclass(frozen=True)
@@ -183,13 +184,17 @@ class EnvelopeTracker:
         prev, self._prev_xy = self._prev_xy, np.array(xy, dtype=np.float64)
         vel = np.zeros_like(self._prev_xy) if prev is None else \
             (self._prev_xy - prev) / rule.control_period_s
-        lead = ex.leaders()
         cap = np.full(n, np.inf)
         self.leader_gap = np.full(n, np.inf)
         self.emergency = np.zeros(n, dtype=bool)
-        if lead.follower.size == 0:
-            return cap
-        r, gap, v_lead = self._leader_gaps(lead, xy, yaw, along, vel)
+        # Per robot, its footprint's half-extent along x and along y (margin included).
+        c, s = np.abs(np.cos(yaw)), np.abs(np.sin(yaw))
+        ext = np.column_stack((rule.half_length * c + rule.half_width * s,
+                               rule.half_length * s + rule.half_width * c)) + rule.margin
+        r, gap, v_lead = leader_gaps(
+            ex.released, ex.allowed, self.segment, along, self._prev_xy, vel, ext,
+            ex.lead_robot, ex.lead_visit, ex.lead_kind, ex.entry_dirs, ex.lead_exit,
+            ex.lead_entry, ex.centres, self.dirs, ex.HELD, self.cell, rule.cross_track)
         if r.size == 0:
             return cap
         # Entries come per follower in order (`Executor.leaders`): the least per follower.
@@ -203,57 +208,6 @@ class EnvelopeTracker:
         speed = norm2(vel)
         self.emergency = (speed > exact) & (speed > self.CREEP)
         return cap
-
-    def _leader_gaps(self, lead, xy: np.ndarray, yaw: np.ndarray, along: np.ndarray,
-                     vel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """For every (follower, leader) entry of `lead` that holds the follower back now: the
-        follower, the gap along its path to the leader's footprint, and the leader's speed
-        along the line the gap is measured on (`_follow_cap` says how)."""
-        rule, ex = self.rule, self.executor
-        r, leader, visit, kind = lead.follower, lead.leader, lead.visit, lead.kind
-        d, e = lead.line, lead.leader_exit
-        # Per robot, its footprint's half-extent along x and along y (margin included).
-        c, s = np.abs(np.cos(yaw)), np.abs(np.sin(yaw))
-        ext = np.column_stack((rule.half_length * c + rule.half_width * s,
-                               rule.half_length * s + rule.half_width * c)) + rule.margin
-        ad, ae = np.abs(d), np.abs(e)
-        ext_fd = dot2(ext[r], ad) + dot2(ext[leader], ad)
-        ext_fe = dot2(ext[r], ae) + dot2(ext[leader], ae)
-        seg = self.segment[r]
-        xr, xl = xy[r], xy[leader]
-        # Off the robot's line: measured from the robot once it is on line d, else from cell
-        # v - 1's centre (on d), where its path joins the line.
-        on_d = seg >= visit - 1
-        corner_d = at(ex.centres, r, np.maximum(visit - 1, 0))
-        origin_d = np.where(on_d[:, None], xr, corner_d)
-        straight = kind == FOLLOW_STRAIGHT
-        gone = ~straight & (dot2(xl - origin_d, e) >= ext_fe)
-        through = (seg == visit) & (dot2(at(self.dirs, r, visit), d) > 0.999)
-        # Along d (every kind; a turning leader until it is off the line): from the robot on
-        # line d, else from cell v - 1's centre plus the path there. A leader that came into
-        # the cell across d (turning onto d, or off it) may settle back towards the robot
-        # along d by its cross-track error: that much more room.
-        keep = ((seg < visit) | through) & ~gone
-        across_d = dot2(lead.leader_entry, d) < 0.999
-        to_d = np.maximum((visit - 1 - seg) * self.cell - along[r], 0.0)
-        gap_d = dot2(xl - origin_d, d) - ext_fd + np.where(on_d, 0.0, to_d) \
-            - np.where(across_d | ~straight, rule.cross_track, 0.0)
-        # Along e (a train round a corner), from the line into the cell on: from cell v's
-        # centre plus the path there, or from the robot once it has turned onto e. Before
-        # that, the gap along d holds the robot back until the leader is off d, and from then
-        # on it is at least a cell along e: no jump where this one starts.
-        turn = (kind == FOLLOW_TURN) & on_d & (seg <= visit)
-        on_e = seg >= visit
-        origin_e = np.where(on_e[:, None], xr, at(ex.centres, r, visit))
-        to_e = np.maximum((visit - seg) * self.cell - along[r], 0.0)
-        gap_e = dot2(xl - origin_e, e) - ext_fe + np.where(on_e, 0.0, to_e)
-        gap_d = np.where(keep, gap_d, np.inf)
-        gap_e = np.where(turn, gap_e, np.inf)
-        use = keep | turn
-        by_d = gap_d <= gap_e
-        gap = np.where(by_d, gap_d, gap_e)
-        v_lead = dot2(vel[leader], np.where(by_d[:, None], d, e))
-        return r[use], gap[use], v_lead[use]
 
 
 class CentreTracker:
