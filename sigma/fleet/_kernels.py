@@ -91,3 +91,144 @@ def leader_gaps(released, allowed, segment, along, xy, vel, ext, lead_robot, lea
                 out_r[m] = r
                 m += 1
     return out_r[:m], out_gap[:m], out_v[:m]
+
+
+@njit(cache=True)
+def envelope_speeds(xy, allowed, last, segment, centres, dirs, next_turn, turn_speed, cell,
+                    edge, max_speed, brake, stop_gain):
+    """The braking envelope of `EnvelopeTracker.__call__` for every robot: moves `segment` on
+    (in place) past a segment's end where the robot is allowed onto the next, then returns
+    (speed along the segment, its direction u (n, 2), the offset from its centre line (n, 2),
+    the progress along it)."""
+    n = xy.shape[0]
+    k_turns = turn_speed.shape[1]
+    speed = np.empty(n)
+    u = np.empty((n, 2))
+    perp = np.empty((n, 2))
+    along = np.empty(n)
+    for r in range(n):
+        a, more = allowed[r], allowed[r] < last[r]
+        slack = edge if more else 0.0
+        k = segment[r]
+        for _ in range(2):  # past a segment's end and allowed onto the next one: move on
+            s = (xy[r, 0] - centres[r, k, 0]) * dirs[r, k, 0] + \
+                (xy[r, 1] - centres[r, k, 1]) * dirs[r, k, 1]
+            if s >= cell and (k + 1 < a or (k + 1 == a and more)):
+                k += 1
+        segment[r] = k
+        u0, u1 = dirs[r, k, 0], dirs[r, k, 1]
+        rel0, rel1 = xy[r, 0] - centres[r, k, 0], xy[r, 1] - centres[r, k, 1]
+        s = rel0 * u0 + rel1 * u1
+        perp[r, 0], perp[r, 1] = rel0 - s * u0, rel1 - s * u1
+        u[r, 0], u[r, 1] = u0, u1
+        along[r] = s
+        d_stop = (a - k) * cell - s + slack
+        j = next_turn[r, k]
+        v = min(max_speed, np.sqrt(2 * brake * max(d_stop, 0.0)))
+        if j < a or (j == a and more):  # a turn before the stop point
+            v_turn = turn_speed[r, min(j, k_turns - 1)]
+            d_turn = (j - k) * cell - s
+            v = min(v, np.sqrt(v_turn * v_turn + 2 * brake * max(d_turn, 0.0)))
+        # Past the stop point (an overshoot of a few mm) a robot stays where it is.
+        speed[r] = max(min(v, stop_gain * d_stop), 0.0)
+    return speed, u, perp, along
+
+
+@njit(cache=True)
+def envelope_velocities(speed, u, perp, lateral_gain, max_speed):
+    """World velocities (n, 2) along the segments at `speed`, steering back onto their centre
+    lines, no faster than `max_speed`; and each robot's distance from its line."""
+    n = speed.shape[0]
+    v = np.empty((n, 2))
+    cross = np.empty(n)
+    for r in range(n):
+        v0 = speed[r] * u[r, 0] - lateral_gain * perp[r, 0]
+        v1 = speed[r] * u[r, 1] - lateral_gain * perp[r, 1]
+        scale = min(1.0, max_speed / max(np.sqrt(v0 * v0 + v1 * v1), 1e-12))
+        v[r, 0], v[r, 1] = v0 * scale, v1 * scale
+        cross[r] = np.sqrt(perp[r, 0] * perp[r, 0] + perp[r, 1] * perp[r, 1])
+    return v, cross
+
+
+@njit(cache=True)
+def release_cells(xy, released, allowed, centres, release_distance):
+    """`Executor._release`: in two rounds, each robot leaves the oldest cell it holds (not the
+    one it may still be in) once its centre is `release_distance` from that cell's centre
+    along x or y. `released` moves on in place; returns the (robot, visit) releases in the
+    order the rounds make them."""
+    n, k_max = centres.shape[0], centres.shape[1]
+    out_r = np.empty(2 * n, dtype=np.int64)
+    out_k = np.empty(2 * n, dtype=np.int64)
+    m = 0
+    for _ in range(2):
+        for r in range(n):
+            k = min(released[r], k_max - 1)
+            off = max(abs(xy[r, 0] - centres[r, k, 0]), abs(xy[r, 1] - centres[r, k, 1]))
+            if off >= release_distance and released[r] < allowed[r]:
+                out_r[m], out_k[m] = r, released[r]
+                m += 1
+                released[r] += 1
+    return out_r[:m], out_k[:m]
+
+
+@njit(cache=True)
+def grant_rounds(allowed, released, last, candidate, earlier_robot, earlier_visit,
+                 earlier_follow):
+    """`Executor._grant`'s rounds: every candidate whose next cell's earlier visitors have all
+    left it (or, following it, been granted their next cell) gets that cell; all candidates
+    of a round are judged on the state the round starts from, as the array form does, and the
+    rounds go on until none is granted. `allowed` moves on in place; returns the (robot, visit)
+    grants in the order made, and per robot the earlier visitor it waits for (-1: none)."""
+    n, k_max, depth = earlier_robot.shape
+    k_last = k_max - 1
+    blocked_by = np.full(n, -1, dtype=np.int64)
+    sub = np.flatnonzero(candidate)
+    free = np.empty(n, dtype=np.bool_)
+    out_r = np.empty(16, dtype=np.int64)
+    out_k = np.empty(16, dtype=np.int64)
+    m = 0
+    for _ in range(n + 2):
+        if sub.size == 0:
+            break
+        any_free = False
+        for i in range(sub.size):
+            r = sub[i]
+            nxt = min(allowed[r] + 1, k_last)
+            ok = True
+            for j in range(depth):
+                er, ev = earlier_robot[r, nxt, j], earlier_visit[r, nxt, j]
+                if er < 0:
+                    continue
+                if not (released[er] > ev or (earlier_follow[r, nxt, j] and allowed[er] > ev)):
+                    ok = False
+                    break
+            free[i] = ok
+            any_free |= ok
+            if not ok and blocked_by[r] < 0:
+                blocked_by[r] = earlier_robot[r, nxt, 0]
+        if not any_free:
+            break
+        for i in range(sub.size):
+            if free[i]:
+                r = sub[i]
+                if m == out_r.size:
+                    out_r, out_k = _grown(out_r), _grown(out_k)
+                out_r[m], out_k[m] = r, allowed[r] + 1
+                m += 1
+                allowed[r] += 1
+                blocked_by[r] = -1
+        keep = 0
+        for i in range(sub.size):  # whoever may take a cell now, again
+            r = sub[i]
+            if allowed[r] < last[r] and allowed[r] - released[r] < 2:
+                sub[keep] = r
+                keep += 1
+        sub = sub[:keep]
+    return out_r[:m], out_k[:m], blocked_by
+
+
+@njit(cache=True)
+def _grown(a):
+    b = np.empty(2 * a.size, dtype=a.dtype)
+    b[:a.size] = a
+    return b

@@ -20,7 +20,8 @@ import numpy as np
 
 from sigma.grid.frames import DEFAULT_CELL_SIZE, cell_to_world
 
-from ._vec import at, norm2
+from ._kernels import grant_rounds, release_cells
+from ._vec import norm2
 from .spacing import following, world_direction
 
 FOOTPRINT_HALF = 0.125
@@ -248,57 +249,32 @@ class Executor:
         return events
 
     def _release(self, xy: np.ndarray, events: ExecutorEvents) -> None:
-        """Release cells whose footprint is clear (never the cell a robot may still be in)."""
-        adg, rows = self.adg, self._rows
-        for _ in range(2):
-            idx = np.minimum(self.released, adg.cells.shape[1] - 1)
-            off = np.abs(xy - at(self.centres, rows, idx))
-            far = np.maximum(off[:, 0], off[:, 1]) >= self.release_distance
-            can = far & (self.released < self.allowed)
-            for r in np.flatnonzero(can):
-                events.released.append((int(r), int(self.released[r])))
-            self.released += can
+        """Release cells whose footprint is clear (never the cell a robot may still be in):
+        in two rounds, the oldest held cell once the robot's centre is `release_distance`
+        from that cell's centre along x or y (compiled: `sigma.fleet._kernels`)."""
+        robots, visits = release_cells(np.ascontiguousarray(xy, dtype=np.float64),
+                                       self.released, self.allowed, self.centres,
+                                       self.release_distance)
+        events.released.extend(zip(robots.tolist(), visits.tolist(), strict=True))
 
     def _grant(self, stopped: np.ndarray | None, events: ExecutorEvents) -> None:
-        """Grant the next cell where the previous visitors allow it; note who waits for whom."""
-        adg, rows = self.adg, self._rows
-        # Allow the next cell where the previous visitor of that cell has started to leave it:
-        # granted its next cell on a following dependency, its footprint out of the cell on a
-        # hand-off. Rounds until nothing changes, so that straight runs open up ahead of a
-        # moving robot and a whole train starts in the tick its head does.
-        blocked_by = np.full(rows.size, -1, dtype=np.int64)
-        k_last = adg.cells.shape[1] - 1
-        # Only robots that may take a cell now: short of their goal, not stopped, and holding
-        # fewer than the cells they look ahead to (a robot looks ahead at most two cells beyond
-        # the one it is leaving).
-        cand = (self.allowed < self.last) & (self.allowed - self.released < 2)
+        """Grant the next cell where the previous visitors allow it; note who waits for whom.
+
+        A robot's next cell is allowed where every earlier visitor still in it has started to
+        leave it: granted its next cell on a following dependency, its footprint out of the
+        cell on a hand-off; one further back than DEPTH must have left. Rounds until nothing
+        changes, so that straight runs open up ahead of a moving robot and a whole train
+        starts in the tick its head does. Only robots that may take a cell now take part:
+        short of their goal, not `stopped`, and holding fewer than the cells they look ahead
+        to (at most two cells beyond the one they are leaving). Compiled
+        (`sigma.fleet._kernels.grant_rounds`)."""
+        candidate = (self.allowed < self.last) & (self.allowed - self.released < 2)
         if stopped is not None:
-            cand &= ~stopped
-        sub = np.flatnonzero(cand)
-        for _ in range(rows.size + 2):
-            if sub.size == 0:
-                break
-            nxt = np.minimum(self.allowed[sub] + 1, k_last)
-            # Every earlier visitor still in the cell has started to leave it, on a following
-            # relation with this robot, or has left it; one further back than DEPTH must have.
-            er = at(self._earlier_robot_t, sub, nxt)  # (m, DEPTH + 1)
-            ev = at(self._earlier_visit_t, sub, nxt)
-            erc = np.maximum(er, 0)
-            gone = (self.released[erc] > ev) | (at(self._earlier_follow_t, sub, nxt) &
-                                                (self.allowed[erc] > ev))
-            free = ((er < 0) | gone).all(axis=1)
-            pr = er[:, 0]
-            blocked_by[sub] = np.where(~free & (blocked_by[sub] < 0), pr, blocked_by[sub])
-            go = sub[free]
-            if go.size == 0:
-                break
-            for r in go:
-                events.allowed.append((int(r), int(self.allowed[r] + 1)))
-            self.allowed[go] += 1
-            blocked_by[go] = -1
-            # Whoever may take a cell now, again: one granted this round may free another.
-            sub = sub[(self.allowed[sub] < self.last[sub]) &
-                      (self.allowed[sub] - self.released[sub] < 2)]
+            candidate &= ~stopped
+        robots, visits, blocked_by = grant_rounds(
+            self.allowed, self.released, self.last, candidate, self._earlier_robot_t,
+            self._earlier_visit_t, self._earlier_follow_t)
+        events.allowed.extend(zip(robots.tolist(), visits.tolist(), strict=True))
         newly_waiting = (blocked_by >= 0) & (self.waiting_on != blocked_by)
         for r in np.flatnonzero(newly_waiting):
             events.waiting.append((int(r), int(self.allowed[r] + 1), int(blocked_by[r])))

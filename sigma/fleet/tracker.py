@@ -35,8 +35,8 @@ import numpy as np
 
 from robots.mecanum.params import Controller
 
-from ._kernels import leader_gaps
-from ._vec import at, dot2, norm2
+from ._kernels import envelope_speeds, envelope_velocities, leader_gaps
+from ._vec import at, norm2
 from .executor import Executor
 from .spacing import SpacingRule
 
@@ -125,44 +125,27 @@ class EnvelopeTracker:
         """(n, 2) the centre of each robot's last granted cell: where it would stop."""
 
     def __call__(self, xy: np.ndarray, yaw: np.ndarray | None = None) -> np.ndarray:
-        lim, ex, rows, cell = self.limits, self.executor, self.rows, self.cell
-        allowed = ex.allowed
-        centres = ex.centres
-        # Short of its goal, a robot may drive `edge` beyond its last granted cell's centre
-        # towards the next cell: its footprint then just stays inside (it waits closest).
-        more = allowed < ex.last
-        slack = np.where(more, self.edge, 0.0)
-        for _ in range(2):  # past a segment's end and allowed onto the next one: move on
-            k = self.segment
-            along = dot2(xy - at(centres, rows, k), at(self.dirs, rows, k))
-            onto = (k + 1 < allowed) | ((k + 1 == allowed) & more)
-            self.segment = k + ((along >= cell) & onto)
-        k = self.segment
-        start, u = at(centres, rows, k), at(self.dirs, rows, k)
-        rel = xy - start
-        along = dot2(rel, u)
-        perp = rel - along[:, None] * u
-        d_stop = (allowed - k) * cell - along + slack
-        j = at(self.next_turn, rows, k)
-        ahead = (j < allowed) | ((j == allowed) & more)  # a turn before the stop point
-        v_turn = at(self.turn_speed, rows, np.minimum(j, self.turn_speed.shape[1] - 1))
-        d_turn = (j - k) * cell - along
-        speed = np.minimum(lim.max_speed, np.sqrt(2 * lim.brake * np.maximum(d_stop, 0.0)))
-        speed = np.where(ahead, np.minimum(speed, np.sqrt(
-            np.square(np.where(ahead, v_turn, 0.0)) + 2 * lim.brake * np.maximum(d_turn, 0.0))),
-            speed)
-        # Past the stop point (an overshoot of a few mm) a robot stays where it is: backing up
-        # would drive it towards the robot following it (`sigma.fleet.spacing`: a leader never
-        # moves towards its follower).
-        speed = np.maximum(np.minimum(speed, lim.stop_gain * d_stop), 0.0)
+        """World velocities (n, 2) for measured positions `xy` (n, 2) and headings `yaw`.
+
+        Along its segment a robot goes no faster than it can brake at `limits.brake` to its
+        stop point (its last granted cell's centre; short of its goal, `edge` beyond it towards
+        the next cell, where its footprint just stays inside: it waits closest) and to the
+        turn speed of the next turn before it, and steers back onto the segment's centre line.
+        Past the stop point (an overshoot of a few mm) it stays where it is: backing up would
+        drive it towards the robot following it (`sigma.fleet.spacing`: a leader never moves
+        towards its follower). With a rule, no faster than the rule allows behind the robots it
+        follows (`_follow_cap`). The loops are compiled (`sigma.fleet._kernels`)."""
+        lim, ex = self.limits, self.executor
+        xy = np.ascontiguousarray(xy, dtype=np.float64)
+        speed, u, perp, along = envelope_speeds(
+            xy, ex.allowed, ex.last, self.segment, ex.centres, self.dirs, self.next_turn,
+            self.turn_speed, self.cell, self.edge, lim.max_speed, lim.brake, lim.stop_gain)
         if self.rule is not None:
             speed = np.minimum(speed, self._follow_cap(
                 xy, np.zeros(len(xy)) if yaw is None else yaw, along))
-        v = speed[:, None] * u - lim.lateral_gain * perp
-        norm = norm2(v)[:, None]
-        v *= np.minimum(1.0, lim.max_speed / np.maximum(norm, 1e-12))
-        self.cross_track = norm2(perp)
-        self.stop_points = at(centres, rows, allowed)
+        v, self.cross_track = envelope_velocities(speed, u, perp, lim.lateral_gain,
+                                                  lim.max_speed)
+        self.stop_points = at(ex.centres, self.rows, ex.allowed)
         return v
 
     def _follow_cap(self, xy: np.ndarray, yaw: np.ndarray, along: np.ndarray) -> np.ndarray:

@@ -8,7 +8,8 @@ import pytest
 from robots.mecanum.params import RobotParams
 from sigma.fleet import ActionDependencyGraph, Executor
 from sigma.fleet._kernels import leader_gaps
-from sigma.fleet._vec import at, dot2
+from sigma.fleet._vec import at, dot2, norm2
+from sigma.fleet.executor import ExecutorEvents  # noqa: F401 (the reference's annotations)
 from sigma.fleet.spacing import FOLLOW_CLEAR, FOLLOW_STRAIGHT, FOLLOW_TURN, SpacingRule
 from sigma.fleet.tracker import EnvelopeLimits, EnvelopeTracker
 from sigma.grid import room_map, sample_instance
@@ -71,6 +72,112 @@ def reference_gaps(self, lead, xy, yaw, along, vel):
     return r[use], gap[use], v_lead[use]
 
 
+class ArrayTracker(EnvelopeTracker):
+    """The envelope as it was written in numpy before its loops were compiled."""
+
+    def __call__(self, xy, yaw=None):
+        lim, ex, rows, cell = self.limits, self.executor, self.rows, self.cell
+        allowed = ex.allowed
+        centres = ex.centres
+        # Short of its goal, a robot may drive `edge` beyond its last granted cell's centre
+        # towards the next cell: its footprint then just stays inside (it waits closest).
+        more = allowed < ex.last
+        slack = np.where(more, self.edge, 0.0)
+        for _ in range(2):  # past a segment's end and allowed onto the next one: move on
+            k = self.segment
+            along = dot2(xy - at(centres, rows, k), at(self.dirs, rows, k))
+            onto = (k + 1 < allowed) | ((k + 1 == allowed) & more)
+            self.segment = k + ((along >= cell) & onto)
+        k = self.segment
+        start, u = at(centres, rows, k), at(self.dirs, rows, k)
+        rel = xy - start
+        along = dot2(rel, u)
+        perp = rel - along[:, None] * u
+        d_stop = (allowed - k) * cell - along + slack
+        j = at(self.next_turn, rows, k)
+        ahead = (j < allowed) | ((j == allowed) & more)  # a turn before the stop point
+        v_turn = at(self.turn_speed, rows, np.minimum(j, self.turn_speed.shape[1] - 1))
+        d_turn = (j - k) * cell - along
+        speed = np.minimum(lim.max_speed, np.sqrt(2 * lim.brake * np.maximum(d_stop, 0.0)))
+        speed = np.where(ahead, np.minimum(speed, np.sqrt(
+            np.square(np.where(ahead, v_turn, 0.0)) + 2 * lim.brake * np.maximum(d_turn, 0.0))),
+            speed)
+        # Past the stop point (an overshoot of a few mm) a robot stays where it is: backing up
+        # would drive it towards the robot following it (`sigma.fleet.spacing`: a leader never
+        # moves towards its follower).
+        speed = np.maximum(np.minimum(speed, lim.stop_gain * d_stop), 0.0)
+        if self.rule is not None:
+            speed = np.minimum(speed, self._follow_cap(
+                xy, np.zeros(len(xy)) if yaw is None else yaw, along))
+        v = speed[:, None] * u - lim.lateral_gain * perp
+        norm = norm2(v)[:, None]
+        v *= np.minimum(1.0, lim.max_speed / np.maximum(norm, 1e-12))
+        self.cross_track = norm2(perp)
+        self.stop_points = at(centres, rows, allowed)
+        return v
+
+
+class ArrayExecutor(Executor):
+    """The executor's releases and grants as they were written in numpy."""
+
+    def _release(self, xy: np.ndarray, events: ExecutorEvents) -> None:
+        """Release cells whose footprint is clear (never the cell a robot may still be in)."""
+        adg, rows = self.adg, self._rows
+        for _ in range(2):
+            idx = np.minimum(self.released, adg.cells.shape[1] - 1)
+            off = np.abs(xy - at(self.centres, rows, idx))
+            far = np.maximum(off[:, 0], off[:, 1]) >= self.release_distance
+            can = far & (self.released < self.allowed)
+            for r in np.flatnonzero(can):
+                events.released.append((int(r), int(self.released[r])))
+            self.released += can
+
+    def _grant(self, stopped: np.ndarray | None, events: ExecutorEvents) -> None:
+        """Grant the next cell where the previous visitors allow it; note who waits for whom."""
+        adg, rows = self.adg, self._rows
+        # Allow the next cell where the previous visitor of that cell has started to leave it:
+        # granted its next cell on a following dependency, its footprint out of the cell on a
+        # hand-off. Rounds until nothing changes, so that straight runs open up ahead of a
+        # moving robot and a whole train starts in the tick its head does.
+        blocked_by = np.full(rows.size, -1, dtype=np.int64)
+        k_last = adg.cells.shape[1] - 1
+        # Only robots that may take a cell now: short of their goal, not stopped, and holding
+        # fewer than the cells they look ahead to (a robot looks ahead at most two cells beyond
+        # the one it is leaving).
+        cand = (self.allowed < self.last) & (self.allowed - self.released < 2)
+        if stopped is not None:
+            cand &= ~stopped
+        sub = np.flatnonzero(cand)
+        for _ in range(rows.size + 2):
+            if sub.size == 0:
+                break
+            nxt = np.minimum(self.allowed[sub] + 1, k_last)
+            # Every earlier visitor still in the cell has started to leave it, on a following
+            # relation with this robot, or has left it; one further back than DEPTH must have.
+            er = at(self._earlier_robot_t, sub, nxt)  # (m, DEPTH + 1)
+            ev = at(self._earlier_visit_t, sub, nxt)
+            erc = np.maximum(er, 0)
+            gone = (self.released[erc] > ev) | (at(self._earlier_follow_t, sub, nxt) &
+                                                (self.allowed[erc] > ev))
+            free = ((er < 0) | gone).all(axis=1)
+            pr = er[:, 0]
+            blocked_by[sub] = np.where(~free & (blocked_by[sub] < 0), pr, blocked_by[sub])
+            go = sub[free]
+            if go.size == 0:
+                break
+            for r in go:
+                events.allowed.append((int(r), int(self.allowed[r] + 1)))
+            self.allowed[go] += 1
+            blocked_by[go] = -1
+            # Whoever may take a cell now, again: one granted this round may free another.
+            sub = sub[(self.allowed[sub] < self.last[sub]) &
+                      (self.allowed[sub] - self.released[sub] < 2)]
+        newly_waiting = (blocked_by >= 0) & (self.waiting_on != blocked_by)
+        for r in np.flatnonzero(newly_waiting):
+            events.waiting.append((int(r), int(self.allowed[r] + 1), int(blocked_by[r])))
+        self.waiting_on = blocked_by
+
+
 def kernel_gaps(tracker, xy, yaw, along, vel):
     rule, ex = tracker.rule, tracker.executor
     c, s = np.abs(np.cos(yaw)), np.abs(np.sin(yaw))
@@ -84,9 +191,9 @@ def kernel_gaps(tracker, xy, yaw, along, vel):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_leader_gaps_are_the_array_forms_bit_for_bit(seed):
-    grid = room_map(24, seed=seed)
-    inst = sample_instance(grid, 48, seed=seed)
-    plan = LaCAMPlanner(seed=seed).plan(inst, time_limit=5.0).plan
+    grid = room_map(20, seed=seed)
+    inst = sample_instance(grid, 32, seed=seed)
+    plan = LaCAMPlanner(seed=seed, rotations=False).plan(inst, time_limit=5.0).plan
     adg = ActionDependencyGraph.from_paths(plan.paths)
     ex = Executor(adg, grid.shape[0], CELL, follow=True)
     tracker = EnvelopeTracker(ex, EnvelopeLimits.for_robot(P.controller), RULE)
@@ -94,7 +201,7 @@ def test_leader_gaps_are_the_array_forms_bit_for_bit(seed):
     xy = cell_to_world(plan.paths[0], grid.shape[0], CELL).astype(float)
     prev = xy.copy()
     kinds, entries = set(), 0
-    for _ in range(3000):
+    for _ in range(8000):
         ex.update(xy)
         if ex.arrived.all():
             break
@@ -114,3 +221,57 @@ def test_leader_gaps_are_the_array_forms_bit_for_bit(seed):
         xy = xy + v * DT * rng.uniform(0.3, 1.0, (len(xy), 1))
     assert entries > 1000
     assert {FOLLOW_STRAIGHT, FOLLOW_TURN, FOLLOW_CLEAR} <= kinds
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_envelope_is_the_array_form_bit_for_bit(seed):
+    grid = room_map(20, seed=seed)
+    inst = sample_instance(grid, 32, seed=seed)
+    plan = LaCAMPlanner(seed=seed, rotations=False).plan(inst, time_limit=5.0).plan
+    adg = ActionDependencyGraph.from_paths(plan.paths)
+    limits = EnvelopeLimits.for_robot(P.controller)
+    ex = Executor(adg, grid.shape[0], CELL, follow=True)
+    compiled, array = EnvelopeTracker(ex, limits, RULE), ArrayTracker(ex, limits, RULE)
+    rng = np.random.default_rng(seed)
+    xy = cell_to_world(plan.paths[0], grid.shape[0], CELL).astype(float)
+    moved = 0
+    for _ in range(8000):
+        ex.update(xy)
+        if ex.arrived.all():
+            break
+        yaw = rng.uniform(-np.pi, np.pi, len(xy))
+        v = array(xy, yaw)
+        np.testing.assert_array_equal(compiled(xy, yaw), v)
+        for name in ("segment", "cross_track", "stop_points", "leader_gap", "emergency"):
+            np.testing.assert_array_equal(getattr(compiled, name), getattr(array, name))
+        moved += int((norm2(v) > 0).sum())
+        xy = xy + v * DT * rng.uniform(0.3, 1.0, (len(xy), 1)) \
+            + rng.normal(0.0, 0.002, xy.shape)  # off the centre lines too
+    assert ex.arrived.all() and moved > 5_000
+
+
+@pytest.mark.parametrize(("seed", "follow"), [(0, True), (1, False), (2, True)])
+def test_releases_and_grants_are_the_array_forms(seed, follow):
+    grid = room_map(20, seed=seed)
+    inst = sample_instance(grid, 32, seed=seed)
+    plan = LaCAMPlanner(seed=seed, rotations=False).plan(inst, time_limit=5.0).plan
+    adg = ActionDependencyGraph.from_paths(plan.paths)
+    compiled = Executor(adg, grid.shape[0], CELL, follow=follow)
+    array = ArrayExecutor(adg, grid.shape[0], CELL, follow=follow)
+    tracker = EnvelopeTracker(array, EnvelopeLimits.for_robot(P.controller),
+                              RULE if follow else None)
+    rng = np.random.default_rng(seed)
+    xy = cell_to_world(plan.paths[0], grid.shape[0], CELL).astype(float)
+    waits = grants = 0
+    for _ in range(8000):
+        stopped = rng.random(len(xy)) < 0.05
+        want, got = array.update(xy, stopped), compiled.update(xy, stopped)
+        assert got == want
+        for name in ("allowed", "released", "waiting_on", "arrived"):
+            np.testing.assert_array_equal(getattr(compiled, name), getattr(array, name))
+        waits += len(want.waiting)
+        grants += len(want.allowed)
+        if array.arrived.all():
+            break
+        xy = xy + tracker(xy) * DT * rng.uniform(0.3, 1.0, (len(xy), 1))
+    assert array.arrived.all() and waits > 20 and grants >= adg.lengths.sum() - len(xy)
