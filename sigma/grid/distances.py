@@ -1,32 +1,17 @@
 """Shortest-path distance tables on a 4-connected grid (BFS from many sources at once).
 
 The tables feed the heuristic observation channels, the makespan lower bound and the
-classical planners. Computed by scipy's C breadth-first search over the free-cell graph.
+classical planners. A compiled breadth-first search from each source (`sigma.grid._bfs`).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import shortest_path
+
+from ._bfs import bfs_distances
 
 UNREACHABLE = np.iinfo(np.int32).max
 """Distance of an obstacle cell, or of a free cell not connected to the source."""
-
-
-def free_cell_graph(grid: np.ndarray) -> tuple[csr_matrix, np.ndarray]:
-    """The free cells as an undirected graph: (adjacency, index) with index[r, c] the node id
-    of a free cell, -1 on obstacles."""
-    free = grid == 0
-    index = np.full(grid.shape, -1, dtype=np.int64)
-    index[free] = np.arange(np.count_nonzero(free))
-    horizontal = free[:, :-1] & free[:, 1:]
-    vertical = free[:-1, :] & free[1:, :]
-    src = np.concatenate((index[:, :-1][horizontal], index[:-1, :][vertical]))
-    dst = np.concatenate((index[:, 1:][horizontal], index[1:, :][vertical]))
-    n = int(free.sum())
-    adjacency = csr_matrix((np.ones(src.size, dtype=np.int8), (src, dst)), shape=(n, n))
-    return adjacency, index
 
 
 def distance_tables(grid: np.ndarray, sources: np.ndarray) -> np.ndarray:
@@ -36,18 +21,16 @@ def distance_tables(grid: np.ndarray, sources: np.ndarray) -> np.ndarray:
     `UNREACHABLE`.
     """
     sources = np.asarray(sources, dtype=np.int64).reshape(-1, 2)
-    adjacency, index = free_cell_graph(grid)
-    out = np.full((sources.shape[0], *grid.shape), UNREACHABLE, dtype=np.int32)
-    if sources.shape[0] == 0:
-        return out
-    nodes = index[sources[:, 0], sources[:, 1]]
-    if np.any(nodes < 0):
-        bad = sources[np.argmax(nodes < 0)]
-        raise ValueError(f"distance source ({bad[0]}, {bad[1]}) is an obstacle cell")
-    dist = shortest_path(adjacency, directed=False, unweighted=True, indices=nodes)
-    dist = np.where(np.isfinite(dist), dist, UNREACHABLE).astype(np.int32)
-    out[:, grid == 0] = dist
-    return out
+    free = np.ascontiguousarray(np.asarray(grid) == 0)
+    rows, cols = sources[:, 0], sources[:, 1]
+    inside = (rows >= 0) & (rows < free.shape[0]) & (cols >= 0) & (cols < free.shape[1])
+    bad = ~inside | ~free[np.where(inside, rows, 0), np.where(inside, cols, 0)]
+    if bad.any():
+        r, c = sources[np.argmax(bad)]
+        where = "an obstacle cell" if inside[np.argmax(bad)] else "outside the grid"
+        raise ValueError(f"distance source ({r}, {c}) is {where}")
+    return bfs_distances(free, np.ascontiguousarray(rows), np.ascontiguousarray(cols),
+                         UNREACHABLE)
 
 
 def heuristic_maps(

@@ -9,10 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
-# 4-connectivity: agents move up/down/left/right only.
-_FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
+from ._bfs import component_labels
 
 
 class MapError(ValueError):
@@ -45,12 +43,12 @@ def as_map(array: object, where: str = "map") -> np.ndarray:
 
 
 def free_components(grid: np.ndarray) -> tuple[np.ndarray, int]:
-    """Label the 4-connected components of free cells.
+    """Label the 4-connected components of free cells (agents move up, down, left, right).
 
     Returns (labels, count): labels is (H, W) int32, 0 on obstacles, 1..count on free cells.
     """
-    labels, count = ndimage.label(grid == 0, structure=_FOUR_CONNECTED)
-    return labels.astype(np.int32, copy=False), int(count)
+    labels, count = component_labels(np.ascontiguousarray(np.asarray(grid) == 0))
+    return labels, int(count)
 
 
 def obstacle_density(grid: np.ndarray) -> float:

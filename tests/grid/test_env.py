@@ -24,7 +24,7 @@ from .reference_rules import reference_step
 
 
 def naive_observation(inst: Instance, positions: np.ndarray, r: int) -> np.ndarray:
-    """Field of view built cell by cell from BFS distance tables (scipy, independent of the
+    """Field of view built cell by cell from BFS distance tables (a plain BFS, independent of the
     env's bit-parallel search)."""
     h, w = inst.shape
     dist = distance_tables(inst.map, inst.goals)
