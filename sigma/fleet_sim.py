@@ -69,7 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"number of robots (default {d.robots})")
     p.add_argument("--planner", choices=PLANNERS, help=f"grid planner (default {d.planner})")
     p.add_argument("--checkpoint",
-                   help="policy checkpoint for --planner sigma/dhc (default: the shipped one)")
+                   help="policy checkpoint for --planner sigma/dhc (default: the shipped one); "
+                        "the project's format or the SIGMA authors' published .pth files")
+    p.add_argument("--device", default=None, metavar="DEVICE",
+                   help="where the policy's network runs: cpu (default), auto, cuda or cuda:N")
     p.add_argument("--shield", choices=SHIELDS,
                    help="sigma/dhc's collision shield: pibt (PIBT with the policy's "
                         "preferences, never a conflict) or none (the greedy policy alone) "
@@ -125,7 +128,8 @@ def main(argv: list[str] | None = None) -> int:
         scenario = Scenario.from_yaml(args.scenario) if args.scenario else Scenario()
         overrides = {k: getattr(args, k) for k in (
             "map", "map_size", "instance_index", "seed", "robots", "planner", "checkpoint",
-            "shield", "fallback", "fidelity", "tracking", "handoff", "time_limit_s", "video")}
+            "device", "shield", "fallback", "fidelity", "tracking", "handoff", "time_limit_s",
+            "video")}
         scenario = Scenario.from_dict({**scenario.to_dict(),
                                        **{k: v for k, v in overrides.items() if v is not None}},
                                       where="command line")

@@ -50,6 +50,9 @@ from . import (
 from .runner import shielded_label
 from .suite import is_pogema_family
 
+DEFAULT_SUITE = 40
+"""The map size evaluated where neither --testset nor --suite is given: the paper's 40 x 40."""
+
 POGEMA_STEPS = 128
 """POGEMA's episode length on its map families (`sigma.interop.pogema_env.FAMILY_STEPS`)."""
 
@@ -73,7 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--testset", nargs="+", action="extend", default=[], metavar="PATH",
                    help="test-set files (.npz, .pth/.pkl, .scen) or shipped names (room-40-8)")
     p.add_argument("--suite", nargs="+", type=int, default=[], metavar="SIZE",
-                   help="every shipped room test set of these map sizes (20, 40, 60)")
+                   help="every shipped room test set of these map sizes (20, 40, 60; default "
+                        "40 where no --testset is given either)")
     p.add_argument("--agents", nargs="+", type=int, default=None, metavar="N",
                    help="agent counts: of each .scen and POGEMA family (required for them); "
                         "filters --suite; must include the count of any other set given")
@@ -94,6 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="learned policies' encoder precision (default float32, in which batched "
                         "episodes equal one-by-one ones; auto: bfloat16 where the CPU runs it "
                         "natively, as the fleet decides)")
+    p.add_argument("--device", default="auto", metavar="DEVICE",
+                   help="where learned policies' networks run: auto (default: a GPU where torch "
+                        "sees one, else the CPU), cpu, cuda or cuda:N")
     p.add_argument("--shield", nargs="+", choices=SHIELD_MODES, default=["none"],
                    metavar="MODE",
                    help="learned planners' collision shield: none (default, the paper's "
@@ -127,7 +134,8 @@ def _prepare(args: argparse.Namespace) -> list:
                 label = f"{label} ({ckpt.stem})"
             specs.append(prepare_planner(name, ckpt, precision=args.precision,
                                          time_limit=args.time_limit, label=label,
-                                         shield=shield if name in LEARNED else "none"))
+                                         shield=shield if name in LEARNED else "none",
+                                         device=args.device))
     return specs
 
 
@@ -154,7 +162,9 @@ def main(argv: list[str] | None = None) -> int:
             raise EvalError(f"--time-limit must be positive, got {args.time_limit}")
         check_output(args.json, "--json")
         check_output(args.markdown, "--markdown")
-        cases = load_suite(args.testset, args.suite, args.agents, args.limit)
+        # Neither given: the paper's main setting, the shipped 40 x 40 room sets.
+        suite = args.suite if args.suite or args.testset else [DEFAULT_SUITE]
+        cases = load_suite(args.testset, suite, args.agents, args.limit)
         specs = _prepare(args)
     except (_UsageError, EvalError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -196,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         "time_limit_s": args.time_limit,
         "seed": args.seed,
         "precision": args.precision,
+        "device": sorted({s.device for s in specs if s.learned}) or None,
         "shield": args.shield[0] if len(args.shield) == 1 else args.shield,
     }
     try:

@@ -56,6 +56,7 @@ from typing import TextIO
 import numpy as np
 import torch
 
+from sigma.device import resolve_device
 from sigma.grid import GridEnv, Instance
 from sigma.grid.metrics import EpisodeResult, Metrics, summarize
 from sigma.planners import (
@@ -110,6 +111,8 @@ class PlannerSpec:
     shield: str = "none"
     """A learned planner's collision shield (`sigma.planners.Shield`): 'none' (the paper's
     protocol: the greedy actions as they are) or 'pibt'."""
+    device: str = "cpu"
+    """Where a learned planner's network runs (`sigma.device`, resolved: cpu, cuda:N)."""
 
     @property
     def learned(self) -> bool:
@@ -123,14 +126,17 @@ def shielded_label(name: str, shield: str) -> str:
 
 def prepare_planner(name: str, checkpoint: str | Path | None = None,
                     precision: str = "float32", time_limit: float = 10.0,
-                    label: str | None = None, shield: str = "none") -> PlannerSpec:
+                    label: str | None = None, shield: str = "none",
+                    device: str = "cpu") -> PlannerSpec:
     """Check a planner request and, for a learned one, load its checkpoint once: it must be
     readable and hold the variant asked for. `shield` applies to learned planners only (a
     classical plan breaks no rule). Raises `EvalError`."""
     if name not in PLANNER_NAMES:
         raise EvalError(f"unknown planner {name!r} (choose from {', '.join(PLANNER_NAMES)})")
     try:
-        precision = resolve_precision(precision)
+        device = str(resolve_device(device))
+        precision = "float32" if precision == "auto" and device != "cpu" \
+            else resolve_precision(precision)
     except ValueError as exc:
         raise EvalError(str(exc)) from None
     if shield not in SHIELD_MODES:
@@ -145,6 +151,8 @@ def prepare_planner(name: str, checkpoint: str | Path | None = None,
     try:
         if shipped and name == "sigma":
             path = shipped_checkpoint("sigma")
+            # checked on the CPU: workers load it on `device` (a forked worker cannot take a
+            # CUDA context over from its parent)
             policy = SigmaPolicy.load(None, precision=precision)  # its own message if absent
         else:
             path = shipped_checkpoint(name) if shipped else Path(checkpoint)
@@ -162,7 +170,7 @@ def prepare_planner(name: str, checkpoint: str | Path | None = None,
     info = CheckpointInfo(display_path(path), file_sha256(path), variant, shipped,
                           policy.config.to_dict(), dict(policy.meta))
     return PlannerSpec(name, label or shielded_label(name, shield), path, info, precision,
-                       time_limit, shield)
+                       time_limit, shield, device)
 
 
 @dataclass(frozen=True)
@@ -250,7 +258,8 @@ class EpisodeRunner:
     def __init__(self, spec: PlannerSpec, max_steps: int, seed: int) -> None:
         self.spec, self.max_steps, self.seed = spec, max_steps, seed
         if spec.learned:
-            self.policy = SigmaPolicy.load(spec.checkpoint, precision=spec.precision)
+            self.policy = SigmaPolicy.load(spec.checkpoint, precision=spec.precision,
+                                           device=spec.device)
         else:
             options = {"max_steps": max_steps} if spec.name == "pibt" else {}
             self.planner = make_planner(spec.name, seed=seed, **options)
@@ -340,16 +349,18 @@ class EpisodeRunner:
                     hidden = torch.cat((hidden, fresh))
                 if joined and previous is not None:
                     prev_obs, prev_stalk = previous
-                    previous = (torch.cat((prev_obs, torch.full((joined, *prev_obs.shape[1:]),
-                                                                float("nan")))),
+                    previous = (torch.cat((prev_obs, prev_obs.new_full(
+                                    (joined, *prev_obs.shape[1:]), float("nan")))),
                                 torch.cat((prev_stalk, prev_stalk.new_zeros(
                                     (joined, *prev_stalk.shape[1:])))))
-                obs_t = torch.from_numpy(np.stack([e.obs for e in running])).to(torch.float32)
-                pos_t = torch.from_numpy(np.stack([e.pos for e in running])).to(torch.int64)
+                obs_t = torch.from_numpy(np.stack([e.obs for e in running])).to(
+                    policy.device, torch.float32)
+                pos_t = torch.from_numpy(np.stack([e.pos for e in running])).to(
+                    policy.device, torch.int64)
                 q, hidden, stalk = policy.decide(obs_t, pos_t, hidden, previous)
                 if policy.skip_unchanged:
                     previous = (obs_t, stalk)
-                q = q.numpy()
+                q = q.cpu().numpy()
             keep, finished = [], []
             for row, episode in enumerate(running):  # over episodes; each is vectorized
                 shield = episode.shield

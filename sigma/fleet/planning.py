@@ -128,7 +128,7 @@ def _load_policy(scenario: Scenario):
         if scenario.checkpoint:
             raise CheckpointError(f"no such checkpoint file: {used} (--checkpoint)")
         raise CheckpointError(f"no shipped {name} checkpoint at {used}")
-    policy = SigmaPolicy.load(used)
+    policy = SigmaPolicy.load(used, device=scenario.device)
     if policy.config.variant != name:
         raise RuntimeError(f"{used} holds a {policy.config.variant} policy, the scenario's "
                            f"planner is {name}")

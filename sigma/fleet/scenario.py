@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sigma.device import check_device_spec
 from sigma.grid import Instance, load_instances, room_map, sample_instance
 from sigma.grid.formats import read_movingai_map
 from sigma.yamlconf import build_strict, read_mapping
@@ -43,6 +44,10 @@ class Scenario:
     planner: str = "sigma"
     """sigma | dhc | lacam | pibt; sigma/dhc need a checkpoint (the shipped one by default)."""
     checkpoint: str | None = None
+    """A policy checkpoint: the project's format or the SIGMA authors' published state_dicts."""
+    device: str = "cpu"
+    """Where a learned planner's network runs: cpu (default: a fleet's decisions are a few
+    hundred agents a step), auto, cuda or cuda:N (`sigma.device`)."""
     shield: str = "pibt"
     """A learned planner's collision shield (`sigma.planners.Shield`): 'pibt' (PIBT with the
     policy's preferences: every step conflict-free, head-on standoffs resolved) or 'none'
@@ -113,6 +118,7 @@ class Scenario:
             value = getattr(self, key)
             if value is not None and not isinstance(value, str):
                 raise ValueError(f"{key} = {value!r}: must be a string")
+        check_device_spec(self.device)
 
     def _check_numbers(self) -> None:
         for key in ("map_size", "robots", "max_plan_steps", "instance_index",

@@ -9,12 +9,17 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import torch
 
+from sigma.device import resolve_device
+
+from .authors import AUTHORS_FORMAT, looks_like_authors, network_from_authors
 from .config import NetworkConfig, Variant, preset
 from .network import SigmaNetwork
 from .packed import PackedEncoder
@@ -79,20 +84,58 @@ def save_checkpoint(path: str | Path, network: SigmaNetwork, meta: dict | None =
 
 
 def load_checkpoint(path: str | Path) -> tuple[SigmaNetwork, dict]:
-    """(network, meta) from a checkpoint file, or CheckpointError."""
+    """(network, meta) from a checkpoint file, or CheckpointError: the project's format, or
+    the SIGMA authors' published state_dicts (`sigma.policy.authors`; meta["source"] then
+    says so)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
+    damaged = _damaged_member(path)
+    if damaged:
+        raise CheckpointError(f"{path}: not a readable checkpoint (damaged: {damaged})")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - weights_only loading runs no code; any failure
         # is a damaged or foreign file
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: "
                               f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+    if looks_like_authors(data):  # the SIGMA authors' published format: a bare state_dict
+        try:
+            network = network_from_authors(data, str(path))
+        except ValueError as exc:
+            raise CheckpointError(str(exc)) from None
+        meta = {"source": AUTHORS_FORMAT}
+    else:
+        network, meta = _from_project_format(path, data)
+    bad = [name for name, t in network.state_dict().items()
+           if t.is_floating_point() and not bool(torch.isfinite(t).all())]
+    if bad:
+        raise CheckpointError(f"{path}: weights are not finite (NaN or inf in {bad[0]}"
+                              + (f" and {len(bad) - 1} more" if len(bad) > 1 else "") + ")")
+    network.eval()
+    return network, meta
+
+
+def _damaged_member(path: Path) -> str:
+    """'' for an intact file; else what is wrong. torch's checkpoints are zip archives, and
+    torch.load does not check their CRC-32s: a file damaged inside a tensor's bytes would load
+    as other weights. Every member is read and checked here (a checkpoint is a few MB)."""
+    try:
+        if not zipfile.is_zipfile(path):
+            return ""  # torch's legacy format: torch.load judges it
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except (OSError, zipfile.BadZipFile, EOFError, zlib.error, ValueError) as exc:
+        return f"{type(exc).__name__}: {exc}"
+    return f"CRC-32 mismatch in {bad}" if bad else ""
+
+
+def _from_project_format(path: Path, data: object) -> tuple[SigmaNetwork, dict]:
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         found = data.get("format") if isinstance(data, dict) else type(data).__name__
         raise CheckpointError(f"{path}: not a SIGMA policy checkpoint (format {found!r}, "
-                              f"expected {CHECKPOINT_FORMAT!r})")
+                              f"expected {CHECKPOINT_FORMAT!r}) nor a state_dict of the SIGMA "
+                              f"authors' network")
     try:
         config = NetworkConfig.from_dict(data["network"], where="network config")
     except (KeyError, TypeError, ValueError) as exc:
@@ -104,12 +147,6 @@ def load_checkpoint(path: str | Path) -> tuple[SigmaNetwork, dict]:
         first = str(exc).splitlines()
         raise CheckpointError(f"{path}: weights do not match the config it carries "
                               f"({' '.join(first[:2])})") from None
-    bad = [name for name, t in network.state_dict().items()
-           if t.is_floating_point() and not bool(torch.isfinite(t).all())]
-    if bad:
-        raise CheckpointError(f"{path}: weights are not finite (NaN or inf in {bad[0]}"
-                              + (f" and {len(bad) - 1} more" if len(bad) > 1 else "") + ")")
-    network.eval()
     return network, dict(data.get("meta", {}))
 
 
@@ -128,15 +165,20 @@ class SigmaPolicy:
 
     def __init__(self, network: SigmaNetwork, precision: Precision = "float32",
                  meta: dict | None = None, packed: bool = True,
-                 skip_unchanged: bool = True) -> None:
-        self.network = network.eval()
+                 skip_unchanged: bool = True, device: str | torch.device = "cpu") -> None:
+        self.device = resolve_device(device)
+        """Where the network runs (`sigma.device`); observations in and actions out
+        stay numpy on the CPU."""
+        self.network = network.to(self.device).eval()
         self.config = network.config
-        self.precision = resolve_precision(precision)
+        # 'auto' weighs this CPU's bfloat16 support; on a GPU the policy decides in float32.
+        self.precision = "float32" if precision == "auto" and self.device.type != "cpu" \
+            else resolve_precision(precision)
         self.meta = dict(meta or {})
         self.hidden: torch.Tensor | None = None
         self.last_q: np.ndarray | None = None
         self._previous: tuple[torch.Tensor, torch.Tensor] | None = None  # last obs, stalks
-        self.packed = packed
+        self.packed = packed and self.device.type == "cpu"  # oneDNN: CPU only
         self.skip_unchanged = skip_unchanged
         self._encoder: PackedEncoder | torch.nn.Module | None = None
         self._encoder_f32: PackedEncoder | torch.nn.Module | None = None
@@ -146,22 +188,27 @@ class SigmaPolicy:
 
     @classmethod
     def from_preset(cls, name: str = "paper", variant: Variant = "sigma", seed: int = 0,
-                    precision: Precision = "float32") -> SigmaPolicy:
+                    precision: Precision = "float32",
+                    device: str | torch.device = "cpu") -> SigmaPolicy:
         """Random weights of a preset size (`paper`, `small`): for tests and benchmarks."""
         torch.manual_seed(seed)
-        return cls(SigmaNetwork(preset(name, variant)), precision)
+        return cls(SigmaNetwork(preset(name, variant)), precision, device=device)
 
     @classmethod
-    def load(cls, path: str | Path | None = None, precision: Precision = "auto") -> SigmaPolicy:
-        """A checkpoint; with no path, the trained policy shipped with the package. Decisions
-        in bfloat16 where this CPU runs it natively (`auto_precision`), else in float32."""
+    def load(cls, path: str | Path | None = None, precision: Precision = "auto",
+             device: str | torch.device = "cpu") -> SigmaPolicy:
+        """A checkpoint (the project's or the SIGMA authors' format); with no path, the trained
+        policy shipped with the package. Decisions in bfloat16 where this CPU runs it natively
+        (`auto_precision`), else in float32; on `device` (`resolve_device`: auto, cpu, cuda,
+        cuda:N)."""
         if path is None:
             path = SHIPPED_CHECKPOINT
             if not path.is_file():
                 raise CheckpointError(f"no shipped checkpoint at {path}: none has been trained "
                                       f"into the package yet; pass a checkpoint path")
+        device = resolve_device(device)  # a GPU asked for and absent: before loading
         network, meta = load_checkpoint(path)
-        return cls(network, precision, meta)
+        return cls(network, precision, meta, device=device)
 
     def env_options(self) -> dict:
         """The `GridEnv` keyword arguments whose observations this policy reads."""
@@ -263,23 +310,30 @@ class SigmaPolicy:
             raise ValueError(f"policy holds memory for {self.hidden.shape[1]} agents, got "
                              f"{obs.shape[0]}; call reset() between episodes")
         # A copy: GridEnv reuses its observation buffers, and the next call compares with it.
-        obs_t = torch.tensor(obs, dtype=torch.float32)[None]
-        pos_t = torch.from_numpy(np.ascontiguousarray(pos)).to(torch.int64)[None]
+        obs_t = torch.tensor(obs, dtype=torch.float32, device=self.device)[None]
+        pos_t = torch.from_numpy(np.ascontiguousarray(pos)).to(self.device, torch.int64)[None]
         q, self.hidden, stalk = self.decide(obs_t, pos_t, self.hidden, self._previous)
         if self.skip_unchanged:
             self._previous = (obs_t, stalk)
-        self.last_q = q[0].numpy()
-        return q[0].argmax(-1).numpy()
+        q = q[0].cpu()
+        self.last_q = q.numpy()
+        return q.argmax(-1).numpy()
 
     def decide(self, obs: torch.Tensor, pos: torch.Tensor, hidden: torch.Tensor | None,
                previous: tuple[torch.Tensor, torch.Tensor] | None = None
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One decision step for (B, n, ...) float observations and positions: (Q-values
-        (B, n, 5), the next recurrent state, the stalks used). `previous`: as for `encode`.
+        (B, n, 5), the next recurrent state, the stalks used), on the policy's device (inputs
+        elsewhere are moved there). `previous`: as for `encode`.
 
         In bfloat16, the stalks move Q-values by up to a few hundredths: where an agent's best
         two actions are closer than `tie_margin`, its stalk is encoded again in float32 and the
         step rerun, so that near ties are decided as float32 decides them."""
+        device = self.device
+        obs, pos = obs.to(device), pos.to(device)
+        hidden = None if hidden is None else hidden.to(device)
+        if previous is not None:
+            previous = (previous[0].to(device), previous[1].to(device))
         stalk = self.encode(obs, previous)
         q, new_hidden, _, _ = self.network.step(obs, pos, hidden, stalk=stalk)
         if self.tie_margin > 0:

@@ -45,6 +45,8 @@ def main(argv: list[str] | None = None) -> int:
                    "policy checkpoint (say, the policy.pt an earlier run of the recipe left)")
     p.add_argument("--data", type=Path, help="override expert_data: the folder of expert "
                    "shards an offline recipe trains on (python -m sigma.train.solutions)")
+    p.add_argument("--device", help="override device: where the learner trains (auto, cpu, cuda, "
+                   "cuda:N; default auto: a GPU where torch sees one)")
     args = p.parse_args(argv)
     # A scheduler's SIGTERM (or a background job, where SIGINT is ignored) stops training as
     # Ctrl-C does: cleanly, with a final checkpoint.
@@ -53,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
         overrides = {"total_updates": args.updates, "variant": args.variant,
                      "init_policy": None if args.init is None else str(args.init),
-                     "expert_data": None if args.data is None else str(args.data)}
+                     "expert_data": None if args.data is None else str(args.data),
+                     "device": args.device}
         overrides = {k: v for k, v in overrides.items() if v is not None}
         if overrides:
             cfg = TrainConfig.from_dict({**cfg.to_dict(), **overrides})

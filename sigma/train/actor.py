@@ -158,9 +158,11 @@ class Actor:
                 actions, tied = _expert_step(expert, pos, ties)
                 tie_buf += [tied] if ties else []
             else:
+                dev = next(self.network.parameters()).device  # the learner's, when evaluating
                 q, hidden, _, _ = self.network.step(
-                    torch.from_numpy(obs).float()[None], torch.from_numpy(pos)[None], hidden)
-                actions = q[0].argmax(-1).numpy()
+                    torch.from_numpy(obs).to(dev, torch.float32)[None],
+                    torch.from_numpy(pos).to(dev)[None], hidden)
+                actions = q[0].argmax(-1).cpu().numpy()
                 if not greedy:
                     explore = self.rng.random(n) < self.epsilon
                     if self.role == "explore" and not self.cfg.explore_all_agents:

@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from sigma.device import check_device_spec
 from sigma.policy.config import PRESETS, VARIANTS, NetworkConfig, preset
 from sigma.yamlconf import build_strict, read_mapping
 
@@ -77,6 +78,10 @@ class TrainConfig:
     """'bfloat16': the learner's convolutional encoder runs in bfloat16 autocast (AMX /
     AVX-512 BF16 CPUs); parameters, GRU, attention and the loss stay float32. 'auto':
     bfloat16 where the CPU has it natively, else float32 (`sigma.train.learner.uses_bf16`)."""
+    device: str = field(default="auto", compare=False)
+    """Where the learner's network trains: auto (a GPU where torch sees one, else the CPU),
+    cpu, cuda or cuda:N (`sigma.device`); actors play on the CPU. Not part of the recipe's
+    identity: a run resumes on another machine's device."""
     train_all_agents: bool = False
     """False: each replayed sequence trains its focus agent only, as DHC and SIGMA do. True:
     every real agent at the sequence's trained step adds its TD (and demonstration) term,
@@ -196,6 +201,7 @@ class TrainConfig:
             (self.objective in ("dqn", "imitation"), "objective", ["dqn", "imitation"]),
             (self.dagger_expert in ("pibt", "lacam"), "dagger_expert", ["lacam", "pibt"]),
         ]
+        check_device_spec(self.device)
         for ok, key, allowed in checks:
             if not ok:
                 raise ValueError(f"{key} = {getattr(self, key)!r}: allowed {allowed}")

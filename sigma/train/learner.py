@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from sigma.device import resolve_device
 from sigma.grid import blocked, outranked
 from sigma.policy import SigmaNetwork, fov_mask, section_loss
 from sigma.policy.packed import onednn_available
@@ -55,11 +56,11 @@ def unroll(net: SigmaNetwork, obs: torch.Tensor, pos: torch.Tensor, valid: torch
     length = int(last.max()) + 1
     obs, pos = obs[:, :length], pos[:, :length]
     b, _, n = obs.shape[:3]
-    steps = torch.arange(length)[None, :, None]
+    steps = torch.arange(length, device=obs.device)[None, :, None]
     # Encode only real agents at steps that matter: padding is most of a curriculum batch.
     needed = valid[:, None, :] & (steps <= last[:, None, None])
     stalks = torch.zeros(b, length, n, net.config.stalk_dim, device=obs.device)
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16_encoder):
+    with torch.autocast(obs.device.type, dtype=torch.bfloat16, enabled=bf16_encoder):
         if first_trained is not None and torch.is_grad_enabled():
             warm = needed & (steps < first_trained[:, None, None])
             with torch.no_grad():
@@ -87,9 +88,12 @@ def uses_bf16(train_precision: str) -> bool:
 class Learner:
     def __init__(self, cfg: TrainConfig) -> None:
         self.cfg = cfg
-        self.bf16 = uses_bf16(cfg.train_precision)
+        self.device = resolve_device(cfg.device)
+        """Where the networks and every batch's tensors live (`TrainConfig.device`)."""
+        self.bf16 = uses_bf16(cfg.train_precision) if self.device.type == "cpu" \
+            else cfg.train_precision == "bfloat16"
         """The encoder in bfloat16 autocast (`train_precision`, 'auto' resolved here)."""
-        self.net = build_network(cfg)
+        self.net = build_network(cfg).to(self.device)
         self.target = copy.deepcopy(self.net)
         for p in self.target.parameters():
             p.requires_grad_(False)
@@ -98,14 +102,22 @@ class Learner:
             self.optimizer, milestones=list(cfg.lr_milestones), gamma=0.5)
         self.updates = 0
 
+    def _t(self, a: np.ndarray) -> torch.Tensor:
+        """A batch array as a tensor on the learner's device."""
+        return _tensor(a).to(self.device, non_blocking=True)
+
     def update(self, batch: Batch) -> tuple[np.ndarray, dict]:
         """One gradient step. Returns (|TD errors| for the priorities, stats)."""
-        if self.cfg.objective == "imitation":
-            return self.imitate(batch)
+        with torch.device(self.device):  # every tensor the step makes, where the weights are
+            if self.cfg.objective == "imitation":
+                return self.imitate(batch)
+            return self._td_update(batch)
+
+    def _td_update(self, batch: Batch) -> tuple[np.ndarray, dict]:
         cfg = self.cfg
-        obs, pos, valid = _tensor(batch.obs), _tensor(batch.pos), _tensor(batch.valid)
+        obs, pos, valid = self._t(batch.obs), self._t(batch.pos), self._t(batch.valid)
         rows = torch.arange(obs.shape[0])
-        t_idx, n_idx, action = _tensor(batch.t_index), _tensor(batch.n_index), _tensor(batch.action)
+        t_idx, n_idx, action = self._t(batch.t_index), self._t(batch.n_index), self._t(batch.action)
 
         bf16 = self.bf16
         q_seq, m_seq = unroll(self.net, obs, pos, valid, n_idx,
@@ -113,31 +125,31 @@ class Learner:
         with torch.no_grad():
             q_target_seq, _ = unroll(self.target, obs, pos, valid, n_idx, bf16_encoder=bf16)
         if cfg.train_all_agents:  # every real agent at the trained step
-            trained, action = valid, _tensor(batch.actions)
-            ret = _tensor(batch.returns)
+            trained, action = valid, self._t(batch.actions)
+            ret = self._t(batch.returns)
         else:  # the focus agent (agent 0 of every sample) only
             trained = torch.zeros_like(valid)
             trained[:, 0] = True
-            action, ret = action[:, None].expand_as(valid), _tensor(batch.ret)[:, None]
+            action, ret = action[:, None].expand_as(valid), self._t(batch.ret)[:, None]
         q = q_seq[rows, t_idx]  # (B, N, 5)
         q_taken = q.gather(2, action[..., None])[..., 0]
         with torch.no_grad():
             best_next = q_seq[rows, n_idx].argmax(-1, keepdim=True)  # double DQN
             q_next = q_target_seq[rows, n_idx].gather(2, best_next)[..., 0]
-            y = ret + _tensor(batch.discount)[:, None] * q_next
+            y = ret + self._t(batch.discount)[:, None] * q_next
         td = q_taken - y
-        weights = _tensor(batch.weights).to(torch.float32)[:, None].expand_as(td)
+        weights = self._t(batch.weights).to(torch.float32)[:, None].expand_as(td)
         huber = F.huber_loss(q_taken, y, reduction="none", delta=cfg.huber_kappa)
         loss_q = (weights * huber)[trained].mean()
 
         # (B, N, R): every agent's M(s) at the trained step
         l_sec, loss = self._with_section_loss(loss_q, m_seq[rows, t_idx], pos[rows, t_idx], valid)
 
-        demo = _tensor(batch.demo)[:, None] & trained
+        demo = self._t(batch.demo)[:, None] & trained
         loss_e = torch.zeros(())
         if demo.any() and cfg.demo_weight > 0:
             # The expert's action: the taken one in expert episodes, the label in DAgger's.
-            label = _tensor(batch.labels)
+            label = self._t(batch.labels)
             if not cfg.train_all_agents:
                 label = label[:, :1].expand_as(valid)
             margin = torch.full_like(q, cfg.demo_margin).scatter(2, label[..., None], 0.0)
@@ -151,7 +163,7 @@ class Learner:
         stats = {"loss": loss.item(), "loss_q": loss_q.item(), "l_sec": l_sec.item(),
                  "loss_demo": loss_e.item(), "q": q_taken[trained].mean().item(),
                  "grad_norm": float(grad_norm)}
-        return td[:, 0].detach().abs().numpy(), stats  # priorities: the sampled transition
+        return td[:, 0].detach().abs().cpu().numpy(), stats  # priorities: the sampled transition
 
     def imitate(self, batch: Batch) -> tuple[np.ndarray, dict]:
         """One supervised step on the expert's labels at every trained step of each sequence
@@ -160,15 +172,15 @@ class Learner:
         without `train_all_agents`. Returns (each sample's focus-agent cross-entropy at its
         sampled step, for the priorities; stats)."""
         cfg = self.cfg
-        obs, pos, valid = _tensor(batch.obs), _tensor(batch.pos), _tensor(batch.valid)
+        obs, pos, valid = self._t(batch.obs), self._t(batch.pos), self._t(batch.valid)
         rows = torch.arange(obs.shape[0])
-        t_idx = _tensor(batch.t_index)
-        first = torch.where(_tensor(batch.seq_start) == 0, 0,
+        t_idx = self._t(batch.t_index)
+        first = torch.where(self._t(batch.seq_start) == 0, 0,
                             torch.clamp(torch.full_like(t_idx, cfg.imitation_burn_in), max=t_idx))
         q_seq, m_seq = unroll(self.net, obs, pos, valid, t_idx,
                               first if cfg.burn_in_no_grad else None, self.bf16)
         length = q_seq.shape[1]
-        label = _tensor(batch.step_labels)[:, :length]  # (B, L', N)
+        label = self._t(batch.step_labels)[:, :length]  # (B, L', N)
         steps = torch.arange(length)[None, :, None]
         trained = (label >= 0) & (steps >= first[:, None, None]) & (steps <= t_idx[:, None, None])
         trained &= valid[:, None, :]
@@ -176,7 +188,7 @@ class Learner:
             trained &= (torch.arange(valid.shape[1]) == 0)[None, None]
         right = F.one_hot(label.clamp(min=0), 5).bool()  # (B, L', N, 5): the accepted actions
         if cfg.imitation_ties and batch.step_ties is not None:
-            ties = _tensor(batch.step_ties)[:, :length]
+            ties = self._t(batch.step_ties)[:, :length]
             right |= ((ties[..., None] >> torch.arange(5)) & 1).bool()
         # -log of the accepted actions' probability: the cross-entropy where the label is alone
         log_p = F.log_softmax(q_seq.float(), dim=-1)
@@ -209,7 +221,7 @@ class Learner:
                      if (trained & ahead).any() else float("nan")}
                     if ahead is not None else {}),
                  "grad_norm": float(grad_norm)}
-        return ce[rows, t_idx, 0].detach().numpy(), stats
+        return ce[rows, t_idx, 0].detach().cpu().numpy(), stats
 
     def _with_section_loss(self, loss: torch.Tensor, restriction: torch.Tensor,
                            pos: torch.Tensor, valid: torch.Tensor

@@ -182,6 +182,11 @@ def widen_input(network: SigmaNetwork, config: NetworkConfig) -> SigmaNetwork:
     return wide.eval()
 
 
+def _cpu_state(network) -> dict:
+    """A network's weights on the CPU, where the actors play."""
+    return {k: v.detach().cpu() for k, v in network.state_dict().items()}
+
+
 def init_from_policy(cfg: TrainConfig, learner: Learner) -> None:
     """Warm start: the learner's and target network's weights from `cfg.init_policy`. A
     recipe with more observation channels (priority, stuck, claim) may start from a policy
@@ -607,7 +612,7 @@ def train_ray(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
              log_to_driver=False)
     cfg_dict = cfg.to_dict()
     replay = ray.remote(num_cpus=0)(_ReplayService).remote(cfg_dict, curriculum.state_dict())
-    weights = ray.remote(num_cpus=0)(_WeightStore).remote(learner.net.state_dict())
+    weights = ray.remote(num_cpus=0)(_WeightStore).remote(_cpu_state(learner.net))
     service = ray.remote(num_cpus=1)(_ActorService)
     actors = [service.remote(cfg_dict, i, role, replay, weights) for i, role in actor_roles(cfg)]
     runs = [a.run.remote() for a in actors]
@@ -631,7 +636,7 @@ def train_ray(cfg: TrainConfig, out_dir: str | Path, resume: bool = False,
                 time.sleep(0.2)
                 continue
             _learn(learner, book, batch, replay.update_priorities.remote,
-                   lambda: weights.set.remote(learner.net.state_dict()))
+                   lambda: weights.set.remote(_cpu_state(learner.net)))
             book.report()
     finally:
         ray.get(weights.stop.remote())

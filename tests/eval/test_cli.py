@@ -165,7 +165,7 @@ def _bad_inputs(tmp_path, checkpoints):
         "corrupt checkpoint": (["--checkpoint", f"{t}/junk.pt", "--testset", f"{t}/ok.pth"], "junk.pt: not a readable checkpoint"),
         "checkpoint count": (["--planner", "sigma", "pibt", "--checkpoint", str(checkpoints["sigma"]),
                               str(checkpoints["sigma"]), "--testset", f"{t}/ok.pth"], "2 checkpoint(s) for 1 learned"),
-        "no test set": (["--planner", "pibt"], "no test set"),
+        "default suite, unknown count": (["--planner", "pibt", "--agents", "5"], "5"),
         "unknown size": (["--planner", "pibt", "--suite", "80"], "--suite 80: no shipped test set"),
         "folder": (["--planner", "pibt", "--testset", t], "is a folder"),
         "bad option value": (["--planner", "pibt", "--testset", f"{t}/ok.pth", "--limit", "x"], "--limit: invalid int value"),
@@ -179,7 +179,8 @@ def _bad_inputs(tmp_path, checkpoints):
 
 BAD = ["missing file", "malformed npz", "malformed pickle", "scen without agents",
        "scen too few agents", "agents without scen", "unknown planner", "variant mismatch",
-       "corrupt checkpoint", "checkpoint count", "no test set", "unknown size", "folder",
+       "corrupt checkpoint", "checkpoint count", "default suite, unknown count", "unknown size",
+       "folder",
        "bad option value", "bad limit", "bad batch", "json folder missing", "negative seed",
        "pogema without agents"]
 

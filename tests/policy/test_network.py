@@ -152,6 +152,12 @@ def test_bad_checkpoints_are_refused_with_the_reason(tmp_path):
     (tmp_path / "cut.pt").write_bytes(data[: len(data) // 2])
     with pytest.raises(CheckpointError, match="cut.pt: not a readable checkpoint"):
         SigmaPolicy.load(tmp_path / "cut.pt")
+    # damaged inside a tensor's bytes: torch.load alone would read other weights
+    flipped = bytearray(data)
+    flipped[len(data) // 2: len(data) // 2 + 16] = bytes(16)
+    (tmp_path / "flipped.pt").write_bytes(bytes(flipped))
+    with pytest.raises(CheckpointError, match=r"flipped.pt: not a readable checkpoint \(damaged"):
+        SigmaPolicy.load(tmp_path / "flipped.pt")
     torch.save({"weights": 1}, tmp_path / "foreign.pt")
     with pytest.raises(CheckpointError, match="not a SIGMA policy checkpoint"):
         SigmaPolicy.load(tmp_path / "foreign.pt")
