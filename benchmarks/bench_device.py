@@ -55,7 +55,8 @@ def decision(device: torch.device, repeats: int) -> tuple[float, np.ndarray, np.
 def update(device: torch.device, repeats: int, batch_size: int) -> float:
     """Median ms of one paper-size imitation update on a batch of LaCAM's whole solutions."""
     cfg = TrainConfig(preset="paper", objective="imitation", batch_size=batch_size, seq_len=8,
-                      max_agents=32, train_all_agents=True, device=str(device))
+                      max_agents=32, train_all_agents=True, num_actors=0,
+                      expert_data="(the solutions below)", device=str(device))
     replay = SequenceReplay(100_000, cfg.seq_len, cfg.n_step, cfg.gamma, seed=0)
     for inst in load_testset(40, 32)[:4]:
         replay.add(follow(inst, solve(inst, seed=0), cfg.network_config.env_options()))

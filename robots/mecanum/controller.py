@@ -5,8 +5,8 @@ tests use it to drive both fidelity levels the same way."""
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from . import kinematics
 from .params import Controller
 
 
@@ -36,19 +36,36 @@ class PoseController:
     def track(self, poses: np.ndarray, velocity: np.ndarray, yaw: np.ndarray | float,
               dt: float) -> np.ndarray:
         """Follow (n, 2) world velocities while turning to heading `yaw` -> (n, 3) body
-        twists, within the same speed and acceleration limits."""
+        twists, within the same speed and acceleration limits: the velocity capped at the
+        top speed and turned into the body frame, the turn rate proportional to the heading
+        error (capped); the change from the last twist at most the acceleration limits times
+        `dt`, linear as a vector in the body frame, angular on its own. The per-robot
+        arithmetic is compiled (`_track`); headings' cosines and sines come from numpy."""
         g = self.gains
-        v = np.asarray(velocity, dtype=np.float64)
-        speed = np.linalg.norm(v, axis=1, keepdims=True)
-        v = v * np.minimum(1.0, g.max_linear_speed / np.maximum(speed, 1e-12))
-        wz = np.clip(g.heading_gain * wrap_angle(yaw - poses[:, 2]),
-                     -g.max_angular_speed, g.max_angular_speed)
-        wanted = kinematics.world_to_body(np.column_stack((v, wz)), poses[:, 2])
-        # Acceleration limits, in the body frame: linear as a vector, angular on its own.
-        dv = wanted[:, :2] - self.twist[:, :2]
-        dv_norm = np.linalg.norm(dv, axis=1, keepdims=True)
-        dv = dv * np.minimum(1.0, g.max_linear_acceleration * dt / np.maximum(dv_norm, 1e-12))
-        dw = np.clip(wanted[:, 2] - self.twist[:, 2], -g.max_angular_acceleration * dt,
-                     g.max_angular_acceleration * dt)
-        self.twist = np.column_stack((self.twist[:, :2] + dv, self.twist[:, 2] + dw))
+        v = np.ascontiguousarray(velocity, dtype=np.float64)
+        heading = poses[:, 2]
+        error = np.broadcast_to(wrap_angle(yaw - heading), heading.shape).astype(np.float64)
+        self.twist = _track(v, error, np.cos(heading), np.sin(heading), self.twist,
+                            g.max_linear_speed, g.heading_gain, g.max_angular_speed,
+                            g.max_linear_acceleration * dt, g.max_angular_acceleration * dt)
         return self.twist.copy()
+
+
+@njit(cache=True)
+def _track(v, error, c, s, last, max_speed, heading_gain, max_rate, max_dv, max_dw):
+    """`PoseController.track` per robot: the same operations in the same order as its array
+    form (norm, cap, clip, body frame, acceleration limits), so the same twists bit for bit."""
+    n = v.shape[0]
+    out = np.empty((n, 3))
+    for r in range(n):
+        vx, vy = v[r, 0], v[r, 1]
+        scale = min(1.0, max_speed / max(np.sqrt(vx * vx + vy * vy), 1e-12))
+        vx, vy = vx * scale, vy * scale
+        wz = min(max(heading_gain * error[r], -max_rate), max_rate)
+        bx, by = c[r] * vx + s[r] * vy, -s[r] * vx + c[r] * vy
+        dx, dy = bx - last[r, 0], by - last[r, 1]
+        step = min(1.0, max_dv / max(np.sqrt(dx * dx + dy * dy), 1e-12))
+        dw = min(max(wz - last[r, 2], -max_dw), max_dw)
+        out[r, 0], out[r, 1] = last[r, 0] + dx * step, last[r, 1] + dy * step
+        out[r, 2] = last[r, 2] + dw
+    return out

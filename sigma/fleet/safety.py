@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -108,19 +109,9 @@ class Safety:
         """The commands that may go out this tick; robots of the (n,) mask `immediate` (an
         injected hard stop) get zero at once."""
         lim = self.limits
-        out = np.array(twists, dtype=np.float64).reshape(self.n, 3)
-        out[~np.isfinite(out).all(axis=1)] = 0.0
-        speed = np.linalg.norm(out[:, :2], axis=1)
-        scale = np.minimum(1.0, lim.max_speed / np.maximum(speed, 1e-12))
-        out[:, :2] *= scale[:, None]
-        out[:, 2] = np.clip(out[:, 2], -lim.max_yaw_rate, lim.max_yaw_rate)
-        step = np.array([lim.max_accel, lim.max_accel, lim.max_yaw_accel]) * dt
-        delta = np.clip(out - self._last, -step, step)
-        # Each axis's acceleration step can carry a turning robot's speed past the limit (by up
-        # to 1 %): shorten the step until it is inside. The last command is (every output is),
-        # so both limits hold.
-        delta[:, :2] *= _inside_disc(self._last[:, :2], delta[:, :2], lim.max_speed)[:, None]
-        out = self._last + delta
+        out = _limit(np.ascontiguousarray(twists, dtype=np.float64).reshape(self.n, 3),
+                     self._last, dt, lim.max_speed, lim.max_speed**2, lim.max_yaw_rate,
+                     lim.max_accel, lim.max_yaw_accel)
         out[self.stale] = 0.0  # stops are immediate
         if immediate is not None:
             out[np.asarray(immediate, dtype=bool)] = 0.0
@@ -130,16 +121,36 @@ class Safety:
         return out
 
 
-def _inside_disc(start: np.ndarray, step: np.ndarray, radius: float) -> np.ndarray:
-    """(n,) the largest share a in [0, 1] of each `step` (n, 2) that keeps start + a step
-    within `radius` of the origin, for starts within it."""
-    end = start + step
-    outside = (end * end).sum(axis=1) > radius**2
-    if not outside.any():  # the usual tick
-        return np.ones(len(step))
-    a = (step * step).sum(axis=1)
-    b = 2.0 * (start * step).sum(axis=1)
-    c = np.minimum((start * start).sum(axis=1) - radius**2, 0.0)
-    root = (-b + np.sqrt(np.maximum(b * b - 4.0 * a * c, 0.0))) / np.maximum(2.0 * a, 1e-300)
-    return np.where(outside, np.clip(root, 0.0, 1.0), 1.0)
+@njit(cache=True)
+def _limit(twists, last, dt, max_speed, max_speed_sq, max_yaw_rate, max_accel, max_yaw_accel):
+    """`Safety.limit`'s limits per robot: a command that is not finite is zero; the speed is
+    capped as a vector, the yaw rate on its own; the change from the last command is at most
+    the acceleration limits times `dt` per axis, and where those per-axis steps would carry a
+    turning robot past the speed limit (by up to 1 %), the linear step is shortened until it
+    is inside (the largest share of the step that stays within the speed limit's disc: a
+    quadratic's root), so that both limits hold."""
+    n = twists.shape[0]
+    out = np.empty((n, 3))
+    step_xy, step_w = max_accel * dt, max_yaw_accel * dt
+    for r in range(n):
+        x, y, w = twists[r, 0], twists[r, 1], twists[r, 2]
+        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(w)):
+            x = y = w = 0.0
+        scale = min(1.0, max_speed / max(np.sqrt(x * x + y * y), 1e-12))
+        x, y = x * scale, y * scale
+        w = min(max(w, -max_yaw_rate), max_yaw_rate)
+        lx, ly, lw = last[r, 0], last[r, 1], last[r, 2]
+        dx = min(max(x - lx, -step_xy), step_xy)
+        dy = min(max(y - ly, -step_xy), step_xy)
+        dw = min(max(w - lw, -step_w), step_w)
+        ex, ey = lx + dx, ly + dy
+        if ex * ex + ey * ey > max_speed_sq:
+            a = dx * dx + dy * dy
+            b = 2.0 * (lx * dx + ly * dy)
+            c = min(lx * lx + ly * ly - max_speed_sq, 0.0)
+            root = (-b + np.sqrt(max(b * b - 4.0 * a * c, 0.0))) / max(2.0 * a, 1e-300)
+            share = min(max(root, 0.0), 1.0)
+            dx, dy = dx * share, dy * share
+        out[r, 0], out[r, 1], out[r, 2] = lx + dx, ly + dy, lw + dw
+    return out
 

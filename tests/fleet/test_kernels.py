@@ -5,11 +5,14 @@ moved kinematically at random speeds and headings)."""
 import numpy as np
 import pytest
 
+from robots.mecanum import kinematics
+from robots.mecanum.controller import PoseController, wrap_angle
 from robots.mecanum.params import RobotParams
 from sigma.fleet import ActionDependencyGraph, Executor
 from sigma.fleet._kernels import leader_gaps
 from sigma.fleet._vec import at, dot2, norm2
 from sigma.fleet.executor import ExecutorEvents  # noqa: F401 (the reference's annotations)
+from sigma.fleet.safety import Safety, SafetyLimits
 from sigma.fleet.spacing import FOLLOW_CLEAR, FOLLOW_STRAIGHT, FOLLOW_TURN, SpacingRule
 from sigma.fleet.tracker import EnvelopeLimits, EnvelopeTracker
 from sigma.grid import room_map, sample_instance
@@ -275,3 +278,125 @@ def test_releases_and_grants_are_the_array_forms(seed, follow):
             break
         xy = xy + tracker(xy) * DT * rng.uniform(0.3, 1.0, (len(xy), 1))
     assert array.arrived.all() and waits > 20 and grants >= adg.lengths.sum() - len(xy)
+
+
+class ArraySafety(Safety):
+    """The safety layer's limits as they were written in numpy."""
+
+    def limit(self, twists, dt, immediate=None):
+        """The commands that may go out this tick; robots of the (n,) mask `immediate` (an
+        injected hard stop) get zero at once."""
+        lim = self.limits
+        out = np.array(twists, dtype=np.float64).reshape(self.n, 3)
+        out[~np.isfinite(out).all(axis=1)] = 0.0
+        speed = np.linalg.norm(out[:, :2], axis=1)
+        scale = np.minimum(1.0, lim.max_speed / np.maximum(speed, 1e-12))
+        out[:, :2] *= scale[:, None]
+        out[:, 2] = np.clip(out[:, 2], -lim.max_yaw_rate, lim.max_yaw_rate)
+        step = np.array([lim.max_accel, lim.max_accel, lim.max_yaw_accel]) * dt
+        delta = np.clip(out - self._last, -step, step)
+        # Each axis's acceleration step can carry a turning robot's speed past the limit (by up
+        # to 1 %): shorten the step until it is inside. The last command is (every output is),
+        # so both limits hold.
+        delta[:, :2] *= _inside_disc_reference(self._last[:, :2], delta[:, :2], lim.max_speed)[:, None]
+        out = self._last + delta
+        out[self.stale] = 0.0  # stops are immediate
+        if immediate is not None:
+            out[np.asarray(immediate, dtype=bool)] = 0.0
+        if self.estopped:
+            out[:] = 0.0
+        self._last = out
+        return out
+
+
+
+def _inside_disc_reference(start: np.ndarray, step: np.ndarray, radius: float) -> np.ndarray:
+    """(n,) the largest share a in [0, 1] of each `step` (n, 2) that keeps start + a step
+    within `radius` of the origin, for starts within it."""
+    end = start + step
+    outside = (end * end).sum(axis=1) > radius**2
+    if not outside.any():  # the usual tick
+        return np.ones(len(step))
+    a = (step * step).sum(axis=1)
+    b = 2.0 * (start * step).sum(axis=1)
+    c = np.minimum((start * start).sum(axis=1) - radius**2, 0.0)
+    root = (-b + np.sqrt(np.maximum(b * b - 4.0 * a * c, 0.0))) / np.maximum(2.0 * a, 1e-300)
+    return np.where(outside, np.clip(root, 0.0, 1.0), 1.0)
+
+
+class ArrayController(PoseController):
+    """The pose controller's tracking as it was written in numpy."""
+
+    def track(self, poses, velocity, yaw, dt):
+        """Follow (n, 2) world velocities while turning to heading `yaw` -> (n, 3) body
+        twists, within the same speed and acceleration limits."""
+        g = self.gains
+        v = np.asarray(velocity, dtype=np.float64)
+        speed = np.linalg.norm(v, axis=1, keepdims=True)
+        v = v * np.minimum(1.0, g.max_linear_speed / np.maximum(speed, 1e-12))
+        wz = np.clip(g.heading_gain * wrap_angle(yaw - poses[:, 2]),
+                     -g.max_angular_speed, g.max_angular_speed)
+        wanted = kinematics.world_to_body(np.column_stack((v, wz)), poses[:, 2])
+        # Acceleration limits, in the body frame: linear as a vector, angular on its own.
+        dv = wanted[:, :2] - self.twist[:, :2]
+        dv_norm = np.linalg.norm(dv, axis=1, keepdims=True)
+        dv = dv * np.minimum(1.0, g.max_linear_acceleration * dt / np.maximum(dv_norm, 1e-12))
+        dw = np.clip(wanted[:, 2] - self.twist[:, 2], -g.max_angular_acceleration * dt,
+                     g.max_angular_acceleration * dt)
+        self.twist = np.column_stack((self.twist[:, :2] + dv, self.twist[:, 2] + dw))
+        return self.twist.copy()
+
+
+def test_the_safety_limits_are_the_array_forms_bit_for_bit():
+    rng = np.random.default_rng(0)
+    n = 64
+    limits = SafetyLimits(max_speed=0.4, max_yaw_rate=2.0, max_accel=1.5, max_yaw_accel=8.0)
+    compiled, array = Safety(limits, n), ArraySafety(limits, n)
+    shortened = 0
+    for tick in range(3000):
+        # wild commands: turning at the speed limit, reversals, spikes, NaN and inf
+        # half the robots turn steadily at the speed limit (where the per-axis steps leave
+        # its disc), half get random headings and speeds
+        turning = np.linspace(0.08, 0.1, n) * max(tick % 300 - 30, 0)  # after a straight run
+        heading = np.where(np.arange(n) < n // 2, turning, rng.uniform(-np.pi, np.pi, n))
+        speed = np.where(np.arange(n) < n // 2, 0.4, rng.choice([0.0, 0.39, 0.41, 2.0], n))
+        twists = np.column_stack((speed * np.cos(heading), speed * np.sin(heading),
+                                  rng.normal(0.0, 3.0, n)))
+        twists[rng.random(n) < 0.01] = np.nan
+        twists[rng.random(n) < 0.01, 1] = np.inf
+        stale = rng.random(n) < 0.02
+        compiled.stale, array.stale = stale.copy(), stale.copy()
+        immediate = rng.random(n) < 0.02 if tick % 3 == 0 else None
+        dt = 0.02 if tick % 11 else 0.05
+        last = array._last[:, :2].copy()
+        want = array.limit(twists, dt, immediate)
+        got = compiled.limit(twists, dt, immediate)
+        np.testing.assert_array_equal(got, want, err_msg=f"tick {tick}")
+        # where the per-axis steps alone would have left the speed limit's disc
+        wanted = np.nan_to_num(twists[:, :2], nan=0.0, posinf=0.0)
+        norm = np.linalg.norm(wanted, axis=1, keepdims=True)
+        wanted = wanted * np.minimum(1.0, limits.max_speed / np.maximum(norm, 1e-12))
+        step = np.clip(wanted - last, -limits.max_accel * dt, limits.max_accel * dt)
+        shortened += int((((last + step) ** 2).sum(1) > limits.max_speed**2 + 1e-9).sum())
+    assert shortened > 100  # the disc's root was taken, often
+    compiled.estop("test")
+    array.estop("test")
+    np.testing.assert_array_equal(compiled.limit(twists, 0.02), array.limit(twists, 0.02))
+    assert not compiled._last.any()
+
+
+def test_the_pose_controller_is_the_array_form_bit_for_bit():
+    rng = np.random.default_rng(1)
+    n = 48
+    compiled, array = PoseController(P.controller, n), ArrayController(P.controller, n)
+    poses = np.column_stack((rng.uniform(0, 10, (n, 2)), rng.uniform(-4, 4, n)))
+    for tick in range(2000):
+        velocity = rng.normal(0.0, 0.4, (n, 2)) * (tick % 5 != 0)
+        yaw = 0.0 if tick % 2 else rng.uniform(-np.pi, np.pi, n)
+        dt = 0.02 if tick % 13 else 0.004
+        want = array.track(poses, velocity, yaw, dt)
+        got = compiled.track(poses, velocity, yaw, dt)
+        np.testing.assert_array_equal(got, want, err_msg=f"tick {tick}")
+        np.testing.assert_array_equal(compiled.twist, array.twist)
+        poses = poses + np.column_stack((rng.normal(0, 0.01, (n, 2)), rng.normal(0, 0.05, n)))
+    assert np.abs(want).max() > 0.1
