@@ -4,8 +4,8 @@ At fleet sizes the tick's array work is a few hundred rows per operation, and nu
 its per-call overhead: the follow check alone took some 40 numpy calls a tick (about 0.2 ms at
 256 robots). These loops do the same arithmetic in the same order per element, so they give
 bit for bit what the array forms give (`tests/fleet/test_kernels.py` holds them to those).
-No rule lives here: the spacing rule's speeds stay in `sigma.fleet.spacing`; this module only
-finds the gaps that the rule is applied to.
+No rule lives here: the spacing rule's speed is `sigma.fleet.spacing.follow_speed_at`; this
+module finds the gaps it is applied to and keeps the least per robot.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .spacing import FOLLOW_STRAIGHT, FOLLOW_TURN
+from .spacing import FOLLOW_STRAIGHT, FOLLOW_TURN, follow_speed_at
 
 
 @njit(cache=True)
@@ -232,3 +232,24 @@ def _grown(a):
     b = np.empty(2 * a.size, dtype=a.dtype)
     b[:a.size] = a
     return b
+
+
+@njit(cache=True)
+def follow_caps(n, follower, gap, v_lead, vel, terms, exact_terms, creep):
+    """Per robot, from `leader_gaps`' entries: (the fastest the spacing rule lets it go behind
+    the leaders it follows, with the tracker's slack (inf: none); the least gap to them (inf:
+    none); whether it goes faster than the rule itself allows and faster than `creep`: it must
+    stop hard). The rule's speed is `sigma.fleet.spacing.follow_speed_at`."""
+    cap = np.full(n, np.inf)
+    least = np.full(n, np.inf)
+    exact = np.full(n, np.inf)
+    for i in range(follower.size):
+        r = follower[i]
+        cap[r] = min(cap[r], follow_speed_at(gap[i], v_lead[i], *terms))
+        least[r] = min(least[r], gap[i])
+        exact[r] = min(exact[r], follow_speed_at(gap[i], v_lead[i], *exact_terms))
+    emergency = np.zeros(n, dtype=np.bool_)
+    for r in range(n):
+        speed = np.sqrt(vel[r, 0] * vel[r, 0] + vel[r, 1] * vel[r, 1])
+        emergency[r] = speed > exact[r] and speed > creep
+    return cap, least, emergency

@@ -63,6 +63,7 @@ import math
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
+from numba import njit
 
 from robots.mecanum.params import RobotParams
 
@@ -163,15 +164,21 @@ class SpacingRule:
         """The fastest a follower may go with footprint gap `gap` to its leader: the largest v
         whose stopping distance (reaction time plus `planning_slack_s`) fits in the gap less
         `standstill_gap`; 0 where none does. Inverts `stopping_distance` (`exact`: the rule
-        itself, no slack: faster than that, the follower must brake now)."""
-        rho, a, b = self.reaction_s + (0.0 if exact else self.planning_slack_s), self.accel, \
-            self.brake
-        room = gap - (0.0 if exact else self.standstill_gap) \
-            + np.square(np.maximum(v_leader, 0.0)) / (2 * self.hardest_brake)
-        # (v + a rho)^2 / 2b + v rho + a rho^2 / 2 <= room, with w = v + a rho:
-        # w^2 / 2b + w rho - a rho^2 / 2 <= room
-        w = b * (-rho + np.sqrt(rho * rho + 2 * np.maximum(room + 0.5 * a * rho * rho, 0.0) / b))
-        return np.maximum(w - a * rho, 0.0)
+        itself, no slack: faster than that, the follower must brake now). Element by element
+        (`follow_speed_at`, which the tracker's compiled loop calls with `follow_terms`)."""
+        gap, v_leader = np.broadcast_arrays(np.asarray(gap, dtype=np.float64),
+                                            np.asarray(v_leader, dtype=np.float64))
+        out = _follow_speeds(np.ascontiguousarray(gap).ravel(),
+                             np.ascontiguousarray(v_leader).ravel(), *self.follow_terms(exact))
+        return out.reshape(gap.shape)
+
+    def follow_terms(self, exact: bool = False) -> tuple[float, ...]:
+        """The constants of `follow_speed_at` for this rule: (rho, a, b, rho^2, a rho^2 / 2,
+        2 x hardest_brake, the standstill gap kept), `exact` without the tracker's slack."""
+        rho = self.reaction_s + (0.0 if exact else self.planning_slack_s)
+        a, b = self.accel, self.brake
+        return (rho, a, b, rho * rho, 0.5 * a * rho * rho, 2 * self.hardest_brake,
+                0.0 if exact else self.standstill_gap)
 
     def to_metadata(self) -> dict[str, str]:
         """The log's `spacing` metadata record (all a review needs to check the rule)."""
@@ -186,6 +193,27 @@ class SpacingRule:
         except (TypeError, ValueError) as exc:
             raise ValueError(f"the log's spacing record does not describe a rule ({exc})") \
                 from None
+
+
+@njit(cache=True)
+def follow_speed_at(gap, v_leader, rho, a, b, rho2, half_a_rho2, two_hardest, standstill):
+    """`SpacingRule.follow_speed` for one follower (the rule's one formula): with room =
+    gap - standstill + v_leader+^2 / (2 hardest_brake), the largest v with
+    (v + a rho)^2 / 2b + v rho + a rho^2 / 2 <= room, i.e. with w = v + a rho,
+    w^2 / 2b + w rho - a rho^2 / 2 <= room; 0 where none."""
+    lead = max(v_leader, 0.0)
+    room = gap - standstill + lead * lead / two_hardest
+    w = b * (-rho + np.sqrt(rho2 + 2 * max(room + half_a_rho2, 0.0) / b))
+    return max(w - a * rho, 0.0)
+
+
+@njit(cache=True)
+def _follow_speeds(gap, v_leader, rho, a, b, rho2, half_a_rho2, two_hardest, standstill):
+    out = np.empty(gap.size)
+    for i in range(gap.size):
+        out[i] = follow_speed_at(gap[i], v_leader[i], rho, a, b, rho2, half_a_rho2,
+                                 two_hardest, standstill)
+    return out
 
 
 def world_direction(step: np.ndarray) -> np.ndarray:

@@ -35,8 +35,8 @@ import numpy as np
 
 from robots.mecanum.params import Controller
 
-from ._kernels import envelope_speeds, envelope_velocities, leader_gaps
-from ._vec import at, norm2
+from ._kernels import envelope_speeds, envelope_velocities, follow_caps, leader_gaps
+from ._vec import at
 from .executor import Executor
 from .spacing import SpacingRule
 
@@ -86,6 +86,8 @@ class EnvelopeTracker:
         self.executor = executor
         self.limits = limits
         self.rule = rule
+        self._terms = rule.follow_terms() if rule is not None else ()
+        self._exact_terms = rule.follow_terms(exact=True) if rule is not None else ()
         self._prev_xy: np.ndarray | None = None
         self.leader_gap = np.full(executor.adg.n_robots, np.inf)
         """(n,) m footprint gap to the leader each robot follows (inf: none), last call."""
@@ -167,9 +169,6 @@ class EnvelopeTracker:
         prev, self._prev_xy = self._prev_xy, np.array(xy, dtype=np.float64)
         vel = np.zeros_like(self._prev_xy) if prev is None else \
             (self._prev_xy - prev) / rule.control_period_s
-        cap = np.full(n, np.inf)
-        self.leader_gap = np.full(n, np.inf)
-        self.emergency = np.zeros(n, dtype=bool)
         # Per robot, its footprint's half-extent along x and along y (margin included).
         c, s = np.abs(np.cos(yaw)), np.abs(np.sin(yaw))
         ext = np.column_stack((rule.half_length * c + rule.half_width * s,
@@ -178,18 +177,10 @@ class EnvelopeTracker:
             ex.released, ex.allowed, self.segment, along, self._prev_xy, vel, ext,
             ex.lead_robot, ex.lead_visit, ex.lead_kind, ex.entry_dirs, ex.lead_exit,
             ex.lead_entry, ex.centres, self.dirs, ex.HELD, self.cell, rule.cross_track)
-        if r.size == 0:
-            return cap
-        # Entries come per follower in order (`Executor.leaders`): the least per follower.
-        first = np.flatnonzero(np.r_[True, r[1:] != r[:-1]])
-        who = r[first]
-        cap[who] = np.minimum.reduceat(rule.follow_speed(gap, v_lead), first)
-        self.leader_gap[who] = np.minimum.reduceat(gap, first)
-        # Faster than the rule itself allows (a leader that stopped hard): brake now.
-        exact = np.full(n, np.inf)
-        exact[who] = np.minimum.reduceat(rule.follow_speed(gap, v_lead, exact=True), first)
-        speed = norm2(vel)
-        self.emergency = (speed > exact) & (speed > self.CREEP)
+        # The least per robot; faster than the rule itself allows (a leader that stopped
+        # hard): brake now.
+        cap, self.leader_gap, self.emergency = follow_caps(
+            n, r, gap, v_lead, vel, self._terms, self._exact_terms, self.CREEP)
         return cap
 
 

@@ -119,6 +119,31 @@ class ArrayTracker(EnvelopeTracker):
         self.stop_points = at(centres, rows, allowed)
         return v
 
+    def _follow_cap(self, xy, yaw, along):
+        rule, ex = self.rule, self.executor
+        n = len(xy)
+        prev, self._prev_xy = self._prev_xy, np.array(xy, dtype=np.float64)
+        vel = np.zeros_like(self._prev_xy) if prev is None else \
+            (self._prev_xy - prev) / rule.control_period_s
+        lead = ex.leaders()
+        cap = np.full(n, np.inf)
+        self.leader_gap = np.full(n, np.inf)
+        self.emergency = np.zeros(n, dtype=bool)
+        if lead.follower.size == 0:
+            return cap
+        r, gap, v_lead = reference_gaps(self, lead, xy, yaw, along, vel)
+        if r.size == 0:
+            return cap
+        first = np.flatnonzero(np.r_[True, r[1:] != r[:-1]])
+        who = r[first]
+        cap[who] = np.minimum.reduceat(reference_follow_speed(rule, gap, v_lead), first)
+        self.leader_gap[who] = np.minimum.reduceat(gap, first)
+        exact = np.full(n, np.inf)
+        exact[who] = np.minimum.reduceat(reference_follow_speed(rule, gap, v_lead, True), first)
+        speed = norm2(vel)
+        self.emergency = (speed > exact) & (speed > self.CREEP)
+        return cap
+
 
 class ArrayExecutor(Executor):
     """The executor's releases and grants as they were written in numpy."""
@@ -180,6 +205,24 @@ class ArrayExecutor(Executor):
             events.waiting.append((int(r), int(self.allowed[r] + 1), int(blocked_by[r])))
         self.waiting_on = blocked_by
 
+
+def reference_follow_speed(rule, gap, v_leader, exact=False):
+    """The spacing rule's follow speed as it was written in numpy."""
+    rho, a, b = rule.reaction_s + (0.0 if exact else rule.planning_slack_s), rule.accel, \
+        rule.brake
+    room = gap - (0.0 if exact else rule.standstill_gap) \
+        + np.square(np.maximum(v_leader, 0.0)) / (2 * rule.hardest_brake)
+    w = b * (-rho + np.sqrt(rho * rho + 2 * np.maximum(room + 0.5 * a * rho * rho, 0.0) / b))
+    return np.maximum(w - a * rho, 0.0)
+
+
+def test_the_rules_follow_speed_is_its_array_form_bit_for_bit():
+    rng = np.random.default_rng(3)
+    gap = rng.uniform(-0.05, 1.0, 100_000)
+    v_leader = rng.uniform(-0.2, 0.6, 100_000)
+    for exact in (False, True):
+        np.testing.assert_array_equal(RULE.follow_speed(gap, v_leader, exact),
+                                      reference_follow_speed(RULE, gap, v_leader, exact))
 
 def kernel_gaps(tracker, xy, yaw, along, vel):
     rule, ex = tracker.rule, tracker.executor
