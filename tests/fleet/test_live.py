@@ -19,7 +19,8 @@ from sigma.fleet.runlog.live import LiveView
 from .logcheck import check_log
 
 SUBPROTOCOL = "foxglove.sdk.v1"  # what the SDK's server speaks (Foxglove's WebSocket protocol)
-MESSAGE_DATA = 0x01  # server -> client binary opcode
+MESSAGE_DATA = 0x01  # server -> client binary opcodes
+TIME = 0x02
 
 
 def test_live_serves_the_channels_of_the_log_while_the_run_goes(tmp_path):
@@ -37,6 +38,8 @@ def test_live_serves_the_channels_of_the_log_while_the_run_goes(tmp_path):
         advertised: dict[int, dict] = {}
         subscriptions: dict[int, str] = {}
         received: dict[str, bytes] = {}
+        info: dict = {}
+        clock: list[int] = []
         with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=20,
                      close_timeout=2) as ws:
             assert ws.subprotocol == SUBPROTOCOL
@@ -45,6 +48,8 @@ def test_live_serves_the_channels_of_the_log_while_the_run_goes(tmp_path):
                 message = ws.recv(timeout=30)
                 if isinstance(message, str):
                     op = json.loads(message)
+                    if op["op"] == "serverInfo":
+                        info = op
                     if op["op"] == "advertise":
                         for channel in op["channels"]:
                             advertised[channel["id"]] = channel
@@ -55,6 +60,8 @@ def test_live_serves_the_channels_of_the_log_while_the_run_goes(tmp_path):
                 elif message[0] == MESSAGE_DATA:
                     sid, log_time = struct.unpack_from("<IQ", message, 1)
                     received.setdefault(subscriptions[sid], message[13:])
+                elif message[0] == TIME:
+                    clock.append(struct.unpack_from("<Q", message, 1)[0])
             assert proc.poll() is None, "the run ended before the viewer saw it"
             proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=60)
@@ -62,6 +69,9 @@ def test_live_serves_the_channels_of_the_log_while_the_run_goes(tmp_path):
         if proc.poll() is None:
             proc.kill()
     topics = {c["topic"]: c for c in advertised.values()}
+    # the run's simulated clock, published: a viewer keeps the run's pace, not its own
+    assert "time" in info.get("capabilities", []), info
+    assert clock and clock == sorted(clock) and clock[-1] > 0
     assert {"/tf", "/scene", "/map", "/plan", "/robots/markers", "/robots/state"} <= set(topics)
     assert all(c["encoding"] == "protobuf" and c["schemaEncoding"] == "protobuf"
                for c in topics.values())

@@ -14,7 +14,7 @@ import threading
 
 import foxglove
 from foxglove import Channel
-from foxglove.websocket import ChannelView, Client, ServerListener
+from foxglove.websocket import Capability, ChannelView, Client, ServerListener
 
 from .channels import LIVE_TOPICS, make_channel
 
@@ -53,12 +53,16 @@ class LiveView:
         self.channels: dict[str, Channel] = {t: make_channel(t, self.context)
                                              for t in LIVE_TOPICS}
         try:
+            # Time: the server tells viewers the run's clock (the messages' log times, which
+            # are simulated time in simulation), so that a viewer's clock keeps the run's
+            # pace, slower or faster than real time (`--pace`).
             self.server = foxglove.start_server(
                 name=name, host=host, port=port, context=self.context,
-                server_listener=_Listener(self._subscribed))
+                server_listener=_Listener(self._subscribed), capabilities=[Capability.Time])
         except Exception as exc:  # the SDK raises its own error type for a busy port
             raise OSError(f"--live: cannot serve on {host}:{port}: {exc}") from None
         self.host = host
+        self._clock_ns = -1
 
     @property
     def port(self) -> int:
@@ -74,6 +78,9 @@ class LiveView:
         if ch is None:  # the bridge's channels, declared when a hardware run first writes
             ch = self.channels[topic] = make_channel(topic, self.context)
         ch.log(data, log_time=log_time_ns)
+        if log_time_ns > self._clock_ns:  # the run's clock moved: tell the viewers
+            self._clock_ns = log_time_ns
+            self.server.broadcast_time(log_time_ns)
 
     def replay_wanted(self) -> bool:
         """True once after any viewer subscribed to a channel."""
