@@ -109,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--live-host", default="127.0.0.1",
                    help="address --live binds to (default %(default)s; the protocol has no "
                         "authentication, so open it only on a trusted network)")
+    p.add_argument("--live-linger", type=float, default=math.inf, metavar="SECONDS",
+                   help="with --live: keep serving the run's last state this long after it "
+                        "ends (default: until Ctrl-C; 0: stop with the run)")
     p.add_argument("--pace", type=float,
                    help="simulated seconds per wall second (default: 1 with --live, as fast "
                         "as it goes otherwise)")
@@ -137,6 +140,9 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("run.mcap", "video.mp4") if scenario.video else ("run.mcap",):
             check_output_file(out / name, "--out", folder_made_later=True)
         factory = make_backend(args.backend, args.config)
+        if not args.live_linger >= 0:  # NaN too
+            raise ValueError(f"--live-linger {args.live_linger}: must be a number of seconds "
+                             f">= 0 (inf: until Ctrl-C)")
         if args.pace is not None and not (args.pace > 0 and math.isfinite(args.pace)):
             raise ValueError(f"--pace {args.pace}: must be a positive number")
         if args.pace is not None and args.backend == "hardware":
@@ -154,9 +160,10 @@ def main(argv: list[str] | None = None) -> int:
         try:
             summary = run_fleet(scenario, out, progress=not args.quiet, backend=factory,
                                 estop=estop, live=live, pace=pace)
-        finally:
+        except BaseException:
             if live is not None:
                 live.close()
+            raise
         if args.out is None:
             _point_latest(out)
     except (ValueError, RuntimeError, FileNotFoundError, TimeoutError, OSError) as exc:
@@ -165,7 +172,31 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # before the control loop began (planning, connecting)
         print("interrupted before the robots started", file=sys.stderr)
         return 130
-    return _report(summary, args.summary_json)
+    code = _report(summary, args.summary_json)
+    if live is not None:
+        try:
+            if not summary.get("interrupted"):  # Ctrl-C during the run: the user wants out
+                _linger(live, args.live_linger)
+        finally:
+            live.close()
+    return code
+
+
+def _linger(live, seconds: float) -> None:
+    """Keep the live view serving the finished run (its last state, and the latched map,
+    scene and plan for a viewer that connects now) for `seconds`, or until Ctrl-C."""
+    if seconds <= 0:
+        return
+    until = "until Ctrl-C" if math.isinf(seconds) else f"for {seconds:g} s (or until Ctrl-C)"
+    print(f"live: the run is over; {live.url} serves its last state {until}", flush=True)
+    end = time.monotonic() + seconds
+    try:
+        while time.monotonic() < end:
+            if live.replay_wanted():  # a viewer subscribed: the run's last state, again
+                live.resend_last()
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        pass
 
 
 def _report(summary: dict, summary_json: Path | None) -> int:

@@ -110,3 +110,44 @@ def test_the_live_listener_answers_every_callback_the_server_makes():
         if name.startswith("on_"):
             assert callable(getattr(listener, name)), name
     listener.on_unsubscribe(None, None)  # a no-op, not an AttributeError
+
+
+def test_the_server_lingers_after_the_run_for_a_viewer_that_comes_late(tmp_path):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--live", "0", "--live-linger", "30",
+         "--pace", "1000", "--out", str(tmp_path / "late"), "--robots", "3", "--map-size", "10",
+         "--planner", "lacam"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        url = proc.stdout.readline().split()[1]
+        lines = []
+        while not lines or not lines[-1].startswith("live: the run is over"):
+            line = proc.stdout.readline()
+            assert line, "".join(lines) + proc.stderr.read()
+            lines.append(line)
+        assert any(line.startswith("success            True") for line in lines)
+        assert f"{url} serves its last state for 30 s (or until Ctrl-C)" in lines[-1]
+        topics: dict[int, str] = {}
+        got: set[str] = set()
+        with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=20, close_timeout=2) as ws:
+            deadline = time.time() + 30
+            while time.time() < deadline and not {"/map", "/scene", "/plan"} <= got:
+                message = ws.recv(timeout=20)
+                if isinstance(message, str):
+                    op = json.loads(message)
+                    if op["op"] == "advertise":
+                        for channel in op["channels"]:
+                            sid = len(topics) + 1
+                            topics[sid] = channel["topic"]
+                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                                {"id": sid, "channelId": channel["id"]}]}))
+                elif message[0] == MESSAGE_DATA:
+                    got.add(topics[struct.unpack_from("<I", message, 1)[0]])
+        assert {"/map", "/scene", "/plan"} <= got  # the finished run, to a viewer that came late
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0  # the run's own exit code: it succeeded
+    finally:
+        if proc.poll() is None:
+            proc.kill()

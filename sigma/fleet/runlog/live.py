@@ -63,6 +63,8 @@ class LiveView:
             raise OSError(f"--live: cannot serve on {host}:{port}: {exc}") from None
         self.host = host
         self._clock_ns = -1
+        self._last: dict[str, tuple[int, bytes]] = {}
+        """The last message of every topic, for a viewer that connects after the run."""
 
     @property
     def port(self) -> int:
@@ -78,6 +80,7 @@ class LiveView:
         if ch is None:  # the bridge's channels, declared when a hardware run first writes
             ch = self.channels[topic] = make_channel(topic, self.context)
         ch.log(data, log_time=log_time_ns)
+        self._last[topic] = (log_time_ns, data)
         if log_time_ns > self._clock_ns:  # the run's clock moved: tell the viewers
             self._clock_ns = log_time_ns
             self.server.broadcast_time(log_time_ns)
@@ -88,6 +91,12 @@ class LiveView:
             self._subscribed.clear()
             return True
         return False
+
+    def resend_last(self) -> None:
+        """Log the last message of every topic again (after the run, when a viewer
+        subscribes: the recorder that replays latched data while the run goes is closed)."""
+        for topic, (log_time_ns, data) in list(self._last.items()):
+            self.channels[topic].log(data, log_time=log_time_ns)
 
     def flush(self) -> None:
         pass  # the server sends as it is given
