@@ -109,9 +109,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--live-host", default="127.0.0.1",
                    help="address --live binds to (default %(default)s; the protocol has no "
                         "authentication, so open it only on a trusted network)")
-    p.add_argument("--live-linger", type=float, default=math.inf, metavar="SECONDS",
+    p.add_argument("--live-linger", type=float, default=None, metavar="SECONDS",
                    help="with --live: keep serving the run's last state this long after it "
-                        "ends (default: until Ctrl-C; 0: stop with the run)")
+                        "ends (default: until Ctrl-C from a terminal, 0 from a script; 0: stop "
+                        "with the run; inf: until Ctrl-C)")
     p.add_argument("--pace", type=float,
                    help="simulated seconds per wall second (default: 1 with --live, as fast "
                         "as it goes otherwise)")
@@ -140,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("run.mcap", "video.mp4") if scenario.video else ("run.mcap",):
             check_output_file(out / name, "--out", folder_made_later=True)
         factory = make_backend(args.backend, args.config)
+        if args.live_linger is None:  # a terminal's user presses Ctrl-C; a script cannot
+            args.live_linger = math.inf if sys.stdin.isatty() else 0.0
         if not args.live_linger >= 0:  # NaN too
             raise ValueError(f"--live-linger {args.live_linger}: must be a number of seconds "
                              f">= 0 (inf: until Ctrl-C)")
