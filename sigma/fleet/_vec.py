@@ -7,11 +7,6 @@ from __future__ import annotations
 import numpy as np
 
 
-def dot2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(m,) row-wise dot products of (m, 2) arrays: `(a * b).sum(axis=1)`."""
-    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
-
-
 def norm2(v: np.ndarray) -> np.ndarray:
     """(m,) lengths of the rows of an (m, 2) array: `np.linalg.norm(v, axis=1)`."""
     return np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])

@@ -10,7 +10,7 @@ from robots.mecanum.controller import PoseController, wrap_angle
 from robots.mecanum.params import RobotParams
 from sigma.fleet import ActionDependencyGraph, Executor
 from sigma.fleet._kernels import leader_gaps
-from sigma.fleet._vec import at, dot2, norm2
+from sigma.fleet._vec import at, norm2
 from sigma.fleet.executor import ExecutorEvents  # noqa: F401 (the reference's annotations)
 from sigma.fleet.safety import Safety, SafetyLimits
 from sigma.fleet.spacing import FOLLOW_CLEAR, FOLLOW_STRAIGHT, FOLLOW_TURN, SpacingRule
@@ -73,6 +73,20 @@ def reference_gaps(self, lead, xy, yaw, along, vel):
     gap = np.where(by_d, gap_d, gap_e)
     v_lead = dot2(vel[leader], np.where(by_d[:, None], d, e))
     return r[use], gap[use], v_lead[use]
+
+
+def execution(seed: int):
+    """(map, LaCAM's plan without rotations, as the fleet plans, its dependency graph) of a
+    20 x 20 room with 32 robots."""
+    grid = room_map(20, seed=seed)
+    inst = sample_instance(grid, 32, seed=seed)
+    plan = LaCAMPlanner(seed=seed, rotations=False).plan(inst, time_limit=5.0).plan
+    return grid, plan, ActionDependencyGraph.from_paths(plan.paths)
+
+
+def dot2(a, b):
+    """Row-wise dot products of (m, 2) arrays, as the array forms wrote them."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
 
 
 class ArrayTracker(EnvelopeTracker):
@@ -237,10 +251,7 @@ def kernel_gaps(tracker, xy, yaw, along, vel):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_leader_gaps_are_the_array_forms_bit_for_bit(seed):
-    grid = room_map(20, seed=seed)
-    inst = sample_instance(grid, 32, seed=seed)
-    plan = LaCAMPlanner(seed=seed, rotations=False).plan(inst, time_limit=5.0).plan
-    adg = ActionDependencyGraph.from_paths(plan.paths)
+    grid, plan, adg = execution(seed)
     ex = Executor(adg, grid.shape[0], CELL, follow=True)
     tracker = EnvelopeTracker(ex, EnvelopeLimits.for_robot(P.controller), RULE)
     rng = np.random.default_rng(seed)
@@ -271,10 +282,7 @@ def test_leader_gaps_are_the_array_forms_bit_for_bit(seed):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_the_envelope_is_the_array_form_bit_for_bit(seed):
-    grid = room_map(20, seed=seed)
-    inst = sample_instance(grid, 32, seed=seed)
-    plan = LaCAMPlanner(seed=seed, rotations=False).plan(inst, time_limit=5.0).plan
-    adg = ActionDependencyGraph.from_paths(plan.paths)
+    grid, plan, adg = execution(seed)
     limits = EnvelopeLimits.for_robot(P.controller)
     ex = Executor(adg, grid.shape[0], CELL, follow=True)
     compiled, array = EnvelopeTracker(ex, limits, RULE), ArrayTracker(ex, limits, RULE)
@@ -298,10 +306,7 @@ def test_the_envelope_is_the_array_form_bit_for_bit(seed):
 
 @pytest.mark.parametrize(("seed", "follow"), [(0, True), (1, False), (2, True)])
 def test_releases_and_grants_are_the_array_forms(seed, follow):
-    grid = room_map(20, seed=seed)
-    inst = sample_instance(grid, 32, seed=seed)
-    plan = LaCAMPlanner(seed=seed, rotations=False).plan(inst, time_limit=5.0).plan
-    adg = ActionDependencyGraph.from_paths(plan.paths)
+    grid, plan, adg = execution(seed)
     compiled = Executor(adg, grid.shape[0], CELL, follow=follow)
     array = ArrayExecutor(adg, grid.shape[0], CELL, follow=follow)
     tracker = EnvelopeTracker(array, EnvelopeLimits.for_robot(P.controller),
