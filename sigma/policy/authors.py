@@ -60,11 +60,11 @@ def looks_like_authors(data: object) -> bool:
             and all(isinstance(v, torch.Tensor) for v in data.values()))
 
 
-def _theirs() -> dict[str, str]:
-    """Our state_dict key -> theirs, for every key the paper-size network has."""
+def _theirs(keys) -> dict[str, str]:
+    """Our state_dict keys -> theirs."""
     inverse = {ours: theirs for theirs, ours in KEY_MAP.items()}
     out = {}
-    for key in SigmaNetwork(PAPER_CONFIG).state_dict():
+    for key in keys:
         module, _, param = key.rpartition(".")
         out[key] = f"{inverse[module]}.{param}"
     return out
@@ -75,7 +75,7 @@ def network_from_authors(state: dict[str, torch.Tensor], where: str) -> SigmaNet
     ValueError naming `where` and every missing, unexpected or misshapen key otherwise."""
     network = SigmaNetwork(PAPER_CONFIG)
     expected = network.state_dict()
-    theirs = _theirs()
+    theirs = _theirs(expected)
     wanted = set(theirs.values())
     missing = sorted(k for k in wanted if k not in state)
     unexpected = sorted(k for k in state if k not in wanted)
@@ -104,5 +104,6 @@ def authors_state_dict(network: SigmaNetwork) -> dict[str, torch.Tensor]:
     if network.config != PAPER_CONFIG:
         raise ValueError("only the authors' configuration maps onto their network "
                          f"({PAPER_CONFIG}); this network is {network.config}")
-    theirs = _theirs()
-    return {theirs[k]: v.detach().clone() for k, v in network.state_dict().items()}
+    state = network.state_dict()
+    theirs = _theirs(state)
+    return {theirs[k]: v.detach().clone() for k, v in state.items()}
