@@ -43,8 +43,10 @@ def _stop_like_ctrl_c() -> None:
 
     if threading.current_thread() is threading.main_thread():
         for name in ("SIGTERM", "SIGHUP"):
-            if hasattr(signal, name):
-                signal.signal(getattr(signal, name), interrupt)
+            num = getattr(signal, name, None)
+            # ignored stays ignored: `nohup python -m sigma.fleet_sim` outlives its terminal
+            if num is not None and signal.getsignal(num) is not signal.SIG_IGN:
+                signal.signal(num, interrupt)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -172,7 +174,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, RuntimeError, FileNotFoundError, TimeoutError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # before the control loop began (planning, connecting)
+    except (KeyboardInterrupt, SystemError) as exc:  # before the loop (planning, connecting)
+        # Ctrl-C while numba compiles or loads a kernel comes out of it as a SystemError
+        # caused by the KeyboardInterrupt; any other SystemError is a bug, shown as one.
+        if isinstance(exc, SystemError) and not isinstance(exc.__cause__, KeyboardInterrupt):
+            raise
         print("interrupted before the robots started", file=sys.stderr)
         return 130
     code = _report(summary, args.summary_json)

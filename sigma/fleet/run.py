@@ -18,6 +18,7 @@ import gc
 import importlib.metadata
 import json
 import platform
+import signal
 import sys
 import threading
 import time
@@ -171,17 +172,21 @@ def _loop(run: _Run, progress: bool, pace: float | None) -> bool:
     gc.freeze()
     t_start = time.perf_counter()
     ended = "done"
+    stops = _StopRequests()
     try:
-        while _tick(run):
-            if pace or shown:
-                wall = time.perf_counter()
-                if pace:
-                    ahead = run.backend.clock.now() / pace - (wall - t_start)
-                    if ahead > 0:
-                        time.sleep(ahead)
-                if shown and wall >= shown.next_at:
-                    shown.show(run.backend.clock.now(), wall - t_start)
-        return False
+        with stops:
+            while not stops.asked and _tick(run):
+                if pace or shown:
+                    wall = time.perf_counter()
+                    if pace:
+                        ahead = run.backend.clock.now() / pace - (wall - t_start)
+                        if ahead > 0:
+                            time.sleep(ahead)
+                    if shown and wall >= shown.next_at:
+                        shown.show(run.backend.clock.now(), wall - t_start)
+        if not stops.asked:
+            return False
+        raise KeyboardInterrupt(stops.asked)
     except KeyboardInterrupt:
         ended = "interrupted"
         run.emit("interrupted: stopping the robots and closing the log")
@@ -193,6 +198,40 @@ def _loop(run: _Run, progress: bool, pace: float | None) -> bool:
             shown.close()
         gc.unfreeze()
         run.backend.stop()
+
+
+class _StopRequests:
+    """Ctrl-C, SIGTERM and SIGHUP during the control loop: the tick under way ends, then the
+    loop stops as for Ctrl-C. An exception raised in the middle of a tick would land wherever
+    the tick is: half the robots commanded, or inside numba while it compiles or loads a
+    kernel, which turns it into a SystemError and crashes the run. A second signal, where a
+    tick itself hangs (a link that does not answer), interrupts at once. Outside the main
+    thread (no handlers there) signals are left as they are."""
+
+    NAMES = ("SIGINT", "SIGTERM", "SIGHUP")
+
+    def __init__(self) -> None:
+        self.asked = ""  # the first signal's name, once one came
+        self._saved: dict[int, object] = {}
+
+    def _handle(self, signum: int, frame) -> None:
+        if self.asked:
+            raise KeyboardInterrupt(signal.Signals(signum).name)
+        self.asked = signal.Signals(signum).name
+
+    def __enter__(self) -> _StopRequests:
+        if threading.current_thread() is threading.main_thread():
+            for name in self.NAMES:
+                num = getattr(signal, name, None)
+                # an ignored signal stays ignored (a run started with nohup, or in the
+                # background of a shell without job control)
+                if num is not None and signal.getsignal(num) is not signal.SIG_IGN:
+                    self._saved[num] = signal.signal(num, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for num, handler in self._saved.items():
+            signal.signal(num, handler)
 
 
 class _Progress:

@@ -14,6 +14,8 @@ told what, and when.
 
 from __future__ import annotations
 
+import os
+import signal
 import threading
 from dataclasses import dataclass, field
 
@@ -66,6 +68,10 @@ class Script:
     raise_at: float | None = None
     """`advance` raises `raise_exc` once the clock reaches this time (once)."""
     raise_exc: BaseException = field(default_factory=KeyboardInterrupt)
+    signal_at: float | None = None
+    """`advance` sends `signum` to this process once the clock reaches this time (once), then
+    goes on with its step; `signalled_step_done` says whether the step got to its end."""
+    signum: int = signal.SIGINT
     alarm_at: float | None = None
     """`alarm()` says `alarm` from this time on (a backend that no longer trusts its robots)."""
     alarm: str = "tracking stream not trusted"
@@ -104,6 +110,8 @@ class FakeBackend:
         self._pending = sorted(self.script.contacts, key=lambda c: c.t)
         self._contacts: list[Contact] = []
         self._raised = False
+        self.signalled_at: float | None = None
+        self.signalled_step_done = False
         self.commands: list[tuple[float, np.ndarray]] = []
         """(t, (n, 3) twists) of every `command`."""
         self.halts: list[tuple[float, np.ndarray]] = []
@@ -178,6 +186,13 @@ class FakeBackend:
         if self.estop_event is not None and self.script.estop_at is not None \
                 and t >= self.script.estop_at:
             self.estop_event.set()
+        if self.script.signal_at is not None and t >= self.script.signal_at \
+                and self.signalled_at is None:
+            self.signalled_at = t
+            os.kill(os.getpid(), self.script.signum)
+            for _ in range(1000):  # bytecodes: where a handler that raises would raise
+                pass
+            self.signalled_step_done = True
         if self.script.raise_at is not None and t >= self.script.raise_at and not self._raised:
             self._raised = True
             raise self.script.raise_exc

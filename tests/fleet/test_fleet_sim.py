@@ -347,6 +347,30 @@ def test_ctrl_c_sigterm_and_sighup_leave_a_finished_log(tmp_path, signum):
     assert log.complete and json.loads(log.metadata["summary"]["interrupted"]) is True
 
 
+def _numba_interrupted(*args, **kwargs):
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt as exc:  # what numba's dispatcher makes of a Ctrl-C in a compile
+        raise SystemError("CPUDispatcher(<function pibt_step>) returned a result with an "
+                          "exception set") from exc
+
+
+def _a_bug(*args, **kwargs):
+    raise SystemError("a bug")
+
+
+def test_ctrl_c_before_the_loop_even_inside_numba_ends_in_one_line(tmp_path, monkeypatch,
+                                                                   capsys):
+    import sigma.fleet_sim as fleet_sim_module
+    monkeypatch.setattr(fleet_sim_module, "_stop_like_ctrl_c", lambda: None)  # pytest's own
+    monkeypatch.setattr(fleet_sim_module, "run_fleet", _numba_interrupted)
+    assert fleet_sim_module.main(["--quiet", "--out", str(tmp_path / "o")]) == 130
+    assert capsys.readouterr().err == "interrupted before the robots started\n"
+    monkeypatch.setattr(fleet_sim_module, "run_fleet", _a_bug)
+    with pytest.raises(SystemError, match="a bug"):  # not taken for a Ctrl-C
+        fleet_sim_module.main(["--quiet", "--out", str(tmp_path / "o")])
+
+
 @pytest.mark.parametrize(("text", "message"), [
     ("robots: 4\ncolour: red\n", r"unknown keys \['colour'\]"),
     ("planner: astar\n", "planner = 'astar': allowed"),

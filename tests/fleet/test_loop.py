@@ -6,6 +6,7 @@ few hundred ticks, a fraction of a second. The robots move exactly as commanded,
 say where a robot was and what it was told at any tick."""
 
 import json
+import signal
 import threading
 from types import SimpleNamespace
 
@@ -335,6 +336,26 @@ def test_ctrl_c_inside_the_loop_stops_every_robot_and_closes_the_log(tmp_path, m
     assert log.complete, log.problem
     assert json.loads(log.metadata["summary"]["interrupted"]) is True
     assert log.logs[-1]["message"] == "stop: interrupted"
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP],
+                         ids=["ctrl-c", "sigterm", "sighup"])
+def test_a_signal_inside_a_tick_lets_the_tick_finish_then_stops(tmp_path, map_file, signum):
+    # Raised where the signal lands (here: inside the backend's step; in a fresh install:
+    # inside numba while it compiles a kernel, which turned it into a SystemError) it would
+    # cut the tick short. The tick ends; the loop then stops as for Ctrl-C.
+    before = {n: signal.getsignal(n) for n in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    lines: list[str] = []
+    s, fake = fleet(tmp_path, map_file, Script(signal_at=2.0, signum=signum), record=True,
+                    emit=lines.append)
+    assert fake.signalled_at == pytest.approx(2.0) and fake.signalled_step_done
+    assert s["interrupted"] and not s["success"] and s["estop"] is None
+    assert s["sim_s"] == pytest.approx(2.0, abs=1e-9)  # the step to 2.0 s ended, then stop
+    assert fake.calls[-2:] == [(s["sim_s"], "stop"), (s["sim_s"], "close")]
+    assert not fake.twists.any() and "interrupted: stopping the robots and closing the log" in lines
+    log = read_log(tmp_path / "run.mcap")
+    assert log.complete and log.logs[-1]["message"] == "stop: interrupted"
+    assert {n: signal.getsignal(n) for n in before} == before  # the handlers given back
 
 
 def test_a_tick_that_raises_still_stops_the_robots_and_closes_the_backend(tmp_path, map_file):
