@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from . import kinematics
 from .params import RobotParams
@@ -65,17 +66,19 @@ class MecanumFleet:
         else:
             raise ValueError(f"fidelity must be 'rollers' or 'planar', got {fidelity!r}")
         self.wheel_command = np.zeros((self.n, 4))
-        # Planar robots' yaw joints and drive actuators, where they lie evenly in the model's
-        # arrays (a scene of robots alone does): read and written as views, every step.
-        self._yaw_slice = self._ctrl_slice = None
-        if fidelity == "planar":
-            self._yaw_slice = _even(self._qpos[:, 2])
-            start = int(self.actuators[0, 0])
-            if np.array_equal(self.actuators.ravel(), np.arange(start, start + 3 * self.n)):
-                self._ctrl_slice = slice(start, start + 3 * self.n)
         # The planar level moves as the rollers model does, slip included (calibrated).
         self._efficiency = np.array([p.planar.efficiency_x, p.planar.efficiency_y,
                                      p.planar.efficiency_yaw])
+        # What the compiled loops take: the wheel matrices, the joints and actuators as flat
+        # int64 indices (any layout of the model's arrays).
+        self._inverse = np.ascontiguousarray(kinematics._matrix(*self._geometry))
+        self._forward = np.ascontiguousarray(kinematics._pinv(*self._geometry))
+        self._act_index = np.ascontiguousarray(self.actuators, dtype=np.int64)
+        if fidelity == "planar":
+            self._qpos_index = np.ascontiguousarray(self._qpos, dtype=np.int64)
+            self._yaw_index = np.ascontiguousarray(self._qpos[:, 2], dtype=np.int64)
+            self._origin = np.ascontiguousarray(self._origin, dtype=np.float64)
+            self._yaw0 = np.ascontiguousarray(self._yaw0, dtype=np.float64)
 
     def reset(self) -> None:
         self.wheel_command[:] = 0.0
@@ -87,8 +90,7 @@ class MecanumFleet:
             yaw = np.arctan2(2 * (q[:, 3] * q[:, 6] + q[:, 4] * q[:, 5]),
                              1 - 2 * (q[:, 5] ** 2 + q[:, 6] ** 2))
             return np.column_stack((q[:, 0], q[:, 1], yaw))
-        q = data.qpos[self._qpos]
-        return np.column_stack((self._origin + q[:, :2], self._yaw0 + q[:, 2]))
+        return _planar_poses(data.qpos, self._qpos_index, self._origin, self._yaw0)
 
     def place(self, data: mujoco.MjData, xyyaw: np.ndarray) -> None:
         """Put every planar robot at the world pose (n, 3) x, y, yaw, at rest (re-rendering a
@@ -115,59 +117,44 @@ class MecanumFleet:
     def command_wheels(self, data: mujoco.MjData, wheels: np.ndarray, dt: float) -> np.ndarray:
         """Command (n, 4) wheel speeds (rad/s) for the next `dt` seconds; returns what was
         applied after the speed and acceleration limits."""
-        self.actuate(data, self._drive(self._ramp(np.asarray(wheels, dtype=np.float64), dt, 1)[0]))
+        self.actuate(data, self._hold(np.asarray(wheels, dtype=np.float64), False, dt, 1)[0])
         return self.wheel_command
 
     def command_twists(self, data: mujoco.MjData, twists: np.ndarray, dt: float) -> np.ndarray:
         """Command (n, 3) body twists through the inverse kinematics and the wheel limits."""
-        wheels = kinematics.inverse(twists, *self._geometry, max_speed=self.params.motors.max_speed)
-        return self.command_wheels(data, wheels, dt)
+        self.actuate(data, self.hold_twists(twists, dt, 1)[0])
+        return self.wheel_command
 
     def hold_twists(self, twists: np.ndarray, dt: float, steps: int) -> np.ndarray:
         """(n, 3) body twists held over the next `steps` physics steps of `dt` seconds: what
         `actuate` takes at each of them, (steps, n, 4) wheel speeds (rollers) or (steps, n, 3)
         body velocities (planar), all at once. The same as `command_twists` step by step: the
         wheels ramp towards the twists' speeds at the acceleration limit."""
-        wheels = kinematics.inverse(twists, *self._geometry, max_speed=self.params.motors.max_speed)
-        return self._drive(self._ramp(wheels, dt, steps))
+        return self._hold(np.asarray(twists, dtype=np.float64), True, dt, steps)
+
+    def _hold(self, command: np.ndarray, twist: bool, dt: float, steps: int) -> np.ndarray:
+        """`steps` steps' actuator inputs for (n, 3) twists or (n, 4) wheel speeds: the inverse
+        kinematics (twists), the speed limit (the fastest wheel scaled to it, the others with
+        it), the ramp at the acceleration limit from `wheel_command` (which ends at the last
+        step's), the forward kinematics and efficiency (planar). One compiled loop."""
+        if command.shape != (self.n, 3 if twist else 4):
+            raise ValueError(f"expected ({self.n}, {3 if twist else 4}) "
+                             f"{'twists' if twist else 'wheel speeds'}, got {command.shape}")
+        m = self.params.motors
+        out = np.empty((steps, self.n, 4 if self.fidelity == "rollers" else 3))
+        _hold_ramp(np.ascontiguousarray(command), twist, self.wheel_command, self._inverse,
+                   self._forward, self._efficiency, m.max_speed, m.max_acceleration * dt,
+                   self.fidelity == "planar", out)
+        return out
 
     def actuate(self, data: mujoco.MjData, drive: np.ndarray) -> None:
         """One step's commands from `hold_twists` to the actuators (planar: the body velocities
-        turned into the world at each robot's heading now)."""
+        turned into the world at each robot's heading now, in one compiled loop)."""
         if self.fidelity == "rollers":
             data.ctrl[self.actuators] = drive
             return
-        yaw = self._yaw0 + (data.qpos[self._yaw_slice] if self._yaw_slice is not None
-                            else data.qpos[self._qpos[:, 2]])
-        c, s = np.cos(yaw), np.sin(yaw)
-        vx, vy = drive[:, 0], drive[:, 1]
-        if self._ctrl_slice is None:
-            data.ctrl[self.actuators] = np.column_stack((c * vx - s * vy, s * vx + c * vy,
-                                                         drive[:, 2]))
-            return
-        ctrl = data.ctrl[self._ctrl_slice].reshape(self.n, 3)  # a view: written in place
-        np.subtract(c * vx, s * vy, out=ctrl[:, 0])
-        np.add(s * vx, c * vy, out=ctrl[:, 1])
-        ctrl[:, 2] = drive[:, 2]
-
-    def _ramp(self, wheels: np.ndarray, dt: float, steps: int) -> np.ndarray:
-        """(steps, n, 4): the wheel commands of the next `steps` steps of `dt` towards `wheels`
-        (scaled down as a whole where a wheel is over the speed limit), each at most the
-        acceleration limit from the one before; `wheel_command` ends at the last."""
-        m = self.params.motors
-        peak = np.abs(wheels).max(axis=1, keepdims=True)
-        wheels = wheels * np.minimum(1.0, m.max_speed / np.maximum(peak, 1e-12))
-        bound = (m.max_acceleration * dt) * np.arange(1, steps + 1, dtype=np.float64)
-        bound = bound[:, None, None]
-        ramp = self.wheel_command + np.clip(wheels - self.wheel_command, -bound, bound)
-        self.wheel_command = ramp[-1].copy()
-        return ramp
-
-    def _drive(self, wheels: np.ndarray) -> np.ndarray:
-        """What the actuators take for wheel speeds (..., n, 4), before the heading."""
-        if self.fidelity == "rollers":
-            return wheels
-        return kinematics.forward(wheels, *self._geometry) * self._efficiency
+        _turn_to_world(data.qpos, self._yaw_index, self._yaw0, drive, data.ctrl,
+                       self._act_index)
 
     def stop(self, data: mujoco.MjData, robots: np.ndarray | None = None) -> None:
         """Zero command at once (e-stop: the acceleration limit does not apply), to every
@@ -177,13 +164,66 @@ class MecanumFleet:
         data.ctrl[self.actuators[rows]] = 0.0
 
 
-def _even(index: np.ndarray) -> slice | None:
-    """`index` as a slice where its entries step evenly (None where they do not)."""
-    index = np.asarray(index)
-    if index.size < 2:
-        return slice(int(index[0]), int(index[0]) + 1) if index.size else None
-    step = int(index[1] - index[0])
-    if step <= 0 or not np.array_equal(index, index[0] + step * np.arange(index.size)):
-        return None
-    return slice(int(index[0]), int(index[-1]) + 1, step)
+@njit(cache=True)
+def _hold_ramp(command, twist, wheel_command, inverse, forward, efficiency, max_speed,
+               accel_step, planar, out):
+    """`MecanumFleet._hold`'s loop, per robot: wheels (from the twist through `inverse`,
+    scaled to the speed limit), again scaled as a whole to the limit (a no-op for a twist's,
+    which already are), then per step k = 1.. the wheel command moved towards them by at most
+    `accel_step * k` from `wheel_command`; `out[k - 1]` the wheels (rollers) or the body
+    velocities they make, `forward` times efficiency (planar)."""
+    n, steps = command.shape[0], out.shape[0]
+    wheels, start = np.empty(4), np.empty(4)
+    for i in range(n):
+        for j in range(4):
+            if twist:
+                wheels[j] = (command[i, 0] * inverse[j, 0] + command[i, 1] * inverse[j, 1]
+                             + command[i, 2] * inverse[j, 2])
+            else:
+                wheels[j] = command[i, j]
+        for _ in range(2 if twist else 1):  # the twist's scaling, then the ramp's
+            peak = 0.0
+            for j in range(4):
+                peak = max(peak, abs(wheels[j]))
+            scale = min(1.0, max_speed / max(peak, 1e-12))
+            for j in range(4):
+                wheels[j] = wheels[j] * scale
+        start[:] = wheel_command[i]
+        for k in range(steps):
+            bound = accel_step * (k + 1)
+            for j in range(4):
+                wheel_command[i, j] = start[j] + min(max(wheels[j] - start[j], -bound), bound)
+            if planar:
+                for a in range(3):
+                    out[k, i, a] = (forward[a, 0] * wheel_command[i, 0]
+                                    + forward[a, 1] * wheel_command[i, 1]
+                                    + forward[a, 2] * wheel_command[i, 2]
+                                    + forward[a, 3] * wheel_command[i, 3]) * efficiency[a]
+            else:
+                for j in range(4):
+                    out[k, i, j] = wheel_command[i, j]
 
+
+@njit(cache=True)
+def _turn_to_world(qpos, yaw_index, yaw0, drive, ctrl, act_index):
+    """Planar `actuate`: each robot's body velocities (vx, vy, wz) turned into the world at
+    its heading (`yaw0` plus its yaw joint) into its drive actuators' controls."""
+    for i in range(drive.shape[0]):
+        yaw = yaw0[i] + qpos[yaw_index[i]]
+        c, s = np.cos(yaw), np.sin(yaw)
+        vx, vy = drive[i, 0], drive[i, 1]
+        ctrl[act_index[i, 0]] = c * vx - s * vy
+        ctrl[act_index[i, 1]] = s * vx + c * vy
+        ctrl[act_index[i, 2]] = drive[i, 2]
+
+
+@njit(cache=True)
+def _planar_poses(qpos, qpos_index, origin, yaw0):
+    """(n, 3) world x, y, yaw of planar robots: where each was placed plus its joints."""
+    n = qpos_index.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        out[i, 0] = origin[i, 0] + qpos[qpos_index[i, 0]]
+        out[i, 1] = origin[i, 1] + qpos[qpos_index[i, 1]]
+        out[i, 2] = yaw0[i] + qpos[qpos_index[i, 2]]
+    return out

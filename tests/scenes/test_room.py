@@ -5,6 +5,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from robots.mecanum import kinematics
 from robots.mecanum.fleet import MecanumFleet
 from scenes import build_room_scene, merge_rectangles
 from sigma.grid import room_map, sample_instance
@@ -90,10 +91,34 @@ def test_big_scene_compiles():
     assert len(info.prefixes) == 128 and model.nu == 3 * 128
 
 
-def test_a_held_command_equals_the_step_by_step_one_and_walls_are_bodies_of_their_own():
-    """`hold_twists` + `actuate` (a tick's commands at once, written as views) give the
-    actuators what `command_twists` gives step by step; each wall is its own static body (the
-    broad phase then bounds walls one by one)."""
+def _reference_controls(fleet, data, wheel_command, twists, dt, steps):
+    """The numpy form the compiled loops of `MecanumFleet` replaced: the inverse kinematics
+    with the speed limit, the ramp, the forward kinematics and efficiency, each step's body
+    velocities turned into the world at the heading then. Yields (wheel command, ctrl) of
+    each step; `data` is stepped by the caller between them."""
+    p = fleet.params
+    geometry = (p.wheels.radius, p.wheels.base_x, p.wheels.base_y)
+    wheels = kinematics.inverse(twists, *geometry, max_speed=p.motors.max_speed)
+    peak = np.abs(wheels).max(axis=1, keepdims=True)
+    wheels = wheels * np.minimum(1.0, p.motors.max_speed / np.maximum(peak, 1e-12))
+    bound = (p.motors.max_acceleration * dt) * np.arange(1, steps + 1, dtype=np.float64)
+    ramp = wheel_command + np.clip(wheels - wheel_command, -bound[:, None, None],
+                                   bound[:, None, None])
+    eff = np.array([p.planar.efficiency_x, p.planar.efficiency_y, p.planar.efficiency_yaw])
+    for k in range(steps):
+        body = kinematics.forward(ramp[k], *geometry) * eff
+        yaw = fleet._yaw0 + data.qpos[fleet._qpos[:, 2]]
+        c, s = np.cos(yaw), np.sin(yaw)
+        ctrl = data.ctrl.copy()
+        ctrl[fleet.actuators] = np.column_stack((c * body[:, 0] - s * body[:, 1],
+                                                 s * body[:, 0] + c * body[:, 1], body[:, 2]))
+        yield ramp[k], ctrl
+
+
+def test_a_held_command_is_the_numpy_form_step_by_step_and_walls_are_bodies_of_their_own():
+    """`hold_twists` + `actuate` (a tick's commands at once, compiled) give the actuators
+    what the numpy form gave step by step, to rounding; `command_twists` is one such step;
+    each wall is its own static body (the broad phase then bounds walls one by one)."""
     grid = room_map(12, np.random.default_rng(3))
     inst = sample_instance(grid, 4, np.random.default_rng(3))
     spec, _ = build_room_scene(inst.map, inst.starts, inst.goals, "planar", 0.3)
@@ -101,22 +126,34 @@ def test_a_held_command_equals_the_step_by_step_one_and_walls_are_bodies_of_thei
     walls = [model.geom(i) for i in range(model.ngeom) if model.geom(i).name.startswith("wall_")]
     assert walls and len({int(g.bodyid[0]) for g in walls}) == len(walls)
     assert all(model.body_jntnum[g.bodyid[0]] == 0 for g in walls)
-    a, b = mujoco.MjData(model), mujoco.MjData(model)
+    a, b, c = mujoco.MjData(model), mujoco.MjData(model), mujoco.MjData(model)
     fa = MecanumFleet(model, _prefixes(model), "planar")
-    fb = MecanumFleet(model, _prefixes(model), "planar")
-    assert fa._yaw_slice is not None and fa._ctrl_slice is not None  # the fast path is taken
+    fc = MecanumFleet(model, _prefixes(model), "planar")
+    wheel_command = np.zeros((4, 4))
     rng = np.random.default_rng(0)
     dt = model.opt.timestep
-    for _ in range(20):
-        twists = rng.normal(0, 0.3, (4, 3))
+    fastest = 0.0
+    big = rng.normal(0, 2.0, (4, 3))
+    for tick in range(60):
+        # big twists held for 30 ticks (the speed limit scales them down, the ramp binds
+        # until the wheels reach them), then a new small one every tick
+        twists = big if tick < 30 else rng.normal(0, 0.3, (4, 3))
+        reference = _reference_controls(fa, b, wheel_command, twists, dt, 4)
         for drive in fa.hold_twists(twists, dt, 4):
+            wheel_command, ctrl_b = next(reference)
             fa.actuate(a, drive)
-            ctrl_a = a.ctrl.copy()
-            fb.command_twists(b, twists, dt)
-            np.testing.assert_allclose(ctrl_a, b.ctrl, rtol=0, atol=1e-12)
-            mujoco.mj_step(model, a)
-            mujoco.mj_step(model, b)
-        np.testing.assert_allclose(fa.wheel_command, fb.wheel_command, atol=1e-12)
+            fc.command_twists(c, twists, dt)
+            np.testing.assert_allclose(a.ctrl, ctrl_b, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(a.ctrl, c.ctrl, rtol=0, atol=1e-12)
+            b.ctrl[:] = ctrl_b
+            for data in (a, b, c):
+                mujoco.mj_step(model, data)
+        np.testing.assert_allclose(fa.wheel_command, wheel_command, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fa.wheel_command, fc.wheel_command, rtol=0, atol=1e-12)
+        fastest = max(fastest, np.abs(wheel_command).max())
+    assert fastest == pytest.approx(16.0)  # the wheels reached the speed limit (16 rad/s)
+    with pytest.raises(ValueError, match=r"expected \(4, 3\) twists, got \(3, 3\)"):
+        fa.hold_twists(np.zeros((3, 3)), dt, 4)
 
 
 def _prefixes(model) -> list[str]:
