@@ -201,8 +201,9 @@ def _linger(live, seconds: float) -> None:
     end = time.monotonic() + seconds
     try:
         while time.monotonic() < end:
-            if live.replay_wanted():  # a viewer subscribed: the run's last state, again
-                live.resend_last()
+            wanted = live.replay_wanted()
+            if wanted:  # a viewer subscribed: the run's last state of those topics, again
+                live.resend_last(wanted)
             time.sleep(0.1)
     except KeyboardInterrupt:
         pass

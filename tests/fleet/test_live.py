@@ -99,17 +99,93 @@ def test_the_live_listener_answers_every_callback_the_server_makes():
     """The SDK calls each of its listener callbacks; one missing was a "Callback failed" line
     on every unsubscription (issue 41)."""
     import inspect
-    import threading
 
     from foxglove.websocket import ServerListener
 
     from sigma.fleet.runlog.live import _Listener
 
-    listener = _Listener(threading.Event())
+    listener = _Listener()
     for name, _ in inspect.getmembers(ServerListener, inspect.isfunction):
         if name.startswith("on_"):
             assert callable(getattr(listener, name)), name
     listener.on_unsubscribe(None, None)  # a no-op, not an AttributeError
+
+
+class _Viewer:
+    """A plain WebSocket viewer in a thread: subscribes to `topics` as they are advertised
+    and counts the messages of each."""
+
+    def __init__(self, url: str, topics: set[str]) -> None:
+        import threading
+
+        self.got: dict[str, int] = {}
+        self.subscribed = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(url, topics), daemon=True)
+        self._thread.start()
+
+    def _run(self, url: str, topics: set[str]) -> None:
+        names: dict[int, str] = {}
+        with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=20, close_timeout=2) as ws:
+            while not self._stop.is_set():
+                try:
+                    message = ws.recv(timeout=0.1)
+                except TimeoutError:
+                    continue
+                if isinstance(message, str):
+                    op = json.loads(message)
+                    if op["op"] == "advertise":
+                        wanted = [c for c in op["channels"] if c["topic"] in topics]
+                        for channel in wanted:
+                            names[len(names) + 1] = channel["topic"]
+                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                                {"id": len(names), "channelId": channel["id"]}]}))
+                        self.subscribed.set()
+                elif message[0] == MESSAGE_DATA:
+                    topic = names[struct.unpack_from("<I", message, 1)[0]]
+                    self.got[topic] = self.got.get(topic, 0) + 1
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+
+def _until(condition, seconds: float = 10.0) -> bool:
+    deadline = time.time() + seconds
+    while time.time() < deadline and not condition():
+        time.sleep(0.02)
+    return condition()
+
+
+def test_a_viewer_that_subscribes_gets_again_what_it_asked_for_and_the_others_nothing_more():
+    """One viewer's subscription used to make the server send map, scene and plan again to
+    every viewer (54 MB each for one re-subscribing client, issue 41); now a subscription
+    resends its own channel only."""
+    live = LiveView(0)
+    viewers = []
+    try:
+        for topic in ("/map", "/scene", "/plan", "/tf"):
+            live.write(topic, 1_000, b"x" * 10)
+        first = _Viewer(live.url, {"/map", "/scene", "/plan", "/tf"})
+        viewers.append(first)
+        assert first.subscribed.wait(10) and _until(
+            lambda: live._listener._topics >= {"/map", "/scene", "/plan", "/tf"})
+        live.resend_last(live.replay_wanted())
+        assert _until(lambda: first.got.get("/plan") == 1)
+        second = _Viewer(live.url, {"/map"})  # a viewer with one panel, on the map
+        viewers.append(second)
+        assert second.subscribed.wait(10) and _until(lambda: "/map" in live._listener._topics)
+        wanted = live.replay_wanted()
+        assert wanted == {"/map"}
+        live.resend_last(wanted)
+        assert _until(lambda: second.got.get("/map") == 1)
+        time.sleep(0.3)
+        assert first.got == {"/map": 2, "/scene": 1, "/plan": 1, "/tf": 1}
+        assert live.replay_wanted() == set()
+    finally:
+        for viewer in viewers:
+            viewer.close()
+        live.close()
 
 
 def test_the_server_lingers_after_the_run_for_a_viewer_that_comes_late(tmp_path):

@@ -19,10 +19,12 @@ START_NS = 1_797_000_000_000_000_000
 
 
 class ListSink:
-    def __init__(self, replay_at: set[int] = frozenset()) -> None:
+    def __init__(self, replay_at: set[int] = frozenset(),
+                 topics: set[str] = frozenset(TOPICS)) -> None:
         self.got: list[tuple[str, int, bytes]] = []
         self.asked = 0
         self.replay_at = replay_at
+        self.topics = set(topics)  # what it subscribes to at those asks
         self.finished: list[dict | None] = []
 
     def write(self, topic, log_time_ns, data):
@@ -31,7 +33,7 @@ class ListSink:
 
     def replay_wanted(self):
         self.asked += 1
-        return self.asked in self.replay_at
+        return set(self.topics) if self.asked in self.replay_at else set()
 
     def flush(self):
         pass
@@ -79,6 +81,17 @@ def test_a_sink_that_asks_gets_the_static_and_latched_channels_again():
     for topic in (*STATIC, GRANTED, ALERTS):
         assert replayed.count(topic) == [t for t, _, _ in plain.got].count(topic) + 1, topic
     assert extra is None  # the replay came in the middle of the run, not at its end
+
+
+def test_a_sink_gets_again_only_the_channels_its_viewer_subscribed_to():
+    plain, late = ListSink(), ListSink(replay_at={2}, topics={"/map", GRANTED, "/tf"})
+    rec = Recorder([plain, late], start_ns=START_NS, batch_s=1.0)
+    _write_run(rec)
+    rec.close(None)
+    counts = {t: [x for x, _, _ in late.got].count(t) - [x for x, _, _ in plain.got].count(t)
+              for t in TOPICS}
+    # /tf is neither static nor latched: its next message comes anyway
+    assert {t: c for t, c in counts.items() if c} == {"/map": 1, GRANTED: 1}
 
 
 def test_the_file_sink_writes_a_log_the_reader_takes(tmp_path):

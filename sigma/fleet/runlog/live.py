@@ -23,15 +23,23 @@ DEFAULT_PORT = 8765
 
 
 class _Listener(ServerListener):
-    """The server's callbacks (its threads): a subscription raises the flag; the others are
-    the SDK's no-ops (a listener without them made the server log "Callback failed" on every
-    unsubscription)."""
+    """The server's callbacks (its threads): a subscription notes its channel's topic; the
+    others are the SDK's no-ops (a listener without them made the server log "Callback failed"
+    on every unsubscription)."""
 
-    def __init__(self, flag: threading.Event) -> None:
-        self._flag = flag
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._topics: set[str] = set()
 
     def on_subscribe(self, client: Client, channel: ChannelView) -> None:
-        self._flag.set()
+        with self._lock:
+            self._topics.add(channel.topic)
+
+    def take(self) -> set[str]:
+        """The topics subscribed to since the last call."""
+        with self._lock:
+            topics, self._topics = self._topics, set()
+        return topics
 
 
 class LiveView:
@@ -44,7 +52,7 @@ class LiveView:
         if not 0 <= port <= 65535:
             raise ValueError(f"--live: port {port} is not in 0..65535")
         self.context = foxglove.Context()
-        self._subscribed = threading.Event()
+        self._listener = _Listener()
         # Every channel a run writes exists before a viewer can connect, so the viewer sees
         # them all in its first advertisement: a channel declared while a viewer is connected
         # can be advertised before the server routes subscriptions to it (measured: "attempted
@@ -58,7 +66,7 @@ class LiveView:
             # pace, slower or faster than real time (`--pace`).
             self.server = foxglove.start_server(
                 name=name, host=host, port=port, context=self.context,
-                server_listener=_Listener(self._subscribed), capabilities=[Capability.Time])
+                server_listener=self._listener, capabilities=[Capability.Time])
         except Exception as exc:  # the SDK raises its own error type for a busy port
             raise OSError(f"--live: cannot serve on {host}:{port}: {exc}") from None
         self.host = host
@@ -85,18 +93,21 @@ class LiveView:
             self._clock_ns = log_time_ns
             self.server.broadcast_time(log_time_ns)
 
-    def replay_wanted(self) -> bool:
-        """True once after any viewer subscribed to a channel."""
-        if self._subscribed.is_set():
-            self._subscribed.clear()
-            return True
-        return False
+    def replay_wanted(self) -> set[str]:
+        """The topics a viewer subscribed to since the last call: what it needs again of the
+        channels written once or now and then. Only those: a viewer's subscription to one
+        channel resends that channel, not every channel to every viewer. (To that viewer
+        alone it cannot: the SDK's `Channel.log(sink_id=)` addresses a sink, and the SDK
+        0.30 tells a server's listener a client's id, which is not its sink's; measured.)"""
+        return self._listener.take()
 
-    def resend_last(self) -> None:
-        """Log the last message of every topic again (after the run, when a viewer
-        subscribes: the recorder that replays latched data while the run goes is closed)."""
+    def resend_last(self, topics: set[str] | None = None) -> None:
+        """Log the last message of each of `topics` (None: every topic) again (after the run,
+        when a viewer subscribes: the recorder that replays latched data while the run goes
+        is closed)."""
         for topic, (log_time_ns, data) in list(self._last.items()):
-            self.channels[topic].log(data, log_time=log_time_ns)
+            if topics is None or topic in topics:
+                self.channels[topic].log(data, log_time=log_time_ns)
 
     def flush(self) -> None:
         pass  # the server sends as it is given

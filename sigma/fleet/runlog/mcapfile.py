@@ -39,9 +39,9 @@ class Sink(Protocol):
     def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
         """One encoded message of `topic` (a channel of `channels.TOPICS`)."""
 
-    def replay_wanted(self) -> bool:
-        """True once after a viewer subscribed: the recorder then sends it the static and
-        latched channels again."""
+    def replay_wanted(self) -> set[str]:
+        """The topics a viewer subscribed to since the last call (empty: none): the recorder
+        then sends what it has of them among the static and latched channels again."""
 
     def flush(self) -> None:
         """A batch was written: push what is buffered, if due."""
@@ -147,8 +147,8 @@ class McapFile:
         except (RuntimeError, OSError) as exc:
             self._failed(exc)
 
-    def replay_wanted(self) -> bool:
-        return False  # a file is read from its start
+    def replay_wanted(self) -> set[str]:
+        return set()  # a file is read from its start
 
     def flush(self) -> None:
         now = time.perf_counter()

@@ -194,8 +194,9 @@ class Recorder:
     def _drain(self, t: float) -> None:
         self._batch_t = t
         for sink in self.sinks:
-            if sink.replay_wanted():
-                self._replay(sink)
+            wanted = sink.replay_wanted()
+            if wanted:
+                self._replay(sink, wanted)
         self._encode_transforms()
         self._encode_states()
         if self._events:
@@ -220,17 +221,18 @@ class Recorder:
         finally:
             del self._queue[:done]
 
-    def _replay(self, sink: Sink) -> None:
-        """A viewer subscribed since the last batch: give it what was written once, and each
-        robot's latest granted cells and alert."""
+    def _replay(self, sink: Sink, topics: set[str]) -> None:
+        """A viewer subscribed to `topics` since the last batch: give it what was written once
+        of them, and each robot's latest granted cells and alert where it asked for those."""
         for topic, (ns, data) in self._static.items():
-            sink.write(topic, ns, data)
+            if topic in topics:
+                sink.write(topic, ns, data)
         granted = self._latched[GRANTED]
-        if granted:
+        if granted and GRANTED in topics:
             sink.write(GRANTED, self.ns(self._batch_t),
                        b"".join(frame(tag, body) for tag, body in granted.values()))
         alerts = self._latched[ALERTS]
-        if alerts:
+        if alerts and ALERTS in topics:
             sink.write(ALERTS, self.ns(self._batch_t),
                        fm.SceneUpdate(entities=list(alerts.values())).encode())
 
