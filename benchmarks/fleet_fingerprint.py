@@ -23,7 +23,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-TIMING = {"wall_s", "realtime_factor", "logging_s", "log", "video"}
+TIMING = {"wall_s", "realtime_factor", "logging_s", "log", "video", "layout"}
 """Summary entries that depend on the machine's speed or the output folder."""
 
 

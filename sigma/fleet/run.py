@@ -38,6 +38,7 @@ from scenes import merge_rectangles, robot_color
 from scenes.room import WALL_HEIGHT
 from sigma.grid import Instance
 from sigma.grid.frames import cell_to_world
+from sigma.paths import write_output
 
 from .backend import Backend, BackendFactory, MujocoBackend, PoseReading
 from .events import FleetEvent
@@ -49,6 +50,7 @@ from .planning import (
     plan_for_fleet,
     time_limit_for,
 )
+from .runlog.layout import layout_data_json
 from .runlog.recorder import BATCH_S, REALTIME_BATCH_S, NullRecorder, Recorder
 from .safety import Safety, SafetyEvents, SafetyLimits
 from .scenario import Scenario
@@ -91,6 +93,7 @@ class _Run:
     outcome: _Outcome
     execution_bound: float = 0.0
     video_path: str | None = None
+    layout_path: str | None = None
     dt: float = 0.0
     log_every: int = 1
     state_every: int = 1
@@ -305,6 +308,7 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
                          backend, real_time=backend.tuning.real_time or pace is not None
                          or live is not None, outcome=outcome, stack=stack)
     _write_start(recorder, inst, scenario, grid_plan, colors, params, backend)
+    layout_path = _write_layout(out_dir / "layout.json", inst, scenario) if record else None
     executor = Executor(adg, inst.shape[0], scenario.cell_size,
                         footprint_half=max(FOOTPRINT_HALF, rule.footprint_half), follow=follow)
     tuning = backend.tuning
@@ -315,7 +319,8 @@ def _prepare(scenario: Scenario, out_dir: Path, emit: Callable[[str], None],
                adg, executor, tracker, rule, PoseController(params.controller, n),
                faults, recorder, video, time_limit, estop, emit, outcome,
                execution_bound=bound,
-               video_path=str(out_dir / "video.mp4") if video is not None else None)
+               video_path=str(out_dir / "video.mp4") if video is not None else None,
+               layout_path=layout_path)
     recorder.set_visit_centres(executor.centres, colors, scenario.cell_size)
     _write_granted(run, 0.0, range(n))
     return run
@@ -409,6 +414,14 @@ def _open_log(path: Path | None, live: LiveView | None, metadata: dict[str, dict
                                 batch_s=REALTIME_BATCH_S if real_time else BATCH_S)
     stack.callback(lambda: recorder.close(outcome.summary))
     return recorder
+
+
+def _write_layout(path: Path, inst: Instance, scenario: Scenario) -> str:
+    """The viewer layout of this run beside its log (`layout_data`: the camera on its room,
+    a line for each of its first robots); the run's own path to it."""
+    h, w = inst.map.shape
+    write_output(path, layout_data_json(h, w, scenario.cell_size, inst.n_agents), "--out")
+    return str(path)
 
 
 def _write_start(recorder: Recorder | NullRecorder, inst: Instance, scenario: Scenario,
@@ -622,6 +635,8 @@ def _summarize(run: _Run, wall: float, interrupted: bool, log: str | None) -> di
         summary["backend_report"] = report
     if run.video_path is not None:
         summary["video"] = run.video_path
+    if run.layout_path is not None:
+        summary["layout"] = run.layout_path
     run.recorder.log(t_end, "stop: " + (
         "interrupted" if interrupted else f"e-stop ({safety.estop_reason})" if safety.estopped
         else "all robots arrived" if arrived.all() else "time limit"))

@@ -45,6 +45,9 @@ def describe(summary: dict) -> str:
     lines += summary.get("backend_report", [])  # the backend's own lines (`Backend.report`)
     if "video" in summary:
         lines.append(f"video              {summary['video']}")
+    if summary.get("layout"):
+        lines.append(f"layout             {summary['layout']} (Lichtblick, Foxglove: "
+                     "Import layout from file)")
     return "\n".join(lines)
 
 

@@ -129,6 +129,49 @@ def test_review_recomputes_the_summary_from_the_log(default_run, tmp_path):
     assert [c["held"] for c in review["spacing_checks"]] == [True, True, True]
 
 
+def test_review_serves_a_recorded_run_as_if_live(default_run, tmp_path):
+    from .test_live import _until, _Viewer
+
+    out, _ = default_run
+    log = read_log(out / "run.mcap")
+    proc = subprocess.Popen([sys.executable, "-m", "sigma.fleet.review", str(out), "--live", "0",
+                             "--pace", "20", "--live-linger", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = ""
+        while not line.startswith("live: ws://"):  # the review's report comes first
+            line = proc.stdout.readline()
+            assert line, proc.stderr.read()
+        viewer = _Viewer(line.split()[1], {"/map", "/scene", "/plan", "/tf", "/robots/state"})
+        try:
+            assert proc.wait(timeout=60) == 0, proc.stderr.read()
+            # every pose of the run (the log's poses are its /tf messages), at 20 x its pace
+            assert _until(lambda: viewer.got.get("/tf", 0) == len(log.states)), viewer.got
+        finally:
+            viewer.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert viewer.got["/map"] == viewer.got["/scene"] == viewer.got["/plan"] == 1
+    assert viewer.got["/robots/state"] > 10
+    # the run's clock, published: from its start to its end
+    span = (viewer.clock[-1] - viewer.clock[0]) * 1e-9
+    assert viewer.clock == sorted(viewer.clock) and span == pytest.approx(
+        log.states[-1][0] - log.states[0][0], abs=0.2)
+
+
+def test_review_live_refuses_what_it_cannot_serve(tmp_path, default_run):
+    out, _ = default_run
+    proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(out), "--live", "0",
+                           "--pace", "0"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--pace 0.0: must be a positive number" in proc.stderr
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"\x89MCAP0\r\n" + bytes(100))
+    from sigma.fleet.review.serve import served_messages
+    with pytest.raises(ValueError, match="no message to serve"):
+        next(served_messages(junk))
+
+
 def test_review_flags_a_log_whose_robots_came_too_close(default_run, tmp_path):
     """The same run's log with one robot moved next to another for a few poses: the review
     says which rule broke, between whom and when, and exits 1."""
@@ -652,6 +695,81 @@ def test_a_tiny_log_whose_chunk_claims_a_terabyte_is_refused_not_allocated(tmp_p
     proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(tmp_path / "bomb.mcap")],
                           capture_output=True, text=True, timeout=120)
     assert "Traceback" not in proc.stderr and "MemoryError" not in proc.stderr + proc.stdout
+
+
+def _lichtblick_accepts(layout: dict) -> None:
+    """What Lichtblick (v1.28) checks when it imports a layout (`validateLayoutData`), and what
+    its panels need to show anything: every mosaic leaf a configured panel of a known type,
+    3D topics visible, plot series enabled and timed."""
+    assert all(isinstance(layout[k], dict) for k in ("configById", "globalVariables",
+                                                     "userNodes", "playbackConfig"))
+    assert isinstance(layout["playbackConfig"]["speed"], float) and layout["version"] <= 1
+
+    def leaves(node):
+        if isinstance(node, str):
+            return [node]
+        assert node["direction"] in ("row", "column") and 0 < node.get("splitPercentage",
+                                                                         50) < 100
+        return leaves(node["first"]) + leaves(node["second"])
+
+    ids = leaves(layout["layout"])
+    assert sorted(ids) == sorted(layout["configById"])
+    assert {i.split("!")[0] for i in ids} <= {"3D", "Plot", "RosOut", "Table"}
+    for panel_id, config in layout["configById"].items():
+        if panel_id.startswith("Plot!"):
+            assert all(p["enabled"] and p["timestampMethod"] == "receiveTime"
+                       for p in config["paths"])
+        if panel_id.startswith("3D!"):
+            assert config["followTf"] == "world" and config["followMode"] == "follow-none"
+            assert not config["scene"]["transforms"]["showLabel"]
+
+
+def test_the_lichtblick_layout_frames_the_room_and_plots_fields_the_log_has(default_run):
+    from sigma.fleet.runlog import schema as logschema
+    from sigma.fleet.runlog.channels import SCENE_TOPICS, frame_names
+    from sigma.fleet.runlog.layout import (
+        LAYOUT_DATA_FILE,
+        default_layout_data_json,
+        layout_data,
+        room_camera,
+    )
+
+    assert LAYOUT_DATA_FILE.read_text() == default_layout_data_json(), \
+        "stale layout: python -m sigma.fleet.runlog.layout"
+    out, _ = default_run
+    summary = json.loads((out / "summary.json").read_text())
+    shipped = json.loads(LAYOUT_DATA_FILE.read_text())
+    # the run wrote its own, beside its log, and said so; for the default run it is the
+    # shipped one
+    assert summary["layout"] == str(out / "layout.json")
+    assert json.loads((out / "layout.json").read_text()) == shipped
+    _lichtblick_accepts(shipped)
+    three_d = shipped["configById"]["3D!run"]
+    assert all(three_d["topics"][t]["visible"] for t in SCENE_TOPICS)
+    log = read_log(out / "run.mcap")
+    n = summary["robots"]
+    # every frame the log's /tf moves hidden (labels, axes, the lines from the world), which
+    # leaves the robots' markers shown: they are entities in those frames
+    assert set(three_d["transforms"]) == {f"frame:{f}" for f in ["world", *frame_names(n)]}
+    fields = {f.name for f in logschema.message_class("RobotState").DESCRIPTOR.fields}
+    for panel in ("Plot!speed", "Plot!tracking"):
+        values = [p["value"] for p in shipped["configById"][panel]["paths"]]
+        field = values[0].rsplit(".", 1)[1]
+        assert field in fields
+        assert values == [f"/robots/state.robots[{i}].{field}" for i in range(4)] + \
+            [f"/robots/state.robots[:].{field}"]
+    # the camera holds the room: its centre straight ahead, the far corners inside the view
+    h, w = np.asarray(log.grid).shape
+    cam = three_d["cameraState"]
+    assert cam["targetOffset"][:2] == pytest.approx([(w - 1) * 0.15, (h - 1) * 0.15], abs=1e-3)
+    half_fov = np.radians(cam["fovy"]) / 2
+    assert np.degrees(np.arctan(h * 0.3 / 2 / cam["distance"])) < np.degrees(half_fov)
+    # a bigger room: the camera further away, in proportion
+    big = layout_data(80, 80, 0.3, 256)
+    assert big["configById"]["3D!run"]["cameraState"]["distance"] == pytest.approx(
+        room_camera(80, 80, 0.3)["distance"]) and \
+        room_camera(80, 80, 0.3)["distance"] > 4 * cam["distance"]
+    assert len(big["configById"]["3D!run"]["transforms"]) == 257
 
 
 def test_the_shipped_foxglove_layout_is_current_and_shows_what_a_run_logs(default_run):
