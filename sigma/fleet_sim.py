@@ -185,28 +185,10 @@ def main(argv: list[str] | None = None) -> int:
     if live is not None:
         try:
             if not summary.get("interrupted"):  # Ctrl-C during the run: the user wants out
-                _linger(live, args.live_linger)
+                live.linger(args.live_linger)
         finally:
             live.close()
     return code
-
-
-def _linger(live, seconds: float) -> None:
-    """Keep the live view serving the finished run (its last state, and the latched map,
-    scene and plan for a viewer that connects now) for `seconds`, or until Ctrl-C."""
-    if seconds <= 0:
-        return
-    until = "until Ctrl-C" if math.isinf(seconds) else f"for {seconds:g} s (or until Ctrl-C)"
-    print(f"live: the run is over; {live.url} serves its last state {until}", flush=True)
-    end = time.monotonic() + seconds
-    try:
-        while time.monotonic() < end:
-            wanted = live.replay_wanted()
-            if wanted:  # a viewer subscribed: the run's last state of those topics, again
-                live.resend_last(wanted)
-            time.sleep(0.1)
-    except KeyboardInterrupt:
-        pass
 
 
 def _report(summary: dict, summary_json: Path | None) -> int:

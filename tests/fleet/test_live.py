@@ -12,6 +12,7 @@ import time
 import pytest
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from sigma.fleet.runlog.live import LiveView
@@ -119,6 +120,7 @@ class _Viewer:
         import threading
 
         self.got: dict[str, int] = {}
+        self.clock: list[int] = []
         self.subscribed = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(url, topics), daemon=True)
@@ -132,6 +134,8 @@ class _Viewer:
                     message = ws.recv(timeout=0.1)
                 except TimeoutError:
                     continue
+                except ConnectionClosed:  # the server is done
+                    return
                 if isinstance(message, str):
                     op = json.loads(message)
                     if op["op"] == "advertise":
@@ -144,6 +148,8 @@ class _Viewer:
                 elif message[0] == MESSAGE_DATA:
                     topic = names[struct.unpack_from("<I", message, 1)[0]]
                     self.got[topic] = self.got.get(topic, 0) + 1
+                elif message[0] == TIME:
+                    self.clock.append(struct.unpack_from("<Q", message, 1)[0])
 
     def close(self) -> None:
         self._stop.set()

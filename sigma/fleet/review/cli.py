@@ -1,4 +1,5 @@
-"""`python -m sigma.fleet.review RUN [--plot OUT.png] [--video OUT.mp4] [--json OUT]`
+"""`python -m sigma.fleet.review RUN [--plot OUT.png] [--video OUT.mp4] [--json OUT]
+[--live [PORT]]`
 
 RUN is a run's log (run.mcap) or its folder (`runs/latest` reviews `runs/latest/run.mcap`).
 
@@ -13,7 +14,8 @@ limits (`sigma.fleet.runlog.reader`: a decompression bomb, or a log bigger than 
 by default, `--max-log-mb`) is read up to the limit. Exit 0 where the log is whole and every
 check held, 1 where a check broke, 2 where the log could not be reviewed (or an output could
 not be written), 3 where the log is incomplete or damaged and every check held on what it
-holds.
+holds. `--live` then serves the log over the Foxglove WebSocket protocol, at its recorded pace
+(`sigma.fleet.review.serve`).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from pathlib import Path
 
 from sigma.paths import check_output_file, write_output, writes_fail_not_kill
 
+from ..runlog.live import DEFAULT_PORT, LiveView
 from ..runlog.reader import MAX_LOG_BYTES, RunLog, read_log
 from .checks import (
     exclusivity_violations,
@@ -39,6 +42,7 @@ from .checks import (
     summarize_log,
 )
 from .plot import plot, rerender
+from .serve import serve_log
 
 INCOMPLETE = 3
 """The exit status of a review of an incomplete or damaged log whose checks all held."""
@@ -58,6 +62,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-log-mb", type=float, default=MAX_LOG_BYTES / 2**20,
                    help=f"read at most this many MB of the log, uncompressed (default "
                         f"{MAX_LOG_BYTES // 2**20}; a bigger log is reviewed up to there)")
+    p.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, metavar="PORT",
+                   help=f"after the review, serve the log over the Foxglove WebSocket protocol "
+                        f"as if it were live (port {DEFAULT_PORT} when none is given; "
+                        f"default: not served)")
+    p.add_argument("--live-host", default="127.0.0.1",
+                   help="address to serve --live on (default 127.0.0.1; 0.0.0.0 for other "
+                        "machines of a trusted network)")
+    p.add_argument("--pace", type=float, default=1.0,
+                   help="--live: times real time the log is played at (default 1)")
+    p.add_argument("--live-linger", type=float, metavar="SECONDS",
+                   help="--live: keep serving the last state this long after the log's end "
+                        "(default: until Ctrl-C from a terminal, 0 from a script)")
     args = p.parse_args(argv)
     writes_fail_not_kill()
     try:
@@ -65,6 +81,15 @@ def main(argv: list[str] | None = None) -> int:
             check_output_file(out, option)
         if not (math.isfinite(args.max_log_mb) and args.max_log_mb > 0):
             raise ValueError(f"--max-log-mb {args.max_log_mb}: must be a positive number")
+        if not (math.isfinite(args.pace) and args.pace > 0):
+            raise ValueError(f"--pace {args.pace}: must be a positive number")
+        if args.live_linger is None:
+            args.live_linger = math.inf if sys.stdin.isatty() else 0.0
+        if not args.live_linger >= 0:
+            raise ValueError(f"--live-linger {args.live_linger}: must be a number of seconds "
+                             f">= 0 (inf: until Ctrl-C)")
+        if args.live is not None and not 0 <= args.live <= 65535:
+            raise ValueError(f"--live: port {args.live} is not in 0..65535")
         args.log = _log_path(args.log)
         log = _open(args.log, int(args.max_log_mb * 2**20))
     except (ValueError, FileNotFoundError) as exc:
@@ -97,9 +122,25 @@ def main(argv: list[str] | None = None) -> int:
                  if log.warnings else "")
               + f": the checks cover only what it holds (poses up to {covered})",
               file=sys.stderr)
-    if broken:
-        return 1
-    return INCOMPLETE if not log.complete or log.warnings else 0
+    code = 1 if broken else INCOMPLETE if not log.complete or log.warnings else 0
+    if args.live is not None:
+        if log.limited:
+            print(f"error: --live: {args.log} is past the reader's limits ({log.problem}); "
+                  f"it is not served", file=sys.stderr)
+            return 2
+        try:
+            live = LiveView(args.live, args.live_host, name="sigma-fleet review")
+        except (ValueError, OSError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        try:
+            serve_log(args.log, live, args.pace, args.live_linger)
+        except ValueError as exc:
+            print(f"error: --live: {exc}", file=sys.stderr)
+            return 2
+        finally:
+            live.close()
+    return code
 
 
 def _review(log: RunLog, path: Path) -> tuple[dict, int]:

@@ -10,7 +10,9 @@ another machine on a trusted network: the protocol has no authentication).
 
 from __future__ import annotations
 
+import math
 import threading
+import time
 
 import foxglove
 from foxglove import Channel
@@ -108,6 +110,23 @@ class LiveView:
         for topic, (log_time_ns, data) in list(self._last.items()):
             if topics is None or topic in topics:
                 self.channels[topic].log(data, log_time=log_time_ns)
+
+    def linger(self, seconds: float, what: str = "the run is over") -> None:
+        """Keep serving the last state (and the latched map, scene and plan for a viewer that
+        connects now) for `seconds` (inf: until Ctrl-C), or until Ctrl-C."""
+        if seconds <= 0:
+            return
+        until = "until Ctrl-C" if math.isinf(seconds) else f"for {seconds:g} s (or until Ctrl-C)"
+        print(f"live: {what}; {self.url} serves its last state {until}", flush=True)
+        end = time.monotonic() + seconds
+        try:
+            while time.monotonic() < end:
+                wanted = self.replay_wanted()
+                if wanted:  # a viewer subscribed: the last state of those topics, again
+                    self.resend_last(wanted)
+                time.sleep(0.1)
+        except KeyboardInterrupt:
+            pass
 
     def flush(self) -> None:
         pass  # the server sends as it is given

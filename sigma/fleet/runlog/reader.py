@@ -52,6 +52,9 @@ class RunLog:
     warnings: list[str] = field(default_factory=list)
     """Content the reader skipped because it does not fit the run (events naming robots the
     plan does not have, pose frames of another fleet size), one line each."""
+    limited: bool = False
+    """The reading stopped at one of the reader's limits (`LogLimitError`: a bomb, or a log
+    bigger than allowed), not at the end of the file or its damage."""
 
 
 MAX_CHUNK_BYTES = 64 * 2**20
@@ -103,6 +106,7 @@ def read_log(path: str | Path, max_bytes: int = MAX_LOG_BYTES) -> RunLog:
                 struct.error, zstandard.ZstdError) as exc:
             # a damaged or foreign log: what came before is kept, the problem is named
             log.complete = False
+            log.limited = isinstance(exc, LogLimitError)
             log.problem = str(exc) if isinstance(exc, ValueError) and str(exc) else \
                 f"{type(exc).__name__}: {exc}"
     if log.complete and "summary" not in log.metadata:
