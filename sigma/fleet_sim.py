@@ -30,7 +30,15 @@ from pathlib import Path
 from sigma.fleet import describe, run_fleet
 from sigma.fleet.backend import BackendFactory, MujocoBackend
 from sigma.fleet.runlog.live import DEFAULT_PORT
-from sigma.fleet.scenario import FIDELITIES, HANDOFFS, PLANNERS, SHIELDS, TRACKINGS, Scenario
+from sigma.fleet.scenario import (
+    FIDELITIES,
+    HANDOFFS,
+    PLANNERS,
+    SHIELDS,
+    TRACKINGS,
+    VIDEO_VIEWS,
+    Scenario,
+)
 from sigma.paths import check_output_file, write_output, writes_fail_not_kill
 
 
@@ -98,6 +106,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="output folder (default runs/<timestamp>)")
     p.add_argument("--video", action="store_true", default=None,
                    help=f"also write video.mp4 (default {'on' if d.video else 'off'})")
+    p.add_argument("--video-view", choices=VIDEO_VIEWS,
+                   help=f"plan: the drawn plan view (numbered robots, paths, goals), cheap; "
+                        f"both: with MuJoCo's perspective view beside it, rendered offscreen, "
+                        f"several times slower (default {d.video_view})")
     p.add_argument("--summary-json", type=Path, metavar="FILE",
                    help="write the summary as one JSON object (default: none)")
     p.add_argument("--backend", choices=BACKENDS, default="mujoco",
@@ -135,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         overrides = {k: getattr(args, k) for k in (
             "map", "map_size", "instance_index", "seed", "robots", "planner", "checkpoint",
             "device", "shield", "fallback", "fidelity", "tracking", "handoff", "time_limit_s",
-            "video")}
+            "video", "video_view")}
         scenario = Scenario.from_dict({**scenario.to_dict(),
                                        **{k: v for k, v in overrides.items() if v is not None}},
                                       where="command line")

@@ -333,10 +333,11 @@ def _start_backend(factory: BackendFactory, inst: Instance, scenario: Scenario,
     backend = factory(inst, scenario, params)
     stack.callback(backend.close)
     scene = backend.scene()
-    if scenario.video and scene is None:
-        raise ValueError(f"video: the {backend.name} backend has nothing to render; "
-                         f"re-render the run from its log with `python -m "
-                         f"sigma.fleet.review RUN.mcap --video OUT.mp4`")
+    if scenario.video and scenario.video_view != "plan" and scene is None:
+        raise ValueError(f"video: the {backend.name} backend has no scene to render MuJoCo's "
+                         f"view of (--video-view plan draws the robots' poses); or re-render "
+                         f"the run from its log with `python -m sigma.fleet.review RUN.mcap "
+                         f"--video OUT.mp4 --video-view both`")
     started = backend.start(cell_to_world(inst.starts, inst.shape[0], scenario.cell_size))
     if started:
         emit(started)
@@ -398,7 +399,9 @@ def _open_video(scenario: Scenario, inst: Instance, grid_plan: GridPlan, colors:
 
     world = VideoWorld(inst.map, scenario.cell_size, grid_plan.plan.paths, colors,
                        (params.chassis.length, params.chassis.width))
-    video = VideoWriter(out_dir / "video.mp4", *scene, world, fps=scenario.video_hz)
+    model, data = scene if scene is not None else (None, None)
+    video = VideoWriter(out_dir / "video.mp4", model, data, world, fps=scenario.video_hz,
+                        view=scenario.video_view)
     stack.callback(video.close)
     return video
 

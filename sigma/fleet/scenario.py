@@ -26,6 +26,8 @@ SHIELDS = ("pibt", "none")
 FIDELITIES = ("planar", "rollers")
 TRACKINGS = ("envelope", "centre")
 HANDOFFS = ("follow", "cell")
+VIDEO_VIEWS = ("plan", "both")
+"""What a video shows (`sigma.fleet.video`): the plan view, or it and MuJoCo's view."""
 FAULT_KINDS = ("delay", "stop", "slip", "brake", "stall")
 
 
@@ -89,6 +91,9 @@ class Scenario:
     video: bool = False
     video_hz: float = 10.0
     """Frames per second of the video (simulated time)."""
+    video_view: str = "plan"
+    """plan: the drawn plan view (robot numbers, paths, goals), a few ms a frame; both: with
+    MuJoCo's perspective view beside it (software GL here: 20 to 35 ms a frame)."""
 
     def __post_init__(self) -> None:
         self._check_choices()
@@ -114,6 +119,8 @@ class Scenario:
             raise ValueError(f"fidelity = {self.fidelity!r}: allowed {list(FIDELITIES)}")
         if not isinstance(self.video, bool):
             raise ValueError(f"video = {self.video!r}: must be true or false")
+        if self.video_view not in VIDEO_VIEWS:
+            raise ValueError(f"video_view = {self.video_view!r}: allowed {list(VIDEO_VIEWS)}")
         for key in ("map", "checkpoint"):
             value = getattr(self, key)
             if value is not None and not isinstance(value, str):

@@ -1,6 +1,11 @@
-"""Offscreen video of a run: a top-down plan view and MuJoCo's perspective view side by side;
-H.264 (yuv420p) mp4 that plays in a browser, encoded by the ffmpeg that imageio-ffmpeg ships
-(OpenCV's wheels carry no H.264 encoder).
+"""Offscreen video of a run: a top-down plan view, and MuJoCo's perspective view beside it
+(`view="both"`); H.264 (yuv420p) mp4 that plays in a browser, encoded by the ffmpeg that
+imageio-ffmpeg ships (OpenCV's wheels carry no H.264 encoder).
+
+The plan view alone (`view="plan"`, the fleet's default) is drawn at 800 x 800, where robot
+numbers stay legible at 64 robots on a 40 x 40 room, and costs a few ms a frame; MuJoCo's
+view is rendered by software GL here (EGL on Mesa, or OSMesa), 20 to 35 ms a frame whatever
+its size, which made a 32-robot run with video about 9 times as long as without.
 
 The plan view is drawn, not rendered: walls, each robot's planned path and its numbered goal in
 the robot's colour, each robot as its oriented chassis with its number. (Rendered from above,
@@ -22,6 +27,7 @@ import numpy as np
 from sigma.grid.frames import cell_to_world
 
 from ._gl import render_error
+from .scenario import VIDEO_VIEWS
 
 
 @dataclass(frozen=True)
@@ -138,34 +144,54 @@ def _text(img: np.ndarray, text: str, centre: tuple[int, int], scale: float,
     cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
 
 
+VIEWS = VIDEO_VIEWS
+"""What a video shows: the plan view alone, or beside MuJoCo's perspective view."""
+PLAN_ONLY_SIZE = (800, 800)
+"""The plan view's frame when it is the whole video (both views: `size` each)."""
+
+
 class VideoWriter:
-    def __init__(self, path: str | Path, model: mujoco.MjModel, data: mujoco.MjData,
-                 world: VideoWorld, size: tuple[int, int] = (640, 480), fps: float = 20.0,
-                 speed: float = 1.0) -> None:
+    def __init__(self, path: str | Path, model: mujoco.MjModel | None,
+                 data: mujoco.MjData | None, world: VideoWorld,
+                 size: tuple[int, int] = (640, 480), fps: float = 20.0, speed: float = 1.0,
+                 view: str = "both") -> None:
         """`speed`: simulated seconds per second of video (1: real time), said in the
-        overlay. Raises RuntimeError, in one line, where MuJoCo cannot render offscreen."""
+        overlay; `view` one of `VIEWS` (`plan` needs no model, no GL). Raises RuntimeError,
+        in one line, where MuJoCo cannot render offscreen."""
+        if view not in VIEWS:
+            raise ValueError(f"video view {view!r}: allowed {list(VIEWS)}")
         self.path = Path(path)
         self.model, self.data = model, data
-        self.size = size
+        self.view = view
+        self.size = size if view == "both" else PLAN_ONLY_SIZE
         self.speed = float(speed)
-        try:
-            with warnings.catch_warnings():  # GLFW warns before it fails: one line is enough
-                warnings.simplefilter("ignore")
-                self.renderer = mujoco.Renderer(model, height=size[1], width=size[0])
-        except Exception as exc:  # noqa: BLE001 - MuJoCo's GL failures have several types
-            raise RuntimeError(f"video: {render_error(exc)}") from None
+        self.renderer = None
+        if view == "both":
+            try:
+                with warnings.catch_warnings():  # GLFW warns before it fails: one line will do
+                    warnings.simplefilter("ignore")
+                    self.renderer = mujoco.Renderer(model, height=size[1], width=size[0])
+            except Exception as exc:  # noqa: BLE001 - MuJoCo's GL failures have several types
+                raise RuntimeError(f"video: {render_error(exc)}") from None
         try:
             import imageio_ffmpeg
 
+            width = 2 * size[0] if view == "both" else self.size[0]
             self._encoder = imageio_ffmpeg.write_frames(
-                str(self.path), (2 * size[0], size[1]), fps=fps, codec="libx264",
-                pix_fmt_out="yuv420p", quality=6, macro_block_size=16, ffmpeg_log_level="error")
+                str(self.path), (width, self.size[1]), fps=fps, codec="libx264",
+                pix_fmt_out="yuv420p", quality=6, macro_block_size=16, ffmpeg_log_level="error",
+                # x264's default preset took 13 ms a frame of the plan view, twice veryfast's
+                # for the same file size (measured: 300 kB for 150 frames either way)
+                output_params=["-preset", "veryfast"])
             self._encoder.send(None)  # start the encoder process
         except BaseException:
-            self.renderer.close()
+            if self.renderer is not None:
+                self.renderer.close()
             raise
         self.codec = "h264"
-        self.plan_view = PlanView(world, size)
+        self.plan_view = PlanView(world, self.size)
+        if view == "plan":
+            return
         h, w = world.grid.shape
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
@@ -182,10 +208,10 @@ class VideoWriter:
               ) -> None:
         """One frame: robots at `xyyaw` (n, 3) world poses; `progress` = (plan step every
         robot has got past, the plan's last step), said in the overlay."""
-        top = self.plan_view.draw(np.asarray(xyyaw, dtype=np.float64))
-        self.renderer.update_scene(self.data, camera=self.camera)
-        persp = self.renderer.render()
-        canvas = np.concatenate((top, persp), axis=1)
+        canvas = self.plan_view.draw(np.asarray(xyyaw, dtype=np.float64))
+        if self.renderer is not None:
+            self.renderer.update_scene(self.data, camera=self.camera)
+            canvas = np.concatenate((canvas, self.renderer.render()), axis=1)
         label = f"t = {t:6.2f} s   " + ("real time" if self.speed == 1 else f"{self.speed:g}x")
         if progress is not None:
             label += f"   plan step {progress[0]}/{progress[1]}"
@@ -201,7 +227,8 @@ class VideoWriter:
 
     def close(self) -> None:
         self._encoder.close()
-        self.renderer.close()
+        if self.renderer is not None:
+            self.renderer.close()
 
 
 def plan_progress(executor) -> tuple[int, int]:

@@ -210,8 +210,8 @@ def test_review_refuses_a_spacing_record_it_cannot_read(tmp_path):
 def test_review_video_without_mujoco_gl_on_a_machine_without_a_display(default_run, tmp_path):
     out, _ = default_run
     proc = subprocess.run([sys.executable, "-m", "sigma.fleet.review", str(out / "run.mcap"),
-                           "--video", str(tmp_path / "replay.mp4")], capture_output=True,
-                          text=True, timeout=240, env=_no_display_env())
+                           "--video", str(tmp_path / "replay.mp4"), "--video-view", "both"],
+                          capture_output=True, text=True, timeout=240, env=_no_display_env())
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert (tmp_path / "replay.mp4").stat().st_size > 1000
 
@@ -494,15 +494,26 @@ def test_review_of_a_log_with_a_corrupt_chunk(tmp_path, monkeypatch):
     assert proc.returncode == 2 and "--plot" in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_video_is_h264(tmp_path):
+@pytest.mark.parametrize(("view", "size"), [("plan", (800, 800)), ("both", (1280, 480))])
+def test_video_is_h264(tmp_path, view, size):
     import imageio_ffmpeg
 
-    summary = run_fleet(Scenario(robots=2, map_size=10, seed=1, video=True), tmp_path,
-                        emit=lambda s: None, progress=False)
+    summary = run_fleet(Scenario(robots=2, map_size=10, seed=1, video=True, video_view=view),
+                        tmp_path, emit=lambda s: None, progress=False)
     reader = imageio_ffmpeg.read_frames(summary["video"])
     meta = next(reader)
-    assert meta["codec"] == "h264" and meta["size"] == (1280, 480)
+    assert meta["codec"] == "h264" and meta["size"] == size
     assert sum(1 for _ in reader) > 10
+
+
+def test_the_plan_view_video_needs_no_gl(tmp_path):
+    """The default video is drawn, not rendered: it runs where no offscreen GL can start."""
+    proc = subprocess.run([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--robots", "2",
+                           "--map-size", "10", "--video", "--out", str(tmp_path / "v")],
+                          capture_output=True, text=True, timeout=240,
+                          env=_no_display_env(MUJOCO_GL="glfw"))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "v" / "video.mp4").stat().st_size > 1000
 
 
 def _no_display_env(**extra):
@@ -515,7 +526,8 @@ def _no_display_env(**extra):
 def test_video_without_mujoco_gl_on_a_machine_without_a_display_picks_egl_or_osmesa(tmp_path):
     """The README's video command, pasted as written on a server: no MUJOCO_GL set."""
     proc = subprocess.run([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--robots", "2",
-                           "--map-size", "10", "--video", "--out", str(tmp_path / "v")],
+                           "--map-size", "10", "--video", "--video-view", "both", "--out",
+                           str(tmp_path / "v")],
                           capture_output=True, text=True, timeout=240, env=_no_display_env())
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert (tmp_path / "v" / "video.mp4").stat().st_size > 1000
@@ -525,7 +537,8 @@ def test_video_without_mujoco_gl_on_a_machine_without_a_display_picks_egl_or_osm
 def test_a_renderer_that_cannot_start_fails_in_one_line_before_the_run(tmp_path):
     # GLFW needs a display: here there is none.
     proc = subprocess.run([sys.executable, "-m", "sigma.fleet_sim", "--quiet", "--robots", "2",
-                           "--map-size", "10", "--video", "--out", str(tmp_path / "v")],
+                           "--map-size", "10", "--video", "--video-view", "both", "--out",
+                           str(tmp_path / "v")],
                           capture_output=True, text=True, timeout=240,
                           env=_no_display_env(MUJOCO_GL="glfw"))
     assert proc.returncode == 2

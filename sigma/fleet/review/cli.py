@@ -33,6 +33,7 @@ from sigma.paths import check_output_file, write_output, writes_fail_not_kill
 
 from ..runlog.live import DEFAULT_PORT, LiveView
 from ..runlog.reader import MAX_LOG_BYTES, RunLog, read_log
+from ..scenario import VIDEO_VIEWS
 from .checks import (
     exclusivity_violations,
     footprint_margin,
@@ -57,6 +58,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="PNG of the trajectories over the map (default: none)")
     p.add_argument("--video", type=Path, metavar="OUT.mp4",
                    help="MP4 re-rendered from the log (default: none)")
+    p.add_argument("--video-view", choices=VIDEO_VIEWS, default="plan",
+                   help="--video: plan, the drawn plan view; both, with MuJoCo's perspective "
+                        "view beside it, rendered offscreen, several times slower (default "
+                        "plan)")
     p.add_argument("--json", type=Path, metavar="OUT",
                    help="write the recomputed summary as JSON (default: none)")
     p.add_argument("--max-log-mb", type=float, default=MAX_LOG_BYTES / 2**20,
@@ -107,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
             _written(args.plot, "--plot", lambda: plot(log, args.plot))
             print(f"wrote {args.plot}")
         if args.video:
-            frames = _written(args.video, "--video", lambda: rerender(log, args.video))
+            frames = _written(args.video, "--video", lambda: rerender(log, args.video,
+                                                                       args.video_view))
             print(f"wrote {args.video} ({frames} frames)")
         if args.json:
             write_output(args.json, json.dumps(summary, indent=2), "--json")

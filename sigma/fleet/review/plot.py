@@ -100,9 +100,9 @@ def _draw_robots(grid: np.ndarray, log: RunLog, px: int, colors: list[tuple]) ->
                     cv2.FONT_HERSHEY_SIMPLEX, font, (20, 20, 20), 1, cv2.LINE_AA)
 
 
-def rerender(log: RunLog, path: Path) -> int:
-    """Re-render the run from its recorded poses (planar robots placed, not simulated);
-    returns the frames written."""
+def rerender(log: RunLog, path: Path, view: str = "plan") -> int:
+    """Re-render the run from its recorded poses (`view` both: planar robots placed in the
+    scene, not simulated); returns the frames written."""
     import mujoco
 
     from robots.mecanum.fleet import MecanumFleet
@@ -115,21 +115,24 @@ def rerender(log: RunLog, path: Path) -> int:
         raise ValueError("the log has no map, plan or states to render")
     paths = np.array(log.plan["paths"])  # (n, T, 2)
     cell_size = log.plan["cell_size"]
-    spec, info = build_room_scene(log.grid, paths[:, 0], paths[:, -1], "planar", cell_size)
-    model = spec.compile()
-    data = mujoco.MjData(model)
-    fleet = MecanumFleet(model, info.prefixes, "planar")
+    model = data = fleet = None
+    if view == "both":
+        spec, info = build_room_scene(log.grid, paths[:, 0], paths[:, -1], "planar", cell_size)
+        model = spec.compile()
+        data = mujoco.MjData(model)
+        fleet = MecanumFleet(model, info.prefixes, "planar")
     chassis = RobotParams.load().chassis
     world = VideoWorld(log.grid, cell_size, paths.transpose(1, 0, 2),
                        np.array([robot_color(i) for i in range(len(paths))]),
                        (chassis.length, chassis.width))
     every, fps, speed = _frame_rate(np.array([t for t, _ in log.states]))
     states = log.states[::every]
-    video = VideoWriter(path, model, data, world, fps=fps, speed=speed)
+    video = VideoWriter(path, model, data, world, fps=fps, speed=speed, view=view)
     for t, robots in states:
         pose = np.array([(r["x"], r["y"], r["yaw"]) for r in robots])
-        fleet.place(data, pose)
-        mujoco.mj_forward(model, data)
+        if fleet is not None:
+            fleet.place(data, pose)
+            mujoco.mj_forward(model, data)
         video.frame(t, pose)
     video.close()
     return len(states)
