@@ -51,7 +51,7 @@ def main() -> None:
     print("| run | wall s (median) | x the run without video (median of rounds) |")
     print("|---|---|---|")
     for name, w in walls.items():
-        ratio = statistics.median(a / b for a, b in zip(w, base))
+        ratio = statistics.median(a / b for a, b in zip(w, base, strict=True))
         print(f"| {name} | {statistics.median(w):.1f} | {ratio:.2f} |")
 
 
