@@ -192,6 +192,9 @@ class MujocoBackend:
         self.fidelity = fidelity
         self.n_robots = len(prefixes)
         self.clock = SimClock()
+        self._steps = 0
+        rate = 1.0 / model.opt.timestep  # 200 for 5 ms: then exactly the integer
+        self._steps_per_s = float(round(rate)) if abs(rate - round(rate)) < 1e-6 else rate
         self.safety_limits = SafetyLimits()
         self.geofence_margin = self.GEOFENCE_MARGIN
         self.pose_latency_s = 0.0
@@ -269,7 +272,10 @@ class MujocoBackend:
         for drive in self.fleet.hold_twists(self._twists, m.opt.timestep, steps):
             self.fleet.actuate(d, drive)
             mujoco.mj_step(m, d)
-            self.clock.t += m.opt.timestep
+            # steps counted, time derived: a sum of timesteps drifts (20.140000000000278 s
+            # after 4028 steps of 5 ms), a quotient of integers is the nearest double
+            self._steps += 1
+            self.clock.t = self._steps / self._steps_per_s
             self._count_contacts()
 
     def _count_contacts(self) -> None:
