@@ -108,7 +108,9 @@ def layout_data(height: int, width: int, cell_size: float, robots: int) -> dict:
     three_d = {
         "cameraState": room_camera(height, width, cell_size),
         "followTf": "world", "followMode": "follow-none",
-        "scene": {"transforms": {"showLabel": False, "lineWidth": 0, "axisScale": 0.5},
+        # preloading: the viewer's own advice for logs with /tf (poses right when seeking)
+        "scene": {"transforms": {"showLabel": False, "lineWidth": 0, "axisScale": 0.5,
+                                 "enablePreloading": True},
                   "enableStats": False},
         "transforms": frames,
         "topics": {**{topic: {"visible": True} for topic in SCENE_TOPICS},
