@@ -179,7 +179,11 @@ class VideoWriter:
             width = 2 * size[0] if view == "both" else self.size[0]
             self._encoder = imageio_ffmpeg.write_frames(
                 str(self.path), (width, self.size[1]), fps=fps, codec="libx264",
-                pix_fmt_out="yuv420p", quality=6, macro_block_size=16, ffmpeg_log_level="error",
+                # frames go in as YUV 4:2:0, converted here (OpenCV, 0.5 ms): half the bytes
+                # down the pipe and no conversion in ffmpeg; 5.0 -> 3.5-3.8 ms an 800 x 800
+                # frame, the decoded colours as close to the drawing (1.29 levels on average)
+                pix_fmt_in="yuv420p", pix_fmt_out="yuv420p", quality=6, macro_block_size=16,
+                ffmpeg_log_level="error",
                 # x264's default preset took 13 ms a frame of the plan view, twice veryfast's
                 # for the same file size (measured: 300 kB for 150 frames either way)
                 output_params=["-preset", "veryfast"])
@@ -218,7 +222,7 @@ class VideoWriter:
         cv2.rectangle(canvas, (4, 4), (12 + 11 * len(label), 30), (255, 255, 255), -1)
         cv2.putText(canvas, label, (10, 23), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (30, 30, 30), 1,
                     cv2.LINE_AA)
-        self._encoder.send(np.ascontiguousarray(canvas).tobytes())
+        self._encoder.send(cv2.cvtColor(canvas, cv2.COLOR_RGB2YUV_I420).tobytes())
 
     @staticmethod
     def progress(executor) -> tuple[int, int]:
