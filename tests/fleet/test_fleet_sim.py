@@ -172,6 +172,23 @@ def test_review_live_refuses_what_it_cannot_serve(tmp_path, default_run):
         next(served_messages(junk))
 
 
+def test_review_live_serves_a_cut_log_up_to_the_cut(tmp_path, monkeypatch):
+    from sigma.fleet.review.serve import served_messages
+    from sigma.fleet.runlog import mcapfile
+
+    monkeypatch.setattr(mcapfile, "CHUNK_SIZE", 32 * 1024)  # a short run, several chunks
+    out = tmp_path / "run"
+    run_fleet(Scenario(robots=3, seed=4, map_size=12, planner="lacam"), out,
+              emit=lambda line: None, progress=False)
+    whole = list(served_messages(out / "run.mcap"))
+    data = (out / "run.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])  # a killed run's log
+    served = list(served_messages(cut))
+    assert 0 < len(served) < len(whole) and served == whole[: len(served)]
+    assert {"/map", "/scene", "/plan", "/tf"} <= {topic for topic, _, _ in served}
+
+
 def test_review_flags_a_log_whose_robots_came_too_close(default_run, tmp_path):
     """The same run's log with one robot moved next to another for a few poses: the review
     says which rule broke, between whom and when, and exits 1."""
