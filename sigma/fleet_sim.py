@@ -29,7 +29,7 @@ from pathlib import Path
 
 from sigma.fleet import describe, run_fleet
 from sigma.fleet.backend import BackendFactory, MujocoBackend
-from sigma.fleet.runlog.live import DEFAULT_PORT
+from sigma.fleet.runlog.live import DEFAULT_PORT, linger_seconds
 from sigma.fleet.scenario import (
     FIDELITIES,
     HANDOFFS,
@@ -155,11 +155,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("run.mcap", "video.mp4") if scenario.video else ("run.mcap",):
             check_output_file(out / name, "--out", folder_made_later=True)
         factory = make_backend(args.backend, args.config)
-        if args.live_linger is None:  # a terminal's user presses Ctrl-C; a script cannot
-            args.live_linger = math.inf if sys.stdin.isatty() else 0.0
-        if not args.live_linger >= 0:  # NaN too
-            raise ValueError(f"--live-linger {args.live_linger}: must be a number of seconds "
-                             f">= 0 (inf: until Ctrl-C)")
+        args.live_linger = linger_seconds(args.live_linger)
         if args.pace is not None and not (args.pace > 0 and math.isfinite(args.pace)):
             raise ValueError(f"--pace {args.pace}: must be a positive number")
         if args.pace is not None and args.backend == "hardware":

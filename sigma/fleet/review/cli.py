@@ -31,7 +31,7 @@ from pathlib import Path
 
 from sigma.paths import check_output_file, write_output, writes_fail_not_kill
 
-from ..runlog.live import DEFAULT_PORT, LiveView
+from ..runlog.live import DEFAULT_PORT, LiveView, linger_seconds
 from ..runlog.reader import MAX_LOG_BYTES, RunLog, read_log
 from ..scenario import VIDEO_VIEWS
 from .checks import (
@@ -88,11 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--max-log-mb {args.max_log_mb}: must be a positive number")
         if not (math.isfinite(args.pace) and args.pace > 0):
             raise ValueError(f"--pace {args.pace}: must be a positive number")
-        if args.live_linger is None:
-            args.live_linger = math.inf if sys.stdin.isatty() else 0.0
-        if not args.live_linger >= 0:
-            raise ValueError(f"--live-linger {args.live_linger}: must be a number of seconds "
-                             f">= 0 (inf: until Ctrl-C)")
+        args.live_linger = linger_seconds(args.live_linger)
         if args.live is not None and not 0 <= args.live <= 65535:
             raise ValueError(f"--live: port {args.live} is not in 0..65535")
         args.log = _log_path(args.log)

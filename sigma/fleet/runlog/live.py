@@ -11,6 +11,7 @@ another machine on a trusted network: the protocol has no authentication).
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 
@@ -42,6 +43,18 @@ class _Listener(ServerListener):
         with self._lock:
             topics, self._topics = self._topics, set()
         return topics
+
+
+def linger_seconds(value: float | None) -> float:
+    """`--live-linger`'s value: None gives its default, until Ctrl-C (inf) from a terminal,
+    whose user can press it, 0 from a script, which cannot; ValueError for a negative or
+    NaN value."""
+    if value is None:
+        return math.inf if sys.stdin.isatty() else 0.0
+    if not value >= 0:  # NaN too
+        raise ValueError(f"--live-linger {value}: must be a number of seconds >= 0 (inf: until "
+                         f"Ctrl-C)")
+    return value
 
 
 class LiveView:
@@ -111,6 +124,13 @@ class LiveView:
             if topics is None or topic in topics:
                 self.channels[topic].log(data, log_time=log_time_ns)
 
+    def answer_subscriptions(self) -> None:
+        """Send the last message of each topic a viewer subscribed to since the last call
+        (what a viewer that came late missed of the channels written once or now and then)."""
+        wanted = self.replay_wanted()
+        if wanted:
+            self.resend_last(wanted)
+
     def linger(self, seconds: float, what: str = "the run is over") -> None:
         """Keep serving the last state (and the latched map, scene and plan for a viewer that
         connects now) for `seconds` (inf: until Ctrl-C), or until Ctrl-C."""
@@ -121,9 +141,7 @@ class LiveView:
         end = time.monotonic() + seconds
         try:
             while time.monotonic() < end:
-                wanted = self.replay_wanted()
-                if wanted:  # a viewer subscribed: the last state of those topics, again
-                    self.resend_last(wanted)
+                self.answer_subscriptions()
                 time.sleep(0.1)
         except KeyboardInterrupt:
             pass
