@@ -39,30 +39,36 @@ class PoseController:
         twists, within the same speed and acceleration limits: the velocity capped at the
         top speed and turned into the body frame, the turn rate proportional to the heading
         error (capped); the change from the last twist at most the acceleration limits times
-        `dt`, linear as a vector in the body frame, angular on its own. The per-robot
-        arithmetic is compiled (`_track`); headings' cosines and sines come from numpy."""
+        `dt`, linear as a vector in the body frame, angular on its own. One compiled loop
+        (`_track`); `yaw` one heading for all or one per robot."""
         g = self.gains
-        v = np.ascontiguousarray(velocity, dtype=np.float64)
-        heading = poses[:, 2]
-        error = np.broadcast_to(wrap_angle(yaw - heading), heading.shape).astype(np.float64)
-        self.twist = _track(v, error, np.cos(heading), np.sin(heading), self.twist,
-                            g.max_linear_speed, g.heading_gain, g.max_angular_speed,
-                            g.max_linear_acceleration * dt, g.max_angular_acceleration * dt)
+        target = np.asarray(yaw, dtype=np.float64).reshape(-1)
+        if target.shape[0] not in (1, len(poses)):
+            raise ValueError(f"yaw: expected one heading or {len(poses)}, got {target.shape[0]}")
+        self.twist = _track(np.ascontiguousarray(velocity, dtype=np.float64), target,
+                            poses[:, 2], self.twist, g.max_linear_speed, g.heading_gain,
+                            g.max_angular_speed, g.max_linear_acceleration * dt,
+                            g.max_angular_acceleration * dt)
         return self.twist.copy()
 
 
 @njit(cache=True)
-def _track(v, error, c, s, last, max_speed, heading_gain, max_rate, max_dv, max_dw):
+def _track(v, target, heading, last, max_speed, heading_gain, max_rate, max_dv, max_dw):
     """`PoseController.track` per robot: the same operations in the same order as its array
-    form (norm, cap, clip, body frame, acceleration limits), so the same twists bit for bit."""
+    form (heading error wrapped as `wrap_angle` does, norm, cap, clip, body frame,
+    acceleration limits), so the same twists bit for bit."""
     n = v.shape[0]
     out = np.empty((n, 3))
+    two_pi = 2 * np.pi
     for r in range(n):
+        yaw = target[0] if target.shape[0] == 1 else target[r]
+        error = (yaw - heading[r] + np.pi) % two_pi - np.pi
+        c, s = np.cos(heading[r]), np.sin(heading[r])
         vx, vy = v[r, 0], v[r, 1]
         scale = min(1.0, max_speed / max(np.sqrt(vx * vx + vy * vy), 1e-12))
         vx, vy = vx * scale, vy * scale
-        wz = min(max(heading_gain * error[r], -max_rate), max_rate)
-        bx, by = c[r] * vx + s[r] * vy, -s[r] * vx + c[r] * vy
+        wz = min(max(heading_gain * error, -max_rate), max_rate)
+        bx, by = c * vx + s * vy, -s * vx + c * vy
         dx, dy = bx - last[r, 0], by - last[r, 1]
         step = min(1.0, max_dv / max(np.sqrt(dx * dx + dy * dy), 1e-12))
         dw = min(max(wz - last[r, 2], -max_dw), max_dw)

@@ -9,6 +9,9 @@ chassis as those wheel speeds would (forward kinematics, turned into the world f
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+
 import mujoco
 import numpy as np
 from numba import njit
@@ -153,8 +156,21 @@ class MecanumFleet:
         if self.fidelity == "rollers":
             data.ctrl[self.actuators] = drive
             return
-        _turn_to_world(data.qpos, self._yaw_index, self._yaw0, drive, data.ctrl,
-                       self._act_index)
+        _turn_to_world(data.qpos, self._yaw_index, self._yaw0, data.ctrl, self._act_index,
+                       drive)
+
+    def actuator(self, data: mujoco.MjData) -> Callable[[np.ndarray], None]:
+        """`actuate` bound to `data`: one step's commands in a single call (the simulator's
+        inner loop; `data`'s arrays are views of its buffers, looked up here once)."""
+        ctrl = data.ctrl
+        if self.fidelity == "rollers":
+            actuators = self.actuators
+
+            def wheels(drive: np.ndarray) -> None:
+                ctrl[actuators] = drive
+            return wheels
+        return functools.partial(_turn_to_world, data.qpos, self._yaw_index, self._yaw0, ctrl,
+                                 self._act_index)
 
     def stop(self, data: mujoco.MjData, robots: np.ndarray | None = None) -> None:
         """Zero command at once (e-stop: the acceleration limit does not apply), to every
@@ -205,7 +221,7 @@ def _hold_ramp(command, twist, wheel_command, inverse, forward, efficiency, max_
 
 
 @njit(cache=True)
-def _turn_to_world(qpos, yaw_index, yaw0, drive, ctrl, act_index):
+def _turn_to_world(qpos, yaw_index, yaw0, ctrl, act_index, drive):
     """Planar `actuate`: each robot's body velocities (vx, vy, wz) turned into the world at
     its heading (`yaw0` plus its yaw joint) into its drive actuators' controls."""
     for i in range(drive.shape[0]):

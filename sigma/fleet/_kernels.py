@@ -22,8 +22,19 @@ def leader_gaps(released, allowed, segment, along, xy, vel, ext, lead_robot, lea
                 cross_track):
     """For every (follower, held visit, earlier visitor) that holds the follower back now:
     (follower, gap along its path to the leader's footprint, the leader's speed along the
-    line the gap is measured on), in follower order. `EnvelopeTracker._follow_cap` says what
-    the gap is; the tables are the executor's (`Executor.leaders`) and the tracker's."""
+    line the gap is measured on), in follower order; the tables are the executor's
+    (`Executor.leaders`) and the tracker's, `along` each robot's progress along its current
+    segment, `ext` its footprint's half-extents along x and y (margin included).
+
+    For a held visit v whose cell the robot enters along line d from cell v - 1, the gap is
+    measured along the robot's path: from where it is to cell v - 1's centre along its
+    segments, then from there along d to the leader's footprint (the leader's rear is a stop
+    point on the path; on line d already, the plain gap along d). A leader counts until the
+    robot is past cell v's centre onto another line, and a turning leader along d until its
+    footprint is off the robot's line; a `FOLLOW_TURN` leader also along its exit line e,
+    from cell v's centre (plus the path there), until the robot is past the cell. Lines are
+    the grid's axes, so a footprint's extent along one is a per-robot sum of its two
+    half-sides (`SpacingRule.extent`, for axis directions)."""
     n, k_max, depth = lead_robot.shape
     size = n * held * depth
     out_r = np.empty(size, dtype=np.int64)
@@ -152,10 +163,10 @@ def envelope_velocities(speed, u, perp, lateral_gain, max_speed):
 
 @njit(cache=True)
 def release_cells(xy, released, allowed, centres, release_distance):
-    """`Executor._release`: in two rounds, each robot leaves the oldest cell it holds (not the
-    one it may still be in) once its centre is `release_distance` from that cell's centre
-    along x or y. `released` moves on in place; returns the (robot, visit) releases in the
-    order the rounds make them."""
+    """`Executor.update`'s releases: in two rounds, each robot leaves the oldest cell it
+    holds (not the one it may still be in) once its centre is `release_distance` from that
+    cell's centre along x or y. `released` moves on in place; returns the (robot, visit)
+    releases in the order the rounds make them."""
     n, k_max = centres.shape[0], centres.shape[1]
     out_r = np.empty(2 * n, dtype=np.int64)
     out_k = np.empty(2 * n, dtype=np.int64)
@@ -174,7 +185,7 @@ def release_cells(xy, released, allowed, centres, release_distance):
 @njit(cache=True)
 def grant_rounds(allowed, released, last, candidate, earlier_robot, earlier_visit,
                  earlier_follow):
-    """`Executor._grant`'s rounds: every candidate whose next cell's earlier visitors have all
+    """`Executor.update`'s grant rounds: every candidate whose next cell's earlier visitors have all
     left it (or, following it, been granted their next cell) gets that cell; all candidates
     of a round are judged on the state the round starts from, as the array form does, and the
     rounds go on until none is granted. `allowed` moves on in place; returns the (robot, visit)
@@ -253,3 +264,83 @@ def follow_caps(n, follower, gap, v_lead, vel, terms, exact_terms, creep):
         speed = np.sqrt(vel[r, 0] * vel[r, 0] + vel[r, 1] * vel[r, 1])
         emergency[r] = speed > exact[r] and speed > creep
     return cap, least, emergency
+
+
+@njit(cache=True)
+def envelope_tick(xy, yaw, prev_xy, released, allowed, last, segment, centres, dirs,
+                  next_turn, turn_speed, lead_robot, lead_visit, lead_kind, entry_dirs,
+                  lead_exit, lead_entry, terms, exact_terms, cell, edge, max_speed, brake,
+                  stop_gain, lateral_gain, follow, moved, period, half_length, half_width,
+                  margin, held, cross_track, creep):
+    """`EnvelopeTracker.__call__` in one call: the braking envelope (`envelope_speeds`,
+    which moves `segment` on in place), with `follow` the spacing rule's cap behind the
+    leaders (`leader_gaps`, `follow_caps`: the velocities from `prev_xy` over `period` where
+    `moved`, zero before; the footprints' extents along x and y from the headings `yaw`),
+    then `envelope_velocities`. Returns (world velocities (n, 2), distances from the centre
+    lines, the stop points (each robot's last granted cell's centre), the least gap to a
+    leader (inf: none), who must stop hard): the same numbers as those steps one by one."""
+    n = xy.shape[0]
+    speed, u, perp, along = envelope_speeds(xy, allowed, last, segment, centres, dirs,
+                                            next_turn, turn_speed, cell, edge, max_speed,
+                                            brake, stop_gain)
+    if follow:
+        vel = np.zeros((n, 2))
+        ext = np.empty((n, 2))
+        for r in range(n):
+            if moved:
+                vel[r, 0] = (xy[r, 0] - prev_xy[r, 0]) / period
+                vel[r, 1] = (xy[r, 1] - prev_xy[r, 1]) / period
+            c, s = abs(np.cos(yaw[r])), abs(np.sin(yaw[r]))
+            ext[r, 0] = (half_length * c + half_width * s) + margin
+            ext[r, 1] = (half_length * s + half_width * c) + margin
+        follower, gap, v_lead = leader_gaps(released, allowed, segment, along, xy, vel, ext,
+                                            lead_robot, lead_visit, lead_kind, entry_dirs,
+                                            lead_exit, lead_entry, centres, dirs, held, cell,
+                                            cross_track)
+        cap, least, emergency = follow_caps(n, follower, gap, v_lead, vel, terms, exact_terms,
+                                            creep)
+        for r in range(n):  # np.minimum's: a NaN on either side wins
+            if cap[r] < speed[r] or cap[r] != cap[r]:
+                speed[r] = cap[r]
+    else:
+        least = np.full(n, np.inf)
+        emergency = np.zeros(n, dtype=np.bool_)
+    v, cross = envelope_velocities(speed, u, perp, lateral_gain, max_speed)
+    stop = np.empty((n, 2))
+    for r in range(n):
+        stop[r, 0], stop[r, 1] = centres[r, allowed[r], 0], centres[r, allowed[r], 1]
+    return v, cross, stop, least, emergency
+
+
+@njit(cache=True)
+def executor_tick(xy, stopped, released, allowed, last, arrived, waiting_on, centres,
+                  release_distance, earlier_robot, earlier_visit, earlier_follow, goal_xy,
+                  tolerance):
+    """`Executor.update` in one call: the releases (`release_cells`), the grants to every
+    robot that may take a cell now (short of its goal, not `stopped`, holding fewer than
+    two cells ahead: `grant_rounds`), who waits for whom (in place in `waiting_on`), and who
+    arrived (granted its goal and within `tolerance` of it: in place in `arrived`). Returns
+    the (robot, visit) releases and grants in the order made, the newly waiting (robot, the
+    visit it waits to enter, the robot it waits for), and the newly arrived, by robot."""
+    n = xy.shape[0]
+    rel_r, rel_k = release_cells(xy, released, allowed, centres, release_distance)
+    candidate = np.empty(n, dtype=np.bool_)
+    for r in range(n):
+        candidate[r] = allowed[r] < last[r] and allowed[r] - released[r] < 2 and not stopped[r]
+    grant_r, grant_k, blocked_by = grant_rounds(allowed, released, last, candidate,
+                                                earlier_robot, earlier_visit, earlier_follow)
+    wait = np.empty((n, 3), dtype=np.int64)
+    arrive = np.empty(n, dtype=np.int64)
+    m = a = 0
+    for r in range(n):
+        if blocked_by[r] >= 0 and waiting_on[r] != blocked_by[r]:
+            wait[m, 0], wait[m, 1], wait[m, 2] = r, allowed[r] + 1, blocked_by[r]
+            m += 1
+        waiting_on[r] = blocked_by[r]
+        if allowed[r] == last[r] and not arrived[r]:
+            dx, dy = xy[r, 0] - goal_xy[r, 0], xy[r, 1] - goal_xy[r, 1]
+            if np.sqrt(dx * dx + dy * dy) < tolerance:
+                arrived[r] = True
+                arrive[a] = r
+                a += 1
+    return rel_r, rel_k, grant_r, grant_k, wait[:m], arrive[:a]

@@ -213,6 +213,7 @@ class MujocoBackend:
         self.robot_robot_contacts = 0
         self.robot_wall_contacts = 0
         self._contacts: list[Contact] = []
+        self._actuate = self.fleet.actuator(self.data)
         mujoco.mj_forward(model, self.data)
 
     @classmethod
@@ -269,19 +270,22 @@ class MujocoBackend:
         steps = max(1, round(dt / m.opt.timestep))
         # The commands of every physics step of the tick at once (the wheels' ramp); each
         # step only turns its command to the robot's heading.
-        for drive in self.fleet.hold_twists(self._twists, m.opt.timestep, steps):
-            self.fleet.actuate(d, drive)
-            mujoco.mj_step(m, d)
-            # steps counted, time derived: a sum of timesteps drifts (20.140000000000278 s
-            # after 4028 steps of 5 ms), a quotient of integers is the nearest double
-            self._steps += 1
-            self.clock.t = self._steps / self._steps_per_s
-            self._count_contacts()
+        drives = self.fleet.hold_twists(self._twists, m.opt.timestep, steps)
+        actuate, step, first = self._actuate, mujoco.mj_step, self._steps
+        for k in range(steps):
+            actuate(drives[k])
+            step(m, d)
+            if d.ncon or self._touching_pairs or self._touching_walls:
+                self._count_contacts((first + k + 1) / self._steps_per_s)
+        # steps counted, time derived: a sum of timesteps drifts (20.140000000000278 s after
+        # 4028 steps of 5 ms), a quotient of integers is the nearest double
+        self._steps = first + steps
+        self.clock.t = self._steps / self._steps_per_s
 
-    def _count_contacts(self) -> None:
+    def _count_contacts(self, t: float) -> None:
+        """The contacts of the step that ended at `t` (called where some geoms touch now or
+        touched after the step before: the usual step, nobody touching, skips it)."""
         d = self.data
-        if not d.ncon and not self._touching_pairs and not self._touching_walls:
-            return  # the usual step: nobody touches anything, before or now
         if d.ncon:
             geoms = d.contact.geom[: d.ncon]
             robots = self._geom_robot[geoms]
@@ -293,10 +297,10 @@ class MujocoBackend:
             pairs, walls = set(), set()
         for a, b in pairs - self._touching_pairs:
             self.robot_robot_contacts += 1
-            self._contacts.append(Contact(self.clock.now(), "robot-robot", a, b))
+            self._contacts.append(Contact(t, "robot-robot", a, b))
         for r in walls - self._touching_walls:
             self.robot_wall_contacts += 1
-            self._contacts.append(Contact(self.clock.now(), "robot-wall", r, -1))
+            self._contacts.append(Contact(t, "robot-wall", r, -1))
         self._touching_pairs, self._touching_walls = pairs, walls
 
     def halt(self, robots: np.ndarray) -> None:

@@ -20,8 +20,7 @@ import numpy as np
 
 from sigma.grid.frames import DEFAULT_CELL_SIZE, cell_to_world
 
-from ._kernels import grant_rounds, release_cells
-from ._vec import norm2
+from ._kernels import executor_tick
 from .spacing import following, world_direction
 
 FOOTPRINT_HALF = 0.125
@@ -233,6 +232,8 @@ class Executor:
         self.waiting_on = np.full(n, -1, dtype=np.int64)
         self.last_xy: np.ndarray | None = None
         self._rows = np.arange(n)
+        self._last = np.ascontiguousarray(adg.lengths - 1, dtype=np.int64)
+        self._none_stopped = np.zeros(n, dtype=np.bool_)
 
     @property
     def last(self) -> np.ndarray:
@@ -240,53 +241,34 @@ class Executor:
 
     def update(self, xy: np.ndarray, stopped: np.ndarray | None = None) -> ExecutorEvents:
         """Advance with the measured positions (n, 2); `stopped` (n,) marks robots that must
-        not be given new cells (a stale pose, an e-stop)."""
-        self.last_xy = np.asarray(xy, dtype=np.float64).copy()
-        events = ExecutorEvents([], [], [], [])
-        self._release(xy, events)
-        self._grant(stopped, events)
-        self._arrive(xy, events)
-        return events
+        not be given new cells (a stale pose, an e-stop). In one compiled call
+        (`sigma.fleet._kernels.executor_tick`), in this order:
 
-    def _release(self, xy: np.ndarray, events: ExecutorEvents) -> None:
-        """Release cells whose footprint is clear (never the cell a robot may still be in):
-        in two rounds, the oldest held cell once the robot's centre is `release_distance`
-        from that cell's centre along x or y (compiled: `sigma.fleet._kernels`)."""
-        robots, visits = release_cells(np.ascontiguousarray(xy, dtype=np.float64),
-                                       self.released, self.allowed, self.centres,
-                                       self.release_distance)
-        events.released.extend(zip(robots.tolist(), visits.tolist(), strict=True))
-
-    def _grant(self, stopped: np.ndarray | None, events: ExecutorEvents) -> None:
-        """Grant the next cell where the previous visitors allow it; note who waits for whom.
-
-        A robot's next cell is allowed where every earlier visitor still in it has started to
-        leave it: granted its next cell on a following dependency, its footprint out of the
-        cell on a hand-off; one further back than DEPTH must have left. Rounds until nothing
-        changes, so that straight runs open up ahead of a moving robot and a whole train
-        starts in the tick its head does. Only robots that may take a cell now take part:
-        short of their goal, not `stopped`, and holding fewer than the cells they look ahead
-        to (at most two cells beyond the one they are leaving). Compiled
-        (`sigma.fleet._kernels.grant_rounds`)."""
-        candidate = (self.allowed < self.last) & (self.allowed - self.released < 2)
-        if stopped is not None:
-            candidate &= ~stopped
-        robots, visits, blocked_by = grant_rounds(
-            self.allowed, self.released, self.last, candidate, self._earlier_robot_t,
-            self._earlier_visit_t, self._earlier_follow_t)
-        events.allowed.extend(zip(robots.tolist(), visits.tolist(), strict=True))
-        newly_waiting = (blocked_by >= 0) & (self.waiting_on != blocked_by)
-        for r in np.flatnonzero(newly_waiting):
-            events.waiting.append((int(r), int(self.allowed[r] + 1), int(blocked_by[r])))
-        self.waiting_on = blocked_by
-
-    def _arrive(self, xy: np.ndarray, events: ExecutorEvents) -> None:
-        """Robots granted their goal and standing on it have arrived."""
-        at_end = (self.allowed == self.last) & ~self.arrived
-        there = norm2(xy - self._goal_xy) < self.arrive_tolerance
-        for r in np.flatnonzero(at_end & there):
-            events.arrived.append(int(r))
-        self.arrived |= at_end & there
+        - Releases: cells whose footprint is clear (never the cell a robot may still be in),
+          in two rounds, the oldest held cell once the robot's centre is `release_distance`
+          from that cell's centre along x or y.
+        - Grants: a robot's next cell is allowed where every earlier visitor still in it has
+          started to leave it: granted its next cell on a following dependency, its footprint
+          out of the cell on a hand-off; one further back than DEPTH must have left. Rounds
+          until nothing changes, so that straight runs open up ahead of a moving robot and a
+          whole train starts in the tick its head does. Only robots that may take a cell now
+          take part: short of their goal, not `stopped`, and holding fewer than the cells
+          they look ahead to (at most two cells beyond the one they are leaving). Who waits
+          for whom is noted (`waiting_on`; an event where it changes).
+        - Arrivals: robots granted their goal and standing on it (`arrive_tolerance`)."""
+        xy = np.ascontiguousarray(xy, dtype=np.float64)
+        self.last_xy = xy.copy()
+        stopped = self._none_stopped if stopped is None else \
+            np.ascontiguousarray(stopped, dtype=np.bool_)
+        rel_r, rel_k, grant_r, grant_k, wait, arrive = executor_tick(
+            xy, stopped, self.released, self.allowed, self._last, self.arrived,
+            self.waiting_on, self.centres, self.release_distance, self._earlier_robot_t,
+            self._earlier_visit_t, self._earlier_follow_t, self._goal_xy,
+            self.arrive_tolerance)
+        return ExecutorEvents(
+            allowed=list(zip(grant_r.tolist(), grant_k.tolist(), strict=True)),
+            released=list(zip(rel_r.tolist(), rel_k.tolist(), strict=True)),
+            waiting=[tuple(w) for w in wait.tolist()], arrived=arrive.tolist())
 
     def leaders(self) -> Leaders:
         """The robots each robot must keep its stopping distance behind (rule 3): for each

@@ -64,6 +64,8 @@ class Safety:
         self.stale_since = np.full(n_robots, np.nan)
         self._last = np.zeros((n_robots, 3))
         self._pending_estop = ""
+        self._fence: tuple[tuple | None, np.ndarray] = (None, np.zeros(4))
+        """The geofence as `_watch` takes it, with the tuple it was made from."""
 
     def estop(self, reason: str) -> None:
         """Latch the e-stop (from a key press, a command, or the geofence)."""
@@ -74,22 +76,31 @@ class Safety:
 
     def check(self, now: float, xyyaw: np.ndarray, stamp: np.ndarray,
               valid: np.ndarray) -> SafetyEvents:
-        """Update the watchdog from a pose reading; call once per control tick."""
+        """Update the watchdog from a pose reading; call once per control tick. The
+        per-robot tests are one compiled pass (`_watch`); the lists of who changed are made
+        only on a tick where someone did."""
         lim = self.limits
-        stale = ~np.asarray(valid, dtype=bool) | (now - np.asarray(stamp) > lim.stale_after_s)
-        events = SafetyEvents(stale=np.flatnonzero(stale & ~self.stale).tolist(),
-                              recovered=np.flatnonzero(~stale & self.stale).tolist())
-        self.stale_since = np.where(stale & ~self.stale, now, self.stale_since)
-        self.stale_since = np.where(stale, self.stale_since, np.nan)
+        fence = lim.geofence
+        if self._fence[0] != fence:
+            self._fence = (fence, np.array(fence if fence is not None else (0.0,) * 4,
+                                           dtype=np.float64))
+        stale, changed, outside = _watch(
+            float(now), np.ascontiguousarray(stamp, dtype=np.float64),
+            np.ascontiguousarray(valid, dtype=np.bool_), lim.stale_after_s, self.stale,
+            np.ascontiguousarray(xyyaw, dtype=np.float64), self._fence[1], fence is not None)
+        if changed:
+            events = SafetyEvents(stale=np.flatnonzero(stale & ~self.stale).tolist(),
+                                  recovered=np.flatnonzero(~stale & self.stale).tolist())
+            self.stale_since = np.where(stale & ~self.stale, now, self.stale_since)
+            self.stale_since = np.where(stale, self.stale_since, np.nan)
+        else:
+            events = SafetyEvents()  # nobody's tracking came or went: stale_since holds
         self.stale = stale
-        if lim.geofence is not None:
-            x0, y0, x1, y1 = lim.geofence
-            x, y = xyyaw[:, 0], xyyaw[:, 1]
-            out = ~stale & ((x < x0) | (x > x1) | (y < y0) | (y > y1))
-            if out.any():
-                r = int(np.flatnonzero(out)[0])
-                self.estop(f"geofence: robot {r} at ({x[r]:.2f}, {y[r]:.2f}) m is outside "
-                           f"[{x0:.2f}, {x1:.2f}] x [{y0:.2f}, {y1:.2f}]")
+        if outside >= 0:
+            x0, y0, x1, y1 = fence
+            x, y = float(xyyaw[outside][0]), float(xyyaw[outside][1])
+            self.estop(f"geofence: robot {outside} at ({x:.2f}, {y:.2f}) m is outside "
+                       f"[{x0:.2f}, {x1:.2f}] x [{y0:.2f}, {y1:.2f}]")
         events.estop, self._pending_estop = self._pending_estop, ""
         return events
 
@@ -109,26 +120,47 @@ class Safety:
         """The commands that may go out this tick; robots of the (n,) mask `immediate` (an
         injected hard stop) get zero at once."""
         lim = self.limits
+        # stops (stale, immediate, the e-stop) are immediate: zero, whatever the limits
         out = _limit(np.ascontiguousarray(twists, dtype=np.float64).reshape(self.n, 3),
                      self._last, dt, lim.max_speed, lim.max_speed**2, lim.max_yaw_rate,
-                     lim.max_accel, lim.max_yaw_accel)
-        out[self.stale] = 0.0  # stops are immediate
-        if immediate is not None:
-            out[np.asarray(immediate, dtype=bool)] = 0.0
-        if self.estopped:
-            out[:] = 0.0
+                     lim.max_accel, lim.max_yaw_accel, self.stale,
+                     self.stale if immediate is None else
+                     np.ascontiguousarray(immediate, dtype=np.bool_).reshape(self.n),
+                     self.estopped)
         self._last = out
         return out
 
 
 @njit(cache=True)
-def _limit(twists, last, dt, max_speed, max_speed_sq, max_yaw_rate, max_accel, max_yaw_accel):
+def _watch(now, stamp, valid, stale_after, before, xyyaw, fence, fenced):
+    """`Safety.check`'s per-robot tests: stale (not valid, or its pose older than
+    `stale_after`); whether any robot's staleness differs from `before`; the first tracked
+    robot outside the fence (x0, y0, x1, y1) where `fenced` (-1: none)."""
+    n = valid.shape[0]
+    stale = np.empty(n, dtype=np.bool_)
+    changed = False
+    outside = -1
+    for r in range(n):
+        s = (not valid[r]) or now - stamp[r] > stale_after
+        stale[r] = s
+        changed = changed or s != before[r]
+        if fenced and outside < 0 and not s:
+            x, y = xyyaw[r, 0], xyyaw[r, 1]
+            if x < fence[0] or x > fence[2] or y < fence[1] or y > fence[3]:
+                outside = r
+    return stale, changed, outside
+
+
+@njit(cache=True)
+def _limit(twists, last, dt, max_speed, max_speed_sq, max_yaw_rate, max_accel, max_yaw_accel,
+           stale, immediate, estopped):
     """`Safety.limit`'s limits per robot: a command that is not finite is zero; the speed is
     capped as a vector, the yaw rate on its own; the change from the last command is at most
     the acceleration limits times `dt` per axis, and where those per-axis steps would carry a
     turning robot past the speed limit (by up to 1 %), the linear step is shortened until it
     is inside (the largest share of the step that stays within the speed limit's disc: a
-    quadratic's root), so that both limits hold."""
+    quadratic's root), so that both limits hold. Robots `stale` or `immediate`, or all where
+    `estopped`, get zero."""
     n = twists.shape[0]
     out = np.empty((n, 3))
     step_xy, step_w = max_accel * dt, max_yaw_accel * dt
@@ -151,6 +183,9 @@ def _limit(twists, last, dt, max_speed, max_speed_sq, max_yaw_rate, max_accel, m
             root = (-b + np.sqrt(max(b * b - 4.0 * a * c, 0.0))) / max(2.0 * a, 1e-300)
             share = min(max(root, 0.0), 1.0)
             dx, dy = dx * share, dy * share
-        out[r, 0], out[r, 1], out[r, 2] = lx + dx, ly + dy, lw + dw
+        if estopped or stale[r] or immediate[r]:
+            out[r, 0] = out[r, 1] = out[r, 2] = 0.0
+        else:
+            out[r, 0], out[r, 1], out[r, 2] = lx + dx, ly + dy, lw + dw
     return out
 

@@ -35,8 +35,7 @@ import numpy as np
 
 from robots.mecanum.params import Controller
 
-from ._kernels import envelope_speeds, envelope_velocities, follow_caps, leader_gaps
-from ._vec import at
+from ._kernels import envelope_tick
 from .executor import Executor
 from .spacing import SpacingRule
 
@@ -86,9 +85,16 @@ class EnvelopeTracker:
         self.executor = executor
         self.limits = limits
         self.rule = rule
-        self._terms = rule.follow_terms() if rule is not None else ()
-        self._exact_terms = rule.follow_terms(exact=True) if rule is not None else ()
+        # Without a rule, terms of the same types (the compiled call is typed, never uses them)
+        self._terms = rule.follow_terms() if rule is not None else (1.0,) * 7
+        self._exact_terms = rule.follow_terms(exact=True) if rule is not None else (1.0,) * 7
         self._prev_xy: np.ndarray | None = None
+        n_robots = executor.adg.n_robots
+        self._no_yaw = np.zeros(n_robots)
+        self._rule_terms = (rule.control_period_s, rule.half_length, rule.half_width,
+                            rule.margin, executor.HELD, rule.cross_track, self.CREEP) \
+            if rule is not None else (1.0, 0.0, 0.0, 0.0, executor.HELD, 0.0, self.CREEP)
+        """`envelope_tick`'s last arguments: the rule's constants, the executor's HELD."""
         self.leader_gap = np.full(executor.adg.n_robots, np.inf)
         """(n,) m footprint gap to the leader each robot follows (inf: none), last call."""
         self.emergency = np.zeros(executor.adg.n_robots, dtype=bool)
@@ -136,52 +142,24 @@ class EnvelopeTracker:
         Past the stop point (an overshoot of a few mm) it stays where it is: backing up would
         drive it towards the robot following it (`sigma.fleet.spacing`: a leader never moves
         towards its follower). With a rule, no faster than the rule allows behind the robots it
-        follows (`_follow_cap`). The loops are compiled (`sigma.fleet._kernels`)."""
-        lim, ex = self.limits, self.executor
+        follows (the gaps: `sigma.fleet._kernels.leader_gaps`). One compiled call
+        (`sigma.fleet._kernels.envelope_tick`)."""
+        lim, ex, rule = self.limits, self.executor, self.rule
         xy = np.ascontiguousarray(xy, dtype=np.float64)
-        speed, u, perp, along = envelope_speeds(
-            xy, ex.allowed, ex.last, self.segment, ex.centres, self.dirs, self.next_turn,
-            self.turn_speed, self.cell, self.edge, lim.max_speed, lim.brake, lim.stop_gain)
-        if self.rule is not None:
-            speed = np.minimum(speed, self._follow_cap(
-                xy, np.zeros(len(xy)) if yaw is None else yaw, along))
-        v, self.cross_track = envelope_velocities(speed, u, perp, lim.lateral_gain,
-                                                  lim.max_speed)
-        self.stop_points = at(ex.centres, self.rows, ex.allowed)
+        follow = rule is not None
+        moved = follow and self._prev_xy is not None
+        yaw = self._no_yaw if yaw is None else np.ascontiguousarray(yaw, dtype=np.float64)
+        v, self.cross_track, self.stop_points, leader_gap, emergency = envelope_tick(
+            xy, yaw, self._prev_xy if moved else xy,
+            ex.released, ex.allowed, ex.last, self.segment, ex.centres, self.dirs,
+            self.next_turn, self.turn_speed, ex.lead_robot, ex.lead_visit, ex.lead_kind,
+            ex.entry_dirs, ex.lead_exit, ex.lead_entry, self._terms, self._exact_terms,
+            self.cell, self.edge, lim.max_speed, lim.brake, lim.stop_gain, lim.lateral_gain,
+            follow, moved, *self._rule_terms)
+        if follow:
+            self._prev_xy = xy.copy()
+            self.leader_gap, self.emergency = leader_gap, emergency
         return v
-
-    def _follow_cap(self, xy: np.ndarray, yaw: np.ndarray, along: np.ndarray) -> np.ndarray:
-        """(n,) the fastest each robot may go behind the leaders it follows (inf: none);
-        `along` is each robot's progress along its current segment.
-
-        For a held visit v whose cell the robot enters along line d from cell v - 1, the gap is
-        measured along the robot's path: from where it is to cell v - 1's centre along its
-        segments, then from there along d to the leader's footprint (the leader's rear is a
-        stop point on the path; on line d already, the plain gap along d). A leader counts
-        until the robot is past cell v's centre onto another line, and a turning leader along d
-        until its footprint is off the robot's line; a `FOLLOW_TURN` leader also along its exit
-        line e, from cell v's centre (plus the path there), until the robot is past the cell.
-        Lines are the grid's axes, so a footprint's extent along one is a per-robot sum of its
-        two half-sides (`SpacingRule.extent`, for axis directions).
-        """
-        rule, ex = self.rule, self.executor
-        n = len(xy)
-        prev, self._prev_xy = self._prev_xy, np.array(xy, dtype=np.float64)
-        vel = np.zeros_like(self._prev_xy) if prev is None else \
-            (self._prev_xy - prev) / rule.control_period_s
-        # Per robot, its footprint's half-extent along x and along y (margin included).
-        c, s = np.abs(np.cos(yaw)), np.abs(np.sin(yaw))
-        ext = np.column_stack((rule.half_length * c + rule.half_width * s,
-                               rule.half_length * s + rule.half_width * c)) + rule.margin
-        r, gap, v_lead = leader_gaps(
-            ex.released, ex.allowed, self.segment, along, self._prev_xy, vel, ext,
-            ex.lead_robot, ex.lead_visit, ex.lead_kind, ex.entry_dirs, ex.lead_exit,
-            ex.lead_entry, ex.centres, self.dirs, ex.HELD, self.cell, rule.cross_track)
-        # The least per robot; faster than the rule itself allows (a leader that stopped
-        # hard): brake now.
-        cap, self.leader_gap, self.emergency = follow_caps(
-            n, r, gap, v_lead, vel, self._terms, self._exact_terms, self.CREEP)
-        return cap
 
 
 class CentreTracker:

@@ -11,7 +11,7 @@ from robots.mecanum.params import RobotParams
 from sigma.fleet import ActionDependencyGraph, Executor
 from sigma.fleet._kernels import leader_gaps
 from sigma.fleet._vec import at, norm2
-from sigma.fleet.executor import ExecutorEvents  # noqa: F401 (the reference's annotations)
+from sigma.fleet.executor import ExecutorEvents
 from sigma.fleet.safety import Safety, SafetyLimits
 from sigma.fleet.spacing import FOLLOW_CLEAR, FOLLOW_STRAIGHT, FOLLOW_TURN, SpacingRule
 from sigma.fleet.tracker import EnvelopeLimits, EnvelopeTracker
@@ -27,7 +27,7 @@ RULE = SpacingRule.for_robot(P, 1.0 / DT)
 def reference_gaps(self, lead, xy, yaw, along, vel):
     """For every (follower, leader) entry of `lead` that holds the follower back now: the
     follower, the gap along its path to the leader's footprint, and the leader's speed
-    along the line the gap is measured on (`_follow_cap` says how)."""
+    along the line the gap is measured on (`sigma.fleet._kernels.leader_gaps` says how)."""
     rule, ex = self.rule, self.executor
     r, leader, visit, kind = lead.follower, lead.leader, lead.visit, lead.kind
     d, e = lead.line, lead.leader_exit
@@ -160,7 +160,23 @@ class ArrayTracker(EnvelopeTracker):
 
 
 class ArrayExecutor(Executor):
-    """The executor's releases and grants as they were written in numpy."""
+    """The executor's releases, grants and arrivals as they were written in numpy."""
+
+    def update(self, xy: np.ndarray, stopped: np.ndarray | None = None) -> ExecutorEvents:
+        self.last_xy = np.asarray(xy, dtype=np.float64).copy()
+        events = ExecutorEvents([], [], [], [])
+        self._release(xy, events)
+        self._grant(stopped, events)
+        self._arrive(xy, events)
+        return events
+
+    def _arrive(self, xy: np.ndarray, events: ExecutorEvents) -> None:
+        """Robots granted their goal and standing on it have arrived."""
+        at_end = (self.allowed == self.last) & ~self.arrived
+        there = norm2(xy - self._goal_xy) < self.arrive_tolerance
+        for r in np.flatnonzero(at_end & there):
+            events.arrived.append(int(r))
+        self.arrived |= at_end & there
 
     def _release(self, xy: np.ndarray, events: ExecutorEvents) -> None:
         """Release cells whose footprint is clear (never the cell a robot may still be in)."""
