@@ -230,7 +230,6 @@ class Executor:
         self.released = np.zeros(n, dtype=np.int64)
         self.arrived = np.zeros(n, dtype=bool)
         self.waiting_on = np.full(n, -1, dtype=np.int64)
-        self.last_xy: np.ndarray | None = None
         self._rows = np.arange(n)
         self._last = np.ascontiguousarray(adg.lengths - 1, dtype=np.int64)
         self._none_stopped = np.zeros(n, dtype=np.bool_)
@@ -257,7 +256,6 @@ class Executor:
           for whom is noted (`waiting_on`; an event where it changes).
         - Arrivals: robots granted their goal and standing on it (`arrive_tolerance`)."""
         xy = np.ascontiguousarray(xy, dtype=np.float64)
-        self.last_xy = xy.copy()
         stopped = self._none_stopped if stopped is None else \
             np.ascontiguousarray(stopped, dtype=np.bool_)
         rel_r, rel_k, grant_r, grant_k, wait, arrive = executor_tick(

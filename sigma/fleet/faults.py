@@ -32,8 +32,11 @@ class Faults:
 
     def apply(self, t: float, twists: np.ndarray
               ) -> tuple[np.ndarray, list[tuple[int, str]], np.ndarray]:
-        """The twists the faulty robots get, what began or ended, and the (n,) mask of robots
-        to stop as hard as they can now (`brake`, `stall`)."""
+        """The twists the faulty robots get (a copy; the same array where the run has no
+        faults), what began or ended, and the (n,) mask of robots to stop as hard as they can
+        now (`brake`, `stall`)."""
+        if not self.specs:  # a run without faults: the twists as they are
+            return twists, [], np.zeros(len(twists), dtype=bool)
         out = twists.copy()
         changes = []
         halted = np.zeros(len(out), dtype=bool)

@@ -163,7 +163,6 @@ class ArrayExecutor(Executor):
     """The executor's releases, grants and arrivals as they were written in numpy."""
 
     def update(self, xy: np.ndarray, stopped: np.ndarray | None = None) -> ExecutorEvents:
-        self.last_xy = np.asarray(xy, dtype=np.float64).copy()
         events = ExecutorEvents([], [], [], [])
         self._release(xy, events)
         self._grant(stopped, events)
