@@ -12,7 +12,7 @@ from sigma.fleet import ActionDependencyGraph, Executor
 from sigma.fleet._kernels import leader_gaps
 from sigma.fleet._vec import at, norm2
 from sigma.fleet.executor import ExecutorEvents
-from sigma.fleet.safety import Safety, SafetyLimits
+from sigma.fleet.safety import Safety, SafetyEvents, SafetyLimits
 from sigma.fleet.spacing import FOLLOW_CLEAR, FOLLOW_STRAIGHT, FOLLOW_TURN, SpacingRule
 from sigma.fleet.tracker import EnvelopeLimits, EnvelopeTracker
 from sigma.grid import room_map, sample_instance
@@ -344,7 +344,26 @@ def test_releases_and_grants_are_the_array_forms(seed, follow):
 
 
 class ArraySafety(Safety):
-    """The safety layer's limits as they were written in numpy."""
+    """The safety layer's watchdog and limits as they were written in numpy."""
+
+    def check(self, now, xyyaw, stamp, valid):
+        lim = self.limits
+        stale = ~np.asarray(valid, dtype=bool) | (now - np.asarray(stamp) > lim.stale_after_s)
+        events = SafetyEvents(stale=np.flatnonzero(stale & ~self.stale).tolist(),
+                              recovered=np.flatnonzero(~stale & self.stale).tolist())
+        self.stale_since = np.where(stale & ~self.stale, now, self.stale_since)
+        self.stale_since = np.where(stale, self.stale_since, np.nan)
+        self.stale = stale
+        if lim.geofence is not None:
+            x0, y0, x1, y1 = lim.geofence
+            x, y = xyyaw[:, 0], xyyaw[:, 1]
+            out = ~stale & ((x < x0) | (x > x1) | (y < y0) | (y > y1))
+            if out.any():
+                r = int(np.flatnonzero(out)[0])
+                self.estop(f"geofence: robot {r} at ({x[r]:.2f}, {y[r]:.2f}) m is outside "
+                           f"[{x0:.2f}, {x1:.2f}] x [{y0:.2f}, {y1:.2f}]")
+        events.estop, self._pending_estop = self._pending_estop, ""
+        return events
 
     def limit(self, twists, dt, immediate=None):
         """The commands that may go out this tick; robots of the (n,) mask `immediate` (an
@@ -446,6 +465,42 @@ def test_the_safety_limits_are_the_array_forms_bit_for_bit():
     array.estop("test")
     np.testing.assert_array_equal(compiled.limit(twists, 0.02), array.limit(twists, 0.02))
     assert not compiled._last.any()
+
+
+@pytest.mark.parametrize("fence", [None, (0.5, 0.5, 9.5, 9.5)])
+def test_the_watchdog_is_the_array_form(fence):
+    rng = np.random.default_rng(5)
+    n = 40
+    limits = SafetyLimits(geofence=fence)
+    compiled, array = Safety(limits, n), ArraySafety(limits, n)
+    changes = escapes = 0
+    for tick in range(600):
+        now = tick * 0.02
+        xyyaw = np.column_stack((rng.uniform(0.0, 10.0, (n, 2)), rng.uniform(-3, 3, n)))
+        if tick % 97 == 0:
+            xyyaw[rng.integers(n)] = (10.2, 5.0, 0.0)  # outside the fence
+        xyyaw[rng.random(n) < 0.01, 0] = np.nan
+        stamp = now - rng.choice([0.0, 0.05, 0.15], n, p=[0.9, 0.07, 0.03])
+        valid = rng.random(n) > 0.02
+        want = array.check(now, xyyaw, stamp, valid)
+        got = compiled.check(now, xyyaw, stamp, valid)
+        assert got == want, f"tick {tick}"
+        np.testing.assert_array_equal(compiled.stale, array.stale)
+        np.testing.assert_array_equal(compiled.stale_since, array.stale_since)
+        assert (compiled.estopped, compiled.estop_reason) == (array.estopped, array.estop_reason)
+        changes += len(want.stale) + len(want.recovered)
+        escapes += bool(want.estop)
+    assert changes > 100 and escapes == (fence is not None)
+
+
+def test_the_pose_controller_takes_one_heading_or_one_per_robot():
+    ctl = PoseController(P.controller, 3)
+    poses, velocity = np.zeros((3, 3)), np.full((3, 2), 0.1)
+    np.testing.assert_array_equal(ctl.track(poses, velocity, 0.5, DT),
+                                  PoseController(P.controller, 3).track(
+                                      poses, velocity, np.full(3, 0.5), DT))
+    with pytest.raises(ValueError, match="yaw: expected one heading or 3, got 2"):
+        ctl.track(poses, velocity, np.zeros(2), DT)
 
 
 def test_the_pose_controller_is_the_array_form_bit_for_bit():
