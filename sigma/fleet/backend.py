@@ -214,8 +214,6 @@ class MujocoBackend:
         self.robot_wall_contacts = 0
         self._contacts: list[Contact] = []
         self._actuate = self.fleet.actuator(self.data)
-        self._all_valid = np.ones(self.n_robots, dtype=bool)
-        self._all_valid.flags.writeable = False  # every reading's: simulated poses are valid
         mujoco.mj_forward(model, self.data)
 
     @classmethod
@@ -250,7 +248,8 @@ class MujocoBackend:
 
     def poses(self) -> PoseReading:
         xyyaw = self.fleet.poses(self.data)
-        return PoseReading(xyyaw, np.full(self.n_robots, self.clock.now()), self._all_valid)
+        n = self.n_robots
+        return PoseReading(xyyaw, np.full(n, self.clock.now()), np.ones(n, dtype=bool))
 
     def command(self, twists: np.ndarray) -> None:
         self._twists = np.asarray(twists, dtype=np.float64).reshape(self.n_robots, 3)

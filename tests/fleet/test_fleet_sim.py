@@ -383,6 +383,13 @@ def test_a_packed_train_of_robots_in_a_corridor_starts_as_one_and_survives_its_h
             assert away.max() - away.min() < 0.5, away
 
 
+def _default_signals() -> None:
+    """The child's Ctrl-C, SIGTERM and SIGHUP at their defaults, as in a terminal (pytest's
+    own process may have them ignored: under nohup, SIGHUP is)."""
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP],
                          ids=["ctrl-c", "sigterm", "sighup"])
 def test_ctrl_c_sigterm_and_sighup_leave_a_finished_log(tmp_path, signum):
@@ -392,7 +399,7 @@ def test_ctrl_c_sigterm_and_sighup_leave_a_finished_log(tmp_path, signum):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             # A suite started in the background (`pytest &`) inherits an
                             # ignored SIGINT, and Python then installs no Ctrl-C handler.
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                            preexec_fn=_default_signals)
     # Interrupt once the control loop is writing (the log has grown past its first chunk),
     # not after a fixed delay: on a loaded machine planning alone can take longer than that.
     log_file, deadline = tmp_path / "run.mcap", time.time() + 120

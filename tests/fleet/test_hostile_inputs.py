@@ -388,7 +388,7 @@ def test_fleet_sim_refuses_a_symbolic_link_at_its_log_or_summary_before_the_run(
 
 
 FAKE_RUN = textwrap.dedent("""
-    import resource, shutil, sys
+    import contextlib, io, resource, shutil, sys
     from pathlib import Path
     import sigma.fleet_sim as fleet_sim
     from sigma.fleet.runlog.recorder import Recorder
@@ -397,6 +397,14 @@ FAKE_RUN = textwrap.dedent("""
     out, mode = Path(sys.argv[1]), sys.argv[2]
     fleet_sim.make_backend = lambda name, config: FakeFactory(None)
     if mode == "fsize":  # the file size limit: the log passes it, the summary does not
+        # a run first without the limit: numba writes its cache of the loop's kernels (files
+        # larger than the limit) in a fresh checkout, which is not what this test is about
+        warm = out.parent / "warm"
+        m = out.parent / "open.map"
+        m.write_text("type octile\\nheight 5\\nwidth 6\\nmap\\n" + "......\\n" * 5)
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            fleet_sim.main(["--quiet", "--out", str(warm), "--map", str(m), "--robots", "3",
+                            "--planner", "lacam"])
         resource.setrlimit(resource.RLIMIT_FSIZE, (16384, 16384))
     if mode == "removed":  # the log's folder removed before the log is closed
         close = Recorder.close

@@ -344,10 +344,17 @@ def test_a_signal_inside_a_tick_lets_the_tick_finish_then_stops(tmp_path, map_fi
     # Raised where the signal lands (here: inside the backend's step; in a fresh install:
     # inside numba while it compiles a kernel, which turned it into a SystemError) it would
     # cut the tick short. The tick ends; the loop then stops as for Ctrl-C.
-    before = {n: signal.getsignal(n) for n in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
-    lines: list[str] = []
-    s, fake = fleet(tmp_path, map_file, Script(signal_at=2.0, signum=signum), record=True,
-                    emit=lines.append)
+    # as in a terminal: under nohup SIGHUP is ignored, and an ignored signal stays ignored
+    inherited = signal.signal(signum, signal.SIG_DFL if signum != signal.SIGINT
+                              else signal.default_int_handler)
+    try:
+        before = {n: signal.getsignal(n) for n in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+        lines: list[str] = []
+        s, fake = fleet(tmp_path, map_file, Script(signal_at=2.0, signum=signum), record=True,
+                        emit=lines.append)
+        after = {n: signal.getsignal(n) for n in before}
+    finally:
+        signal.signal(signum, inherited)
     assert fake.signalled_at == pytest.approx(2.0) and fake.signalled_step_done
     assert s["interrupted"] and not s["success"] and s["estop"] is None
     assert s["sim_s"] == pytest.approx(2.0, abs=1e-9)  # the step to 2.0 s ended, then stop
@@ -355,7 +362,7 @@ def test_a_signal_inside_a_tick_lets_the_tick_finish_then_stops(tmp_path, map_fi
     assert not fake.twists.any() and "interrupted: stopping the robots and closing the log" in lines
     log = read_log(tmp_path / "run.mcap")
     assert log.complete and log.logs[-1]["message"] == "stop: interrupted"
-    assert {n: signal.getsignal(n) for n in before} == before  # the handlers given back
+    assert after == before  # the handlers given back
 
 
 def test_a_tick_that_raises_still_stops_the_robots_and_closes_the_backend(tmp_path, map_file):
