@@ -153,11 +153,7 @@ class MecanumFleet:
     def actuate(self, data: mujoco.MjData, drive: np.ndarray) -> None:
         """One step's commands from `hold_twists` to the actuators (planar: the body velocities
         turned into the world at each robot's heading now, in one compiled loop)."""
-        if self.fidelity == "rollers":
-            data.ctrl[self.actuators] = drive
-            return
-        _turn_to_world(data.qpos, self._yaw_index, self._yaw0, data.ctrl, self._act_index,
-                       drive)
+        self.actuator(data)(drive)
 
     def actuator(self, data: mujoco.MjData) -> Callable[[np.ndarray], None]:
         """`actuate` bound to `data`: one step's commands in a single call (the simulator's

@@ -107,8 +107,6 @@ class _Run:
     track_err: np.ndarray = field(default_factory=lambda: np.zeros(0))
     braking: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     """(n,) robots the tracker stopped hard last tick."""
-    braking_any: bool = False
-    """Whether any robot is in `braking`."""
     emergency_stops: int = 0
     """Hard stops of followers (each counted once however many ticks it lasts)."""
 
@@ -538,14 +536,13 @@ def _drive(run: _Run, now: _Now) -> None:
         now.events.append(FleetEvent(t, "fault", r, detail=what))
         recorder.log(t, f"fault: robot {r} {what}", "warning")
     emergency = run.tracker.emergency
-    if run.braking_any or emergency.any():  # the usual tick: nobody stops hard, then or now
+    if emergency.any() or run.braking.any():  # the usual tick: nobody stops hard, then or now
         hard = emergency & ~run.braking  # a follower too close behind a hard stop
         for r in np.flatnonzero(hard):
             recorder.log(t, f"robot {r} stops hard: its leader is closer than its planned "
                          "braking needs", "warning")
         run.emergency_stops += int(hard.sum())
         run.braking = emergency.copy()
-        run.braking_any = bool(emergency.any())
         halted = halted | emergency
         twists[emergency] = 0.0
     any_halted = bool(halted.any())

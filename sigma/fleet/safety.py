@@ -64,8 +64,6 @@ class Safety:
         self.stale_since = np.full(n_robots, np.nan)
         self._last = np.zeros((n_robots, 3))
         self._pending_estop = ""
-        self._fence: tuple[tuple | None, np.ndarray] = (None, np.zeros(4))
-        """The geofence as `_watch` takes it, with the tuple it was made from."""
 
     def estop(self, reason: str) -> None:
         """Latch the e-stop (from a key press, a command, or the geofence)."""
@@ -81,13 +79,12 @@ class Safety:
         only on a tick where someone did."""
         lim = self.limits
         fence = lim.geofence
-        if self._fence[0] != fence:
-            self._fence = (fence, np.array(fence if fence is not None else (0.0,) * 4,
-                                           dtype=np.float64))
+        x0, y0, x1, y1 = fence if fence is not None else (0.0, 0.0, 0.0, 0.0)
         stale, changed, outside = _watch(
             float(now), np.ascontiguousarray(stamp, dtype=np.float64),
             np.ascontiguousarray(valid, dtype=np.bool_), lim.stale_after_s, self.stale,
-            np.ascontiguousarray(xyyaw, dtype=np.float64), self._fence[1], fence is not None)
+            np.ascontiguousarray(xyyaw, dtype=np.float64), float(x0), float(y0), float(x1),
+            float(y1), fence is not None)
         if changed:
             events = SafetyEvents(stale=np.flatnonzero(stale & ~self.stale).tolist(),
                                   recovered=np.flatnonzero(~stale & self.stale).tolist())
@@ -97,7 +94,6 @@ class Safety:
             events = SafetyEvents()  # nobody's tracking came or went: stale_since holds
         self.stale = stale
         if outside >= 0:
-            x0, y0, x1, y1 = fence
             x, y = float(xyyaw[outside][0]), float(xyyaw[outside][1])
             self.estop(f"geofence: robot {outside} at ({x:.2f}, {y:.2f}) m is outside "
                        f"[{x0:.2f}, {x1:.2f}] x [{y0:.2f}, {y1:.2f}]")
@@ -132,10 +128,10 @@ class Safety:
 
 
 @njit(cache=True)
-def _watch(now, stamp, valid, stale_after, before, xyyaw, fence, fenced):
+def _watch(now, stamp, valid, stale_after, before, xyyaw, x0, y0, x1, y1, fenced):
     """`Safety.check`'s per-robot tests: stale (not valid, or its pose older than
     `stale_after`); whether any robot's staleness differs from `before`; the first tracked
-    robot outside the fence (x0, y0, x1, y1) where `fenced` (-1: none)."""
+    robot outside the fence [x0, x1] x [y0, y1] where `fenced` (-1: none)."""
     n = valid.shape[0]
     stale = np.empty(n, dtype=np.bool_)
     changed = False
@@ -146,7 +142,7 @@ def _watch(now, stamp, valid, stale_after, before, xyyaw, fence, fenced):
         changed = changed or s != before[r]
         if fenced and outside < 0 and not s:
             x, y = xyyaw[r, 0], xyyaw[r, 1]
-            if x < fence[0] or x > fence[2] or y < fence[1] or y > fence[3]:
+            if x < x0 or x > x1 or y < y0 or y > y1:
                 outside = r
     return stale, changed, outside
 
